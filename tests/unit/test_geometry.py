@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from duav import geometry as G
+from duav import geometry as G  # noqa: N812
 
 RNG_SEEDS = range(200)
 

@@ -1,0 +1,3 @@
+from duav.bench.common import main
+
+raise SystemExit(main())
