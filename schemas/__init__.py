@@ -1,0 +1,24 @@
+"""duav message schemas and their msgpack codec (the contract between nodes)."""
+
+from schemas.codec import DecodeError, decode, decode_with_pub_ns, encode, registry
+from schemas.messages import (
+    ALL_MESSAGES,
+    ArmState,
+    Estimate,
+    Event,
+    Health,
+    Image,
+    ImuSample,
+    MarkerDetection,
+    Message,
+    Setpoint,
+    SimArm,
+    SimDrone,
+    StrategyState,
+)
+
+__all__ = [
+    "ALL_MESSAGES", "ArmState", "DecodeError", "Estimate", "Event", "Health", "Image",
+    "ImuSample", "MarkerDetection", "Message", "Setpoint", "SimArm", "SimDrone",
+    "StrategyState", "decode", "decode_with_pub_ns", "encode", "registry",
+]

@@ -1,0 +1,452 @@
+"""The launcher: validate a graph, open its Zenoh endpoint, start and supervise its nodes.
+
+``python launcher.py graph.yaml [options]`` -- see ``--help``.  Order of events:
+
+1. load the graph, apply ``--replace``/``--set``/``--record``, choose this machine's
+   nodes (``--host``/``--only``), import every node module and validate its params
+   against the node's config model.  Any error: a message naming the file, node,
+   field, value and what is allowed; exit status 2; nothing started.
+2. open the embedded Zenoh router on the graph's ``zenoh.listen`` endpoints (port in
+   use: exit 2).
+3. start each node as its own OS process in its own process group (the node pins
+   itself and sets its realtime policy before Zenoh starts its threads); wait for each
+   node's liveliness token, never sleeping; a node that exits or times out before it is
+   ready fails the start (with its last error output).
+4. supervise: restart by policy with backoff; a node that keeps failing stops the graph;
+   a live status line; ``--duration`` bounds the run.
+5. stop in order: a stop request on ``<prefix>/control/stop``, then SIGTERM to each
+   process group, then SIGKILL; a summary; exit status 0 only if no node failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from duav.runtime.graph import (
+    REPO_ROOT,
+    Graph,
+    GraphError,
+    NodeSpec,
+    apply_overrides,
+    apply_replacements,
+    load_graph,
+    node_class,
+    resolve_run,
+    this_host,
+    validate_params,
+)
+from duav.runtime.node import SPEC_ENV, NodeRuntimeSpec
+from duav.runtime.progress import Progress
+from duav.runtime.zsession import ZenohStartError, open_session
+from schemas import DecodeError, Health, decode
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+@dataclass
+class Proc:
+    spec: NodeSpec
+    path: Path
+    popen: subprocess.Popen[bytes] | None = None
+    ready: bool = False
+    restarts: int = 0
+    state: str = "starting"  # starting, up, restarting, stopped, failed, exited
+    exit_codes: list[int] = field(default_factory=list)
+    tail: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=25))
+    started_at: float = 0.0
+    restart_at: float | None = None
+    health: Health | None = None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python launcher.py",
+        description="Start a duav dataflow graph: every node its own process on Zenoh. "
+        "The default graph.yaml runs the whole simulated docking mission with no hardware.",
+        epilog="examples:\n"
+        "  python launcher.py graph.yaml --duration 60\n"
+        "  python launcher.py graph.yaml --replace camera_sim=replay:runs/run.mcap\n"
+        "  python launcher.py graph.yaml --only krc_sim      # the KRC simulator alone\n"
+        "  python launcher.py graph.yaml --set vision.roi_margin_px=60\n"
+        "  python launcher.py graphs/two_hosts.yaml --host robot-pc\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("graph", nargs="?", default="graph.yaml", help="graph file (default graph.yaml)")
+    p.add_argument("--replace", action="append", default=[], metavar="NODE=RUN",
+                   help="swap a node, e.g. camera_sim=replay:run.mcap (repeatable)")
+    p.add_argument("--only", nargs="+", default=None, metavar="NODE",
+                   help="run only these nodes (the rest may run elsewhere)")
+    p.add_argument("--host", default=None,
+                   help="run the nodes whose 'host' is NAME (default: nodes without a host)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds; exit 0 if the graph ran it cleanly")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                   help="override a node parameter (VALUE is YAML; repeatable)")
+    p.add_argument("--record", default=None, metavar="PATH",
+                   help="record to this MCAP file (default: the graph's recording settings)")
+    p.add_argument("--no-record", action="store_true", help="do not record")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="override the graph's zenoh.listen (repeatable)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="override the graph's zenoh.connect, e.g. tcp/robot-pc:7447")
+    p.add_argument("--status-period", type=float, default=2.0, metavar="S",
+                   help="seconds between status lines (0: none)")
+    p.add_argument("--quiet", action="store_true", help="do not echo node output")
+    p.add_argument("--check", action="store_true",
+                   help="validate the graph and every node's params, then exit")
+    p.add_argument("--stop-timeout", type=float, default=5.0, metavar="S",
+                   help="seconds a node gets to stop after the stop request, and again after "
+                   "SIGTERM, before SIGKILL")
+    return p
+
+
+def log(msg: str) -> None:
+    print(f"[launcher] {msg}", file=sys.stderr, flush=True)
+
+
+def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]]:
+    graph = load_graph(args.graph)
+    base_dir = Path(args.graph).resolve().parent
+    apply_replacements(graph, args.replace)
+    apply_overrides(graph, args.set)
+    configure_recording(graph, args)
+    if args.only:
+        unknown = [n for n in args.only if not any(s.id == n for s in graph.nodes)]
+        if unknown:
+            raise GraphError(f"--only: unknown node(s) {unknown}; nodes are "
+                             f"{', '.join(n.id for n in graph.nodes)}")
+        chosen = [n for n in graph.nodes if n.id in args.only]
+    else:
+        me = this_host()
+        chosen = [n for n in graph.nodes
+                  if (n.host == args.host) or (args.host is None and n.host == me)]
+    if not chosen:
+        raise GraphError(f"{graph.source}: no node to run here (--host {args.host!r}, --only "
+                         f"{args.only}); hosts in the graph: "
+                         f"{sorted({str(n.host) for n in graph.nodes})}")
+    configs = {}
+    procs = []
+    for spec in chosen:
+        cls = node_class(spec, graph.source, base_dir)
+        configs[spec.id] = validate_params(spec, cls, graph.source)
+        # The node process gets exactly what was validated (defaults and run argument included).
+        spec.params = configs[spec.id].model_dump(mode="json")
+        procs.append(Proc(spec, resolve_run(spec.run, base_dir)))
+    return graph, procs, configs
+
+
+def configure_recording(graph: Graph, args: argparse.Namespace) -> None:
+    rec = [n for n in graph.nodes if n.run.split(":")[0] == "recorder"]
+    if args.no_record or not graph.recording.enabled:
+        graph.nodes = [n for n in graph.nodes if n not in rec]
+        return
+    if args.record:
+        if not rec:
+            rec = [NodeSpec(id="recorder", run="recorder")]
+            graph.nodes.append(rec[0])
+        rec[0].params["path"] = args.record
+    for r in rec:
+        r.params.setdefault("dir", graph.recording.dir)
+        r.params.setdefault("keys", graph.recording.keys)
+
+
+class Launcher:
+    def __init__(self, graph: Graph, procs: list[Proc], args: argparse.Namespace) -> None:
+        self.graph, self.procs, self.args = graph, procs, args
+        self.by_id = {p.spec.id: p for p in procs}
+        self.wake = threading.Event()
+        self.stop_requested = ""
+        self.failed: list[str] = []
+        self.listen = args.listen or graph.zenoh.listen
+        self.connect = args.connect or graph.zenoh.connect
+        self.session: Any = None
+        self.progress: Progress | None = None
+        self._decls: list[Any] = []
+
+    # -- process management ----------------------------------------------------------------
+
+    def _runtime_spec(self, spec: NodeSpec) -> NodeRuntimeSpec:
+        connect = [e.replace("0.0.0.0", "127.0.0.1") for e in self.listen]
+        return NodeRuntimeSpec(
+            id=spec.id, graph=self.graph.name, prefix=self.graph.prefix, connect=connect,
+            listen=self.graph.zenoh.node_listen, params=spec.params, inputs=spec.inputs,
+            outputs=spec.outputs, cpu=spec.cpu, rt_policy=spec.realtime.policy,
+            rt_priority=spec.realtime.priority)
+
+    def start(self, proc: Proc) -> None:
+        env = dict(os.environ)
+        env.update(proc.spec.env)
+        env[SPEC_ENV] = self._runtime_spec(proc.spec).model_dump_json()
+        env["PYTHONUNBUFFERED"] = "1"
+        env.setdefault("PYTHONPATH", str(REPO_ROOT))
+        proc.ready = False
+        proc.state = "starting" if not proc.restarts else "restarting"
+        proc.started_at = time.monotonic()
+        proc.popen = subprocess.Popen(
+            [sys.executable, str(proc.path)], env=env, cwd=os.getcwd(),
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            start_new_session=True)
+        threading.Thread(target=self._pump, args=(proc, proc.popen), daemon=True).start()
+
+    def _pump(self, proc: Proc, popen: subprocess.Popen[bytes]) -> None:
+        assert popen.stdout is not None
+        for raw in popen.stdout:
+            line = raw.decode(errors="replace").rstrip()
+            proc.tail.append(line)
+            if not self.args.quiet:
+                print(f"  {proc.spec.id:>11} | {line}", file=sys.stderr, flush=True)
+        popen.wait()
+        self.wake.set()
+
+    def _on_alive(self, sample: Any) -> None:
+        node_id = str(sample.key_expr).rsplit("/", 1)[-1]
+        proc = self.by_id.get(node_id)
+        if proc is None:
+            return
+        alive = sample.kind.name == "PUT" if hasattr(sample.kind, "name") else True
+        proc.ready = alive
+        if alive:
+            proc.state = "up"
+        self.wake.set()
+
+    def _on_health(self, sample: Any) -> None:
+        try:
+            h = decode(sample.payload.to_bytes(), Health)
+        except DecodeError:
+            return
+        p = self.by_id.get(h.node)
+        if p is not None:
+            p.health = h
+
+    # -- the run ---------------------------------------------------------------------------
+
+    def run(self) -> int:
+        self.session = open_session("router", self.listen, self.connect)
+        pfx = self.graph.prefix
+        self._decls.append(self.session.liveliness().declare_subscriber(
+            f"{pfx}/alive/*", self._on_alive, history=True))
+        self._decls.append(self.session.declare_subscriber(f"{pfx}/health/*", self._on_health))
+        self.progress = Progress(self.session, pfx)
+        log(f"graph {self.graph.name!r} ({self.graph.source}): "
+            f"{len(self.procs)} node(s), Zenoh router on {', '.join(self.listen)}"
+            + (f", connecting to {', '.join(self.connect)}" if self.connect else ""))
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        t_start = time.monotonic()
+        try:
+            if not self._start_all():
+                return EXIT_FAILED
+            log(f"all {len(self.procs)} node(s) ready in {time.monotonic() - t_start:.1f} s"
+                + (f"; running for {self.args.duration:g} s" if self.args.duration else
+                   "; Ctrl-C to stop"))
+            self._supervise(time.monotonic())
+        finally:
+            self._stop_all()
+            self._summary(time.monotonic() - t_start)
+            for d in self._decls:
+                d.undeclare()
+            if self.progress is not None:
+                self.progress.close()
+            self.session.close()
+        return EXIT_FAILED if self.failed else EXIT_OK
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        if self.stop_requested:
+            log("second signal: killing now")
+            for p in self.procs:
+                self._signal(p, signal.SIGKILL)
+        self.stop_requested = signal.Signals(signum).name
+        self.wake.set()
+
+    def _start_all(self) -> bool:
+        for p in self.procs:
+            self.start(p)
+        pending = {p.spec.id for p in self.procs}
+        while pending:
+            if self.stop_requested:
+                return False
+            now = time.monotonic()
+            for p in self.procs:
+                if p.spec.id not in pending:
+                    continue
+                if p.ready:
+                    pending.discard(p.spec.id)
+                elif p.popen is not None and p.popen.poll() is not None:
+                    self._fail(p, f"exited with status {p.popen.returncode} before it was "
+                               "ready")
+                    return False
+                elif now - p.started_at > p.spec.ready_timeout_s:
+                    self._fail(p, f"not ready after {p.spec.ready_timeout_s:g} s (no liveliness "
+                               f"token on {self.graph.prefix}/alive/{p.spec.id})")
+                    return False
+            self.wake.wait(0.5)
+            self.wake.clear()
+        return True
+
+    def _fail(self, p: Proc, why: str) -> None:
+        p.state = "failed"
+        self.failed.append(p.spec.id)
+        tail = "\n".join(f"    {line}" for line in list(p.tail)[-15:]) or "    (no output)"
+        log(f"node {p.spec.id!r} failed: {why}; last output:\n{tail}")
+
+    def _supervise(self, t0: float) -> None:
+        next_status = time.monotonic() + (self.args.status_period or 1e9)
+        while not self.stop_requested:
+            now = time.monotonic()
+            if self.args.duration is not None and now - t0 >= self.args.duration:
+                log(f"duration {self.args.duration:g} s reached")
+                return
+            for p in self.procs:
+                if p.state in ("failed", "exited"):
+                    continue
+                if p.restart_at is not None:
+                    if now >= p.restart_at:
+                        p.restart_at = None
+                        p.restarts += 1
+                        log(f"restarting {p.spec.id!r} (restart {p.restarts}/"
+                            f"{p.spec.restart.max_restarts})")
+                        self.start(p)
+                    continue
+                if p.popen is not None and p.popen.poll() is not None:
+                    self._on_exit(p, p.popen.returncode, now)
+            if self.failed:
+                return
+            if self.progress is not None:
+                self.progress.tick()
+            if now >= next_status:
+                self._status()
+                next_status = now + self.args.status_period
+            timeout = 0.25
+            if self.args.duration is not None:
+                timeout = min(timeout, max(0.0, self.args.duration - (now - t0)))
+            self.wake.wait(timeout)
+            self.wake.clear()
+
+    def _on_exit(self, p: Proc, code: int, now: float) -> None:
+        p.exit_codes.append(code)
+        p.ready = False
+        pol = p.spec.restart
+        wants = pol.policy == "always" or (pol.policy == "on-failure" and code != 0)
+        if wants and p.restarts < pol.max_restarts:
+            p.state = "restarting"
+            p.restart_at = now + pol.backoff_s * (2 ** p.restarts)
+            log(f"node {p.spec.id!r} exited with status {code}; restart in "
+                f"{p.restart_at - now:.1f} s")
+            return
+        if code == 0 and pol.policy != "always":
+            p.state = "exited"
+            log(f"node {p.spec.id!r} finished (status 0)")
+            return
+        extra = f" after {p.restarts} restart(s)" if p.restarts else ""
+        self._fail(p, f"exited with status {code}{extra}")
+
+    def _status(self) -> None:
+        parts = []
+        for p in self.procs:
+            s = "up" if p.ready else p.state
+            h = p.health
+            if h is not None and p.ready:
+                out = sum(v for k, v in h.rates_hz.items() if k.startswith("out."))
+                drops = sum(h.drops.values()) + sum(h.decode_errors.values())
+                s = f"{out:.0f}/s" + (f" drop {drops}" if drops else "")
+            parts.append(f"{p.spec.id}:{s}")
+        line = "  ".join(parts)
+        prog = self.progress.line() if self.progress is not None else ""
+        log(f"{prog}  | {line}" if prog else line)
+
+    def _signal(self, p: Proc, sig: int) -> None:
+        if p.popen is None or p.popen.poll() is not None:
+            return
+        try:
+            os.killpg(p.popen.pid, sig)
+        except ProcessLookupError:
+            return
+
+    def _wait_all(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        for p in self.procs:
+            if p.popen is None:
+                continue
+            remaining = deadline - time.monotonic()
+            try:
+                p.popen.wait(max(0.0, remaining))
+            except subprocess.TimeoutExpired:
+                return False
+        return True
+
+    def _stop_all(self) -> None:
+        alive = [p for p in self.procs if p.popen is not None and p.popen.poll() is None]
+        if not alive:
+            return
+        why = self.stop_requested or "end of run"
+        log(f"stopping {len(alive)} node(s) ({why}): stop request")
+        if self.session is not None:
+            self.session.put(f"{self.graph.prefix}/control/stop", b"stop")
+        if not self._wait_all(self.args.stop_timeout):
+            late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+            log(f"SIGTERM to {late}")
+            for p in self.procs:
+                self._signal(p, signal.SIGTERM)
+            if not self._wait_all(self.args.stop_timeout):
+                late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+                log(f"SIGKILL to {late}")
+                for p in self.procs:
+                    self._signal(p, signal.SIGKILL)
+                self._wait_all(5.0)
+        for p in self.procs:
+            # The whole process group goes: a node's own children are not orphaned.
+            if p.popen is not None:
+                with contextlib.suppress(ProcessLookupError):  # group already gone
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                if p.popen.returncode is not None and p.state not in ("failed", "exited"):
+                    p.exit_codes.append(p.popen.returncode)
+                    p.state = "stopped"
+
+    def _summary(self, elapsed: float) -> None:
+        log(f"summary after {elapsed:.1f} s:")
+        for p in self.procs:
+            h = p.health
+            counts = ""
+            if h is not None:
+                outs = {k[4:]: v for k, v in h.counts.items() if k.startswith("out.")}
+                counts = " ".join(f"{k}={v}" for k, v in outs.items())
+                drops = sum(h.drops.values())
+                errs = sum(h.decode_errors.values())
+                if drops or errs:
+                    counts += f" drops={drops} decode_errors={errs}"
+            codes = ",".join(str(c) for c in p.exit_codes) or "-"
+            log(f"  {p.spec.id:<12} {p.state:<9} exit={codes:<6} restarts={p.restarts} {counts}")
+        if self.progress is not None:
+            for line in self.progress.summary():
+                log(line)
+        if self.failed:
+            log(f"FAILED: {', '.join(self.failed)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        graph, procs, _ = prepare(args)
+    except GraphError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.check:
+        print(json.dumps({"graph": graph.name, "nodes": [p.spec.id for p in procs]}))
+        return EXIT_OK
+    try:
+        return Launcher(graph, procs, args).run()
+    except ZenohStartError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE

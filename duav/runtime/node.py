@@ -1,0 +1,485 @@
+"""The Node base class: one process, one event loop.
+
+A node module in ``nodes/`` defines a subclass and ends with ``run_node(NODE)``::
+
+    class Vision(Node):
+        Config = VisionConfig          # params, validated before anything starts
+        INPUTS = ("image",)            # names the graph maps to keys
+        OUTPUTS = ("marker",)
+
+        def setup(self) -> None:
+            self.pipeline = MarkerPipeline(self.config)
+            self.subscribe("image", Image, self.on_image, keep_last=True)
+
+        def on_image(self, msg: Image, rx: Rx) -> None:
+            self.publish("marker", ...)
+
+    NODE = Vision
+
+Zenoh callbacks only enqueue raw payloads; decoding and every user callback run
+on the node's single event-loop thread, in arrival order, so node code needs no
+locks.  ``keep_last`` inputs (images) drop superseded messages instead of
+queueing them.  The runtime also provides timers, a clean stop (stop request,
+SIGTERM, SIGINT), liveliness (``<prefix>/alive/<id>``), health at 1 Hz
+(``<prefix>/health/<id>``: rates, drops, decode errors, latency, memory) and the
+parameter queryable ``<prefix>/config/<id>`` (get current params; send a JSON
+object to change some: validated against ``Config`` and applied by
+:meth:`Node.on_config`, or rejected with the reason).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import itertools
+import json
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import psutil
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from duav.runtime.zsession import open_session
+from schemas import DecodeError, Event, Health, decode_with_pub_ns, encode
+
+M = TypeVar("M", bound=BaseModel)
+SPEC_ENV = "DUAV_NODE_SPEC"
+
+
+class ConfigRejectedError(ValueError):
+    """Raised by :meth:`Node.on_config` to refuse a parameter change (the reason is returned)."""
+
+
+class NodeRuntimeSpec(BaseModel):
+    """What the launcher tells a node process (JSON in ``DUAV_NODE_SPEC``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    id: str
+    graph: str = ""
+    prefix: str = "duav"
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    params: dict[str, Any] = Field(default_factory=dict)
+    inputs: dict[str, str] = Field(default_factory=dict)
+    outputs: dict[str, str] = Field(default_factory=dict)
+    cpu: list[int] | None = None
+    rt_policy: str = "other"
+    rt_priority: int = 0
+
+
+def apply_scheduling(cpu: list[int] | None, policy: str, priority: int) -> list[str]:
+    """Pin this process and set its scheduling policy; returns warnings (never raises).
+
+    Called first thing in a node process, before Zenoh starts its threads, so that
+    every thread inherits the core and the policy.
+    """
+    warnings: list[str] = []
+    if cpu:
+        have = os.sched_getaffinity(0)
+        want = set(cpu) & have
+        if not want:
+            warnings.append(f"cpu {cpu} not available (this machine has {sorted(have)}); "
+                            "running unpinned")
+        else:
+            if want != set(cpu):
+                warnings.append(f"cpu {sorted(set(cpu) - have)} not available; pinned to "
+                                f"{sorted(want)}")
+            os.sched_setaffinity(0, want)
+    if policy in ("fifo", "rr"):
+        pol = os.SCHED_FIFO if policy == "fifo" else os.SCHED_RR
+        try:
+            os.sched_setscheduler(0, pol, os.sched_param(max(1, priority)))
+        except PermissionError:
+            warnings.append(f"realtime policy {policy} {priority} refused by the OS (needs root, "
+                            "CAP_SYS_NICE or an rtprio limit); running with the normal scheduler")
+        except OSError as exc:
+            warnings.append(f"realtime policy {policy} {priority} failed: {exc}; running with "
+                            "the normal scheduler")
+    return warnings
+
+
+@dataclass(slots=True)
+class Rx:
+    """Receipt facts of one message: when it arrived and when it was published."""
+
+    recv_ns: int
+    pub_ns: int | None
+    key: str
+
+
+@dataclass
+class _Input:
+    name: str
+    key: str
+    msg_type: type[BaseModel] | None
+    callback: Callable[..., None]
+    keep_last: bool
+    latest: int = 0
+    count: int = 0
+    drops: int = 0
+    decode_errors: int = 0
+    window_count: int = 0
+    lat_ms: list[float] = field(default_factory=list)
+    subscriber: Any = None
+
+
+@dataclass
+class _Output:
+    name: str
+    key: str
+    publisher: Any
+    seq: int = 0
+    count: int = 0
+    window_count: int = 0
+
+
+class _Timer:
+    __slots__ = ("period_ns", "callback", "next_ns", "active")
+
+    def __init__(self, period_s: float, callback: Callable[[], None]) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self.callback = callback
+        self.next_ns = time.monotonic_ns() + self.period_ns
+        self.active = True
+
+
+class Node:
+    """Base class of every duav node process (see the module docstring)."""
+
+    Config: ClassVar[type[BaseModel]]
+    INPUTS: ClassVar[tuple[str, ...]] = ()
+    OUTPUTS: ClassVar[tuple[str, ...]] = ()
+    RUN_ARG: ClassVar[str] = "arg"
+    HEALTH_PERIOD_S: ClassVar[float] = 1.0
+    AUTO_READY: ClassVar[bool] = True
+
+    def __init__(self, spec: NodeRuntimeSpec, session: zenoh.Session | None = None) -> None:
+        self.spec = spec
+        self.id = spec.id
+        self.prefix = spec.prefix
+        self.config = type(self).Config.model_validate(spec.params)
+        self._own_session = session is None
+        self.session = session or open_session("peer", spec.listen, spec.connect)
+        self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._arrival = itertools.count(1)
+        self._inputs: dict[str, _Input] = {}
+        self._outputs: dict[str, _Output] = {}
+        self._timers: list[tuple[int, int, _Timer]] = []
+        self._timer_ids = itertools.count()
+        self._stop = threading.Event()
+        self._stopping_reason = ""
+        self._token: Any = None
+        self._t0 = time.monotonic()
+        self._proc = psutil.Process()
+        self._proc.cpu_percent(None)
+        self.counters: dict[str, int] = {}
+        self.extra_health: dict[str, Any] = {}
+        self._decls: list[Any] = []
+
+    # -- the API for node code -------------------------------------------------------------
+
+    def setup(self) -> None:
+        """Declare subscriptions, publishers and timers. Override."""
+
+    def on_stop(self) -> None:
+        """Release resources at a clean stop. Override."""
+
+    def on_config(self, new: BaseModel) -> None:
+        """Apply a validated parameter change; raise :class:`ConfigRejectedError` to refuse it."""
+        self.config = new
+
+    def key(self, rel: str) -> str:
+        return f"{self.prefix}/{rel}"
+
+    def input_key(self, name: str) -> str:
+        try:
+            return self.spec.inputs[name]
+        except KeyError:
+            raise KeyError(f"node {self.id!r} has no input {name!r} in the graph; declared "
+                           f"inputs: {sorted(self.spec.inputs)}") from None
+
+    def subscribe(self, name: str, msg_type: type[M] | None, callback: Callable[..., None],
+                  keep_last: bool = False, key: str | None = None) -> None:
+        """Subscribe input ``name`` (its key comes from the graph unless ``key`` is given).
+
+        ``callback(msg, rx)`` runs on the event loop; ``msg_type=None`` passes raw bytes.
+        """
+        rel = key if key is not None else self.input_key(name)
+        full = self.key(rel)
+        inp = _Input(name, full, msg_type, callback, keep_last)
+
+        def on_sample(sample: zenoh.Sample, inp: _Input = inp) -> None:
+            n = next(self._arrival)
+            inp.latest = n
+            self._q.put(("msg", inp, sample.payload.to_bytes(), time.time_ns(), n,
+                         str(sample.key_expr)))
+
+        inp.subscriber = self.session.declare_subscriber(full, on_sample)
+        self._inputs[name] = inp
+
+    def advertise(self, name: str, key: str | None = None, express: bool = False) -> None:
+        rel = key if key is not None else self.spec.outputs.get(name)
+        if rel is None:
+            raise KeyError(f"node {self.id!r} has no output {name!r} in the graph; declared "
+                           f"outputs: {sorted(self.spec.outputs)}")
+        full = self.key(rel)
+        pub = self.session.declare_publisher(full, express=express)
+        self._outputs[name] = _Output(name, full, pub)
+
+    def publish(self, name: str, msg: BaseModel) -> None:
+        """Publish ``msg`` on output ``name``; sets its ``seq``."""
+        out = self._outputs.get(name)
+        if out is None:
+            self.advertise(name)
+            out = self._outputs[name]
+        out.seq += 1
+        if hasattr(msg, "seq"):
+            object.__setattr__(msg, "seq", out.seq)
+        out.publisher.put(encode(msg))
+        out.count += 1
+        out.window_count += 1
+
+    def publish_raw(self, key_rel: str, payload: bytes) -> None:
+        self.session.put(self.key(key_rel), payload)
+
+    def timer(self, period_s: float, callback: Callable[[], None]) -> _Timer:
+        """Call ``callback()`` every ``period_s`` on the event loop (deadline based, no drift)."""
+        t = _Timer(period_s, callback)
+        heapq.heappush(self._timers, (t.next_ns, next(self._timer_ids), t))
+        return t
+
+    def call_at(self, monotonic_ns: int, callback: Callable[[], None]) -> _Timer:
+        """Call ``callback()`` once, on the event loop, when ``monotonic_ns`` is reached."""
+        t = _Timer(0.0, callback)
+        t.next_ns = monotonic_ns
+        heapq.heappush(self._timers, (t.next_ns, next(self._timer_ids), t))
+        return t
+
+    def event(self, text: str, level: str = "info", **data: Any) -> None:
+        """Publish a human-readable event on ``<prefix>/events/<id>`` and print it."""
+        print(f"[{self.id}] {level}: {text}", file=sys.stderr, flush=True)
+        ev = Event(stamp_ns=time.time_ns(), node=self.id, level=level, text=text,
+                   data=_jsonable(data))
+        self.session.put(self.key(f"events/{self.id}"), encode(ev))
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    def ready(self) -> None:
+        """Announce readiness (the launcher waits for this liveliness token)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.id}"))
+
+    def request_stop(self, reason: str = "") -> None:
+        self._stopping_reason = reason
+        self._stop.set()
+        self._q.put(("wake",))
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    # -- the event loop --------------------------------------------------------------------
+
+    def run(self) -> int:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.request_stop("signal"))
+        stop_cb = lambda _s: self.request_stop("stop request")  # noqa: E731
+        self._decls.append(self.session.declare_subscriber(self.key("control/stop"), stop_cb))
+        self._decls.append(self.session.declare_subscriber(
+            self.key(f"control/stop/{self.id}"), stop_cb))
+        self._decls.append(self.session.declare_queryable(
+            self.key(f"config/{self.id}"), lambda q: self._q.put(("query", q))))
+        self.setup()
+        self.timer(self.HEALTH_PERIOD_S, self._publish_health)
+        if self.AUTO_READY:
+            self.ready()
+        try:
+            self._loop()
+        finally:
+            self._shutdown()
+        return 0
+
+    def _loop(self) -> None:
+        q = self._q
+        while not self._stop.is_set():
+            timeout = None
+            if self._timers:
+                now = time.monotonic_ns()
+                while self._timers and self._timers[0][0] <= now:
+                    _, _, t = heapq.heappop(self._timers)
+                    if not t.active:
+                        continue
+                    t.callback()
+                    if t.period_ns == 0:  # one-shot (call_at)
+                        continue
+                    t.next_ns += t.period_ns
+                    if t.next_ns <= now:  # fell behind: skip missed ticks, never burst
+                        t.next_ns = now + t.period_ns
+                    heapq.heappush(self._timers, (t.next_ns, next(self._timer_ids), t))
+                    if self._stop.is_set():
+                        return
+                if self._timers:
+                    timeout = max(0.0, (self._timers[0][0] - time.monotonic_ns()) / 1e9)
+            try:
+                item = q.get(timeout=timeout) if timeout is None or timeout > 0 else q.get_nowait()
+            except queue.Empty:
+                continue
+            self._dispatch(item)
+
+    def _dispatch(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "msg":
+            _, inp, payload, recv_ns, n, key = item
+            if inp.keep_last and inp.latest > n:
+                inp.drops += 1
+                return
+            if inp.msg_type is None:
+                msg, pub_ns = payload, None
+            else:
+                try:
+                    msg, pub_ns = decode_with_pub_ns(payload, inp.msg_type)
+                except DecodeError as exc:
+                    inp.decode_errors += 1
+                    if inp.decode_errors in (1, 10, 100, 1000):
+                        print(f"[{self.id}] dropped bad message on {key}: {exc}",
+                              file=sys.stderr, flush=True)
+                    return
+            inp.count += 1
+            inp.window_count += 1
+            stamp = getattr(msg, "stamp_ns", None)
+            if stamp and len(inp.lat_ms) < 2000:
+                inp.lat_ms.append((recv_ns - stamp) / 1e6)
+            inp.callback(msg, Rx(recv_ns, pub_ns, key))
+        elif kind == "query":
+            self._answer_config(item[1])
+
+    def _answer_config(self, query: Any) -> None:
+        reply: dict[str, Any]
+        try:
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            current = self.config.model_dump(mode="json")
+            if not raw:
+                reply = {"ok": True, "params": current}
+            else:
+                try:
+                    update = json.loads(raw)
+                    if not isinstance(update, dict):
+                        raise ValueError("a parameter change must be a JSON object")
+                    new = type(self.config).model_validate({**current, **update})
+                    self.on_config(new)
+                    self.config = new
+                    reply = {"ok": True, "params": new.model_dump(mode="json")}
+                    self.event(f"params changed: {update}")
+                except ValidationError as exc:
+                    reasons = [f"{'.'.join(map(str, e['loc']))}={e.get('input')!r}: {e['msg']}"
+                               for e in exc.errors()]
+                    reply = {"ok": False, "reason": "; ".join(reasons), "params": current}
+                except (ValueError, ConfigRejectedError) as exc:
+                    reply = {"ok": False, "reason": str(exc), "params": current}
+            query.reply(query.key_expr, json.dumps(reply, default=_json_default).encode())
+        finally:
+            query.drop()
+
+    def _publish_health(self) -> None:
+        dt = self.HEALTH_PERIOD_S
+        rates = {}
+        lat = {}
+        for inp in self._inputs.values():
+            rates[f"in.{inp.name}"] = inp.window_count / dt
+            inp.window_count = 0
+            if inp.lat_ms:
+                lat[inp.name] = float(np.median(inp.lat_ms))
+                inp.lat_ms.clear()
+        for out in self._outputs.values():
+            rates[f"out.{out.name}"] = out.window_count / dt
+            out.window_count = 0
+        counts = {f"in.{i.name}": i.count for i in self._inputs.values()}
+        counts.update({f"out.{o.name}": o.count for o in self._outputs.values()})
+        counts.update(self.counters)
+        h = Health(
+            stamp_ns=time.time_ns(), node=self.id, pid=os.getpid(),
+            uptime_s=time.monotonic() - self._t0, rates_hz=rates, counts=counts,
+            decode_errors={i.name: i.decode_errors for i in self._inputs.values()},
+            drops={i.name: i.drops for i in self._inputs.values()},
+            latency_ms=lat, rss_mb=self._proc.memory_info().rss / 2**20,
+            cpu_pct=self._proc.cpu_percent(None), extra=_jsonable(self.extra_health),
+        )
+        self.session.put(self.key(f"health/{self.id}"), encode(h))
+
+    def _shutdown(self) -> None:
+        try:
+            self.on_stop()
+            self._publish_health()  # final counts, for the launcher's summary
+        finally:
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
+            for inp in self._inputs.values():
+                inp.subscriber.undeclare()
+            for d in self._decls:
+                d.undeclare()
+            if self._own_session:
+                self.session.close()
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    return json.loads(json.dumps(d, default=_json_default))
+
+
+def run_node(cls: type[Node], argv: list[str] | None = None) -> None:
+    """Entry point of a node process: from the launcher (``DUAV_NODE_SPEC``) or by hand.
+
+    By hand: ``python nodes/vision.py --graph graph.yaml --node vision`` runs one node of
+    a graph against a launcher already running that graph (or ``--only``).
+    """
+    parser = argparse.ArgumentParser(
+        description=f"duav node {cls.__name__}: {(cls.__doc__ or '').strip().splitlines()[0]}"
+        if cls.__doc__ else f"duav node {cls.__name__}")
+    parser.add_argument("--graph", help="graph file to take this node's spec from")
+    parser.add_argument("--node", help="node id in the graph")
+    args = parser.parse_args(argv)
+    raw = os.environ.get(SPEC_ENV)
+    if args.graph:
+        from duav.runtime.graph import GraphError, load_graph
+
+        try:
+            g = load_graph(args.graph)
+            n = g.node(args.node or "")
+        except GraphError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+        spec = NodeRuntimeSpec(id=n.id, graph=g.name, prefix=g.prefix,
+                               connect=[e.replace("0.0.0.0", "127.0.0.1") for e in g.zenoh.listen],
+                               listen=g.zenoh.node_listen, params=n.params, inputs=n.inputs,
+                               outputs=n.outputs)
+    elif raw:
+        spec = NodeRuntimeSpec.model_validate_json(raw)
+    else:
+        parser.error(f"no node spec: run me from the launcher, or give --graph and --node "
+                     f"(or set {SPEC_ENV})")
+    for w in apply_scheduling(spec.cpu, spec.rt_policy, spec.rt_priority):
+        print(f"[{spec.id}] warning: {w}", file=sys.stderr, flush=True)
+    try:
+        node = cls(spec)
+    except ValidationError as exc:
+        print(f"error: node {spec.id!r}: invalid params: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    raise SystemExit(node.run())

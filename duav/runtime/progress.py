@@ -1,0 +1,127 @@
+"""Mission progress for the launcher's status line and summary.
+
+Listens (read-only) to the strategy state, the fused estimate, simulation truth and
+the arm state, and reports: the strategy and its last transition reason, the
+tracking error of the estimate against truth (in simulation), the FRI quality and
+missed cycles, and catch outcomes.  Keys that do not exist in a graph simply never
+arrive, so the same code serves every graph.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from schemas import ArmState, DecodeError, Estimate, SimDrone, StrategyState, decode
+
+
+class Progress:
+    def __init__(self, session: Any, prefix: str) -> None:
+        self._lock = threading.Lock()
+        self.strategy = ""
+        self.reason = ""
+        self.transitions: list[tuple[float, str, str]] = []
+        self.catches: list[dict[str, Any]] = []
+        self.truth: SimDrone | None = None
+        self.err_mm: list[float] = []
+        self.reliable = False
+        self.quality = -1
+        self.remote_state = ""
+        self.misses = 0
+        self.fri_counters: dict[str, int] = {}
+        self._t0 = time.monotonic()
+        self._subs = [
+            session.declare_subscriber(f"{prefix}/strategy/state", self._on_strategy),
+            session.declare_subscriber(f"{prefix}/fusion/estimate", self._on_estimate),
+            session.declare_subscriber(f"{prefix}/sim/drone", self._on_truth),
+            session.declare_subscriber(f"{prefix}/arm/state", self._on_arm),
+        ]
+        self._est_n = 0
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+    def _on_strategy(self, sample: Any) -> None:
+        try:
+            m = decode(sample.payload.to_bytes(), StrategyState)
+        except DecodeError:
+            return
+        with self._lock:
+            if m.strategy != self.strategy:
+                self.transitions.append((time.monotonic() - self._t0, m.strategy, m.reason))
+            self.strategy, self.reason = m.strategy, m.reason
+            if m.catch and (not self.catches or self.catches[-1] != m.catch):
+                self.catches.append(m.catch)
+
+    def _on_truth(self, sample: Any) -> None:
+        try:
+            self.truth = decode(sample.payload.to_bytes(), SimDrone)
+        except DecodeError:
+            return
+
+    def _on_estimate(self, sample: Any) -> None:
+        self._est_n += 1
+        if self._est_n % 10:
+            return
+        try:
+            e = decode(sample.payload.to_bytes(), Estimate)
+        except DecodeError:
+            return
+        truth = self.truth
+        with self._lock:
+            self.reliable = e.reliable
+            if truth is not None and e.reliable and abs(truth.stamp_ns - e.stamp_ns) < 20_000_000:
+                err = float(np.linalg.norm(e.g_T_m[:3, 3] - truth.g_T_m[:3, 3])) * 1e3
+                self.err_mm.append(err)
+                if len(self.err_mm) > 100_000:
+                    del self.err_mm[:50_000]
+
+    def _on_arm(self, sample: Any) -> None:
+        try:
+            a = decode(sample.payload.to_bytes(), ArmState)
+        except DecodeError:
+            return
+        with self._lock:
+            self.quality = a.quality
+            self.remote_state = a.remote_state
+            self.fri_counters = dict(a.counters)
+            self.misses = int(a.counters.get("krc_miss_counter", a.counters.get("missed", 0)))
+
+    def tick(self) -> None:
+        with self._lock:
+            while self.transitions and len(self.transitions) > len(getattr(self, "_printed", [])):
+                printed = getattr(self, "_printed", [])
+                t, s, r = self.transitions[len(printed)]
+                print(f"[mission] t={t:6.1f}s  -> {s:<6} ({r})", flush=True)
+                printed.append((t, s, r))
+                self._printed = printed
+
+    def line(self) -> str:
+        with self._lock:
+            if not (self.strategy or self.remote_state):
+                return ""
+            err = f"err {np.median(self.err_mm[-50:]):.1f}mm" if self.err_mm else "err -"
+            q = {-1: "?", 0: "UNACC", 1: "BAD", 2: "OK", 3: "PERFECT"}.get(self.quality, "?")
+            return (f"{self.strategy or '-'} {err} {'rel' if self.reliable else 'unrel'} "
+                    f"FRI {self.remote_state}/{q} miss {self.misses}")
+
+    def summary(self) -> list[str]:
+        with self._lock:
+            out = []
+            if self.transitions:
+                out.append("strategy timeline: " + " -> ".join(
+                    f"{s}@{t:.1f}s" for t, s, _ in self.transitions))
+            if self.err_mm:
+                e = np.asarray(self.err_mm)
+                out.append(f"tracking error vs truth: median {np.median(e):.1f} mm, p95 "
+                           f"{np.percentile(e, 95):.1f} mm over {e.size} samples")
+            for c in self.catches:
+                out.append(f"catch: {c}")
+            if self.remote_state:
+                out.append(f"FRI: {self.remote_state}, quality {self.quality}, counters "
+                           f"{self.fri_counters}")
+            return out
