@@ -1,0 +1,480 @@
+"""FRI 1.0 remote: state machine (thesis fig. 3.5), handshake, safety limiter, statistics.
+
+:class:`FriRemote` is a pure step object (no sockets, no clocks of its own): the realtime loop
+(:mod:`duav.fri.loop`) calls, per received datagram,
+
+    n = remote.on_datagram(buf, nbytes, addr, recv_ns, now_wall_ns, setpoint)
+    if n: sock.sendto(remote.tx, addr); remote.on_sent(recv_ns, sent_ns)
+
+and ``remote.on_timeout(now_ns)`` when ``recvfrom`` timed out.  Everything per cycle is plain
+Python floats on preallocated lists.
+
+States (:class:`RemoteState`) and transitions::
+
+    IDLE --open--> INIT --first valid MSR--> MON --command requested, KRC monitoring, power,
+    quality >= min--> PRECMD --KRC reports CMD--> CMD --stop / mode change / quality <= BAD /
+    shutdown--> ENDCMD --KRC reports MON--> INIT --> MON;  MON --mode change--> INIT;
+    any --close requested--> (ENDCMD) --> KILL --KRC closed or silent--> IDLE;
+    any --KRC silent > recv_timeout--> INIT (link lost: no command until MON again).
+
+Handshake (KRL convention, docs/fri.md): the remote writes the control strategy 10/20/30 into
+``cmd.krl.intData[14]``, its request (10 monitor, 20 command, 30 close) into ``intData[15]`` and
+its state into ``intData[13]``; the KRC reports its KRL state in ``msr.krl.intData[15]``.
+Whenever the state is not CMD, or the KRC is not in command mode, or ``power == 0`` the command
+mirrors the measured pose (``cartPos = msrCartPos``, ``jntPos = cmdJntPos + offset``).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from duav.fri import codec as C  # noqa: N812
+from duav.fri.limiter import CartesianLimiter, JointLimiter, LimiterConfig, TargetCheck
+from duav.fri.shm import Setpoint
+
+Vec6 = tuple[float, float, float, float, float, float]
+Vec7 = tuple[float, float, float, float, float, float, float]
+
+
+class RemoteState(IntEnum):
+    IDLE = 0
+    INIT = 1
+    MON = 2
+    PRECMD = 3
+    CMD = 4
+    ENDCMD = 5
+    KILL = 6
+
+
+class SetpointStatus(IntEnum):
+    """What the command followed this cycle."""
+
+    NONE = 0  # not commanding (mirror)
+    FRESH = 1  # a fresh setpoint
+    HOLD = 2  # stale: holding the last command
+    SETTLE = 3  # stale for long: settling onto the measured pose
+    REJECTED = 4  # the setpoint was rejected this cycle, previous target kept
+
+
+class FriConfig(BaseModel):
+    """Configuration of the FRI remote and its realtime loop (node params)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    listen_host: str = "0.0.0.0"
+    port: int = Field(C.DEFAULT_PORT, ge=1, le=65535)
+    krc_host: str = "127.0.0.1"
+    """Only datagrams from this IP are accepted."""
+    krc_port: int | None = Field(None, ge=1, le=65535)
+    """If set, the source port must match too."""
+    control_mode: C.ControlMode = C.ControlMode.CART_IMPEDANCE
+    cart_stiffness: Vec6 = (2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0)
+    cart_damping: Vec6 = (0.7, 0.7, 0.7, 0.7, 0.7, 0.7)
+    jnt_stiffness: Vec7 = (1000.0,) * 7
+    jnt_damping: Vec7 = (0.7,) * 7
+    autostart: bool = True
+    """Start in INIT (connect) rather than IDLE."""
+    auto_command: bool = False
+    """Request command mode without a setpoint block request (tests/bench)."""
+    min_quality_to_command: C.FriQuality = C.FriQuality.OK
+    exit_quality: C.FriQuality = C.FriQuality.BAD
+    """In CMD, quality at or below this -> ENDCMD."""
+    recv_timeout_s: float = Field(0.1, gt=0.0, le=10.0)
+    precmd_timeout_s: float = Field(2.0, gt=0.0, le=60.0)
+    retry_holdoff_s: float = Field(2.0, ge=0.0, le=600.0)
+    late_us: float = Field(500.0, gt=0.0)
+    """A reply whose receive->send latency exceeds this is counted late."""
+    hist_bin_us: float = Field(5.0, gt=0.0)
+    hist_bins: int = Field(400, ge=10, le=100_000)
+    limiter: LimiterConfig = LimiterConfig()
+    shm_name: str = "duav_fri"
+    recv_buffer_bytes: int = Field(2048, ge=1024)
+    sndrcv_sock_buf: int = Field(65536, ge=4096)
+
+
+# Limits on parameters arriving through the setpoint block.
+_CART_STIFF_MAX = (5000.0, 5000.0, 5000.0, 300.0, 300.0, 300.0)
+_JNT_STIFF_MAX = 5000.0
+
+
+class FriRemote:
+    """The remote side of FRI 1.0 as a pure per-datagram step object (see module docstring).
+
+    Attributes (read by the loop for the arm-state record; all plain ints/floats/lists)
+    ----------
+    state : RemoteState
+    tx : memoryview of the CMD datagram to send after a non-zero :meth:`on_datagram`
+    msr : tuple of the last accepted MSR values (``codec.MSR_*`` indices) or None
+    counters : rx, tx, malformed, foreign, out_of_order, seq_gaps, late, timeouts,
+        rejected_setpoints, stale_cycles, krc_aborts, command_refused, quality_exits
+    hist : list[int] receive->send latency histogram, ``hist_bin_us`` bins, last = overflow
+    """
+
+    def __init__(self, cfg: FriConfig) -> None:
+        self.cfg = cfg
+        self.state = RemoteState.INIT if cfg.autostart else RemoteState.IDLE
+        self.mode = C.ControlMode(cfg.control_mode)
+        self.flags = C.FLAGS_FOR_MODE[self.mode]
+        self.writer = C.CmdWriter()
+        self.tx = self.writer.view
+        self.cart = CartesianLimiter(cfg.limiter)
+        self.jnt = JointLimiter(cfg.limiter)
+        self.cart_stiffness = list(cfg.cart_stiffness)
+        self.cart_damping = list(cfg.cart_damping)
+        self.jnt_stiffness = list(cfg.jnt_stiffness)
+        self.jnt_damping = list(cfg.jnt_damping)
+        self._target_cart = [0.0] * 12
+        self._target_jnt = [0.0] * 7
+        self._hold_cart = [0.0] * 12
+        self._hold_jnt = [0.0] * 7
+        self._mirror_jnt = [0.0] * 7
+        self._have_target = False
+        self._last_sp_seq = -1
+        self._params_version = 0
+        self._stale_since_ns = 0
+        self._settling = False
+        self.setpoint_status = SetpointStatus.NONE
+        self.msr: tuple[float | int, ...] | None = None
+        self.link_ok = False
+        self._last_seq = -1
+        self._tx_seq = 0
+        self._state_since_ns = 0
+        self._holdoff_until_ns = 0
+        self._shutdown = False
+        self.finished = False
+        self.request = C.KrlRequest.MONITOR
+        # statistics
+        self.rx = self.tx_count = self.malformed = self.foreign = 0
+        self.out_of_order = self.seq_gaps = self.late = self.timeouts = 0
+        self.rejected_setpoints = self.stale_cycles = self.krc_aborts = 0
+        self.command_refused = self.quality_exits = 0
+        self.hist = [0] * cfg.hist_bins
+        self._bin_ns = cfg.hist_bin_us * 1000.0
+        self._late_ns = cfg.late_us * 1000.0
+        self.latency_us = 0.0
+        self.latency_max_us = 0.0
+        self.transitions = 0
+        self._init_writer()
+
+    # ------------------------------------------------------------------ control API
+
+    def shutdown(self) -> None:
+        """Leave command mode cleanly (ENDCMD) and then report :attr:`finished`."""
+        self._shutdown = True
+        if self.state in (RemoteState.IDLE, RemoteState.INIT, RemoteState.MON, RemoteState.KILL):
+            self.finished = True
+
+    def _set_state(self, s: RemoteState, now_ns: int) -> None:
+        if s != self.state:
+            self.state = s
+            self._state_since_ns = now_ns
+            self.transitions += 1
+
+    def _init_writer(self) -> None:
+        v = self.writer.values
+        v[C.CMD_I_FLAGS] = self.flags
+        v[C.I_KRL_INT0 + C.KRL_INT_STRATEGY] = int(self.mode)
+        v[C.CMD_S_CART_STIFF] = self.cart_stiffness
+        v[C.CMD_S_CART_DAMP] = self.cart_damping
+        v[C.CMD_S_JNT_STIFF] = self.jnt_stiffness
+        v[C.CMD_S_JNT_DAMP] = self.jnt_damping
+
+    # ------------------------------------------------------------------ statistics
+
+    def on_sent(self, recv_ns: int, sent_ns: int) -> None:
+        """Record the receive->send latency of the reply just sent."""
+        d = sent_ns - recv_ns
+        self.tx_count += 1
+        b = int(d / self._bin_ns)
+        h = self.hist
+        if b >= len(h):
+            b = len(h) - 1
+        elif b < 0:
+            b = 0
+        h[b] += 1
+        us = d * 1e-3
+        self.latency_us = us
+        if us > self.latency_max_us:
+            self.latency_max_us = us
+        if d > self._late_ns:
+            self.late += 1
+
+    def latency_percentile_us(self, q: float) -> float:
+        """Percentile ``q`` (0..100) of the reply latency from the histogram (bin upper edge)."""
+        n = sum(self.hist)
+        if n == 0:
+            return float("nan")
+        k = q / 100.0 * n
+        c = 0
+        for i, h in enumerate(self.hist):
+            c += h
+            if c >= k:
+                return (i + 1) * self.cfg.hist_bin_us
+        return len(self.hist) * self.cfg.hist_bin_us
+
+    def on_timeout(self, now_ns: int) -> None:
+        """``recvfrom`` timed out: the KRC stopped sending (recv_timeout_s)."""
+        if self.link_ok:
+            self.timeouts += 1
+        self.link_ok = False
+        self._last_seq = -1
+        if self.state == RemoteState.KILL:
+            self._set_state(RemoteState.IDLE, now_ns)
+        elif self.state != RemoteState.IDLE:
+            self._set_state(RemoteState.INIT, now_ns)
+        if self._shutdown:
+            self.finished = True
+
+    # ------------------------------------------------------------------ per datagram
+
+    def on_datagram(
+        self,
+        buf: bytearray | memoryview,
+        nbytes: int,
+        addr: tuple[str, int],
+        recv_ns: int,
+        now_wall_ns: int,
+        sp: Setpoint,
+    ) -> int:
+        """Process one received datagram; returns the number of bytes to send (0 = none).
+
+        Parameters
+        ----------
+        buf, nbytes : the receive buffer and the datagram length (``recvfrom_into``)
+        addr : source address
+        recv_ns : monotonic receive time [ns] (state timers, latency)
+        now_wall_ns : ``time.time_ns()`` now, compared with ``sp.stamp_ns`` for staleness
+        sp : the setpoint read from shared memory this cycle (``sp.valid`` False if none)
+        """
+        cfg = self.cfg
+        if addr[0] != cfg.krc_host or (cfg.krc_port is not None and addr[1] != cfg.krc_port):
+            self.foreign += 1
+            return 0
+        if C.validate_msr(buf, nbytes) != C.Reject.OK:
+            self.malformed += 1
+            return 0
+        m = C.MSR_STRUCT.unpack_from(buf)
+        seq = m[C.I_SEND_SEQ]
+        if self._last_seq >= 0:
+            d = C.seq_diff(seq, self._last_seq)
+            if d <= 0:
+                self.out_of_order += 1
+                return 0
+            if d > 1:
+                self.seq_gaps += d - 1
+        self._last_seq = seq
+        self.rx += 1
+        self.msr = m
+        self.link_ok = True
+        fri_state = m[C.MSR_I_STATE]
+        quality = m[C.MSR_I_QUALITY]
+        power = m[C.MSR_I_POWER]
+        krl = m[C.I_KRL_INT0 + C.KRL_INT_STATE]
+        dt = m[C.MSR_I_MSR_T]
+        if not (1e-4 <= dt <= 0.2):
+            dt = 1e-3
+
+        request = sp.request if sp.valid else 0
+        if cfg.auto_command and request == 0:
+            request = int(C.KrlRequest.COMMAND)
+        if sp.valid and sp.params_version != self._params_version:
+            self._apply_params(sp)
+        want_mode = self.mode
+        if sp.valid and sp.mode in (10, 20, 30):
+            want_mode = C.ControlMode(sp.mode)
+        want_close = request == C.KrlRequest.CLOSE
+        want_cmd = (request == C.KrlRequest.COMMAND and not self._shutdown and not want_close)
+
+        # ---------------------------------------------------------- state machine
+        st = self.state
+        S = RemoteState
+        if st == S.IDLE:
+            if not want_close and not self._shutdown:
+                self._set_state(S.INIT, recv_ns)
+                st = S.INIT
+            else:
+                return 0
+        if st == S.INIT:
+            self.mode = want_mode
+            self.flags = C.FLAGS_FOR_MODE[self.mode]
+            self._init_writer()
+            self._set_state(S.MON, recv_ns)
+            st = S.MON
+        elif st == S.MON:
+            if want_close:
+                self._set_state(S.KILL, recv_ns)
+            elif want_mode != self.mode:
+                self._set_state(S.INIT, recv_ns)  # flags change only in monitor mode
+            elif (want_cmd and recv_ns >= self._holdoff_until_ns and power != 0
+                  and quality >= cfg.min_quality_to_command and fri_state == C.FriState.MON
+                  and krl == C.KrlState.MONITOR):
+                self._set_state(S.PRECMD, recv_ns)
+            st = self.state
+        elif st == S.PRECMD:
+            if not want_cmd or want_mode != self.mode or quality <= cfg.exit_quality:
+                self._set_state(S.ENDCMD, recv_ns)
+            elif fri_state == C.FriState.CMD and krl == C.KrlState.COMMAND and power != 0:
+                self._set_state(S.CMD, recv_ns)
+                self._have_target = False
+                self._stale_since_ns = 0
+                self._settling = False
+            elif recv_ns - self._state_since_ns > cfg.precmd_timeout_s * 1e9:
+                self.command_refused += 1
+                self._holdoff_until_ns = recv_ns + int(cfg.retry_holdoff_s * 1e9)
+                self._set_state(S.ENDCMD, recv_ns)
+            st = self.state
+        elif st == S.CMD:
+            if fri_state != C.FriState.CMD or power == 0 or krl != C.KrlState.COMMAND:
+                self.krc_aborts += 1  # the KRC left command mode by itself
+                self._holdoff_until_ns = recv_ns + int(cfg.retry_holdoff_s * 1e9)
+                self._set_state(S.ENDCMD, recv_ns)
+            elif quality <= cfg.exit_quality:
+                self.quality_exits += 1
+                self._set_state(S.ENDCMD, recv_ns)
+            elif not want_cmd or want_mode != self.mode:
+                self._set_state(S.ENDCMD, recv_ns)
+            st = self.state
+        if st == S.ENDCMD and fri_state != C.FriState.CMD and krl != C.KrlState.COMMAND:
+            if want_close:
+                self._set_state(S.KILL, recv_ns)
+            else:
+                self._set_state(S.INIT, recv_ns)
+                if self._shutdown:
+                    self.finished = True
+            st = self.state
+        if st == S.KILL and krl == C.KrlState.CLOSED:
+            self._set_state(S.IDLE, recv_ns)
+            st = S.IDLE
+        if self._shutdown and st in (S.INIT, S.MON, S.IDLE, S.KILL):
+            self.finished = True
+
+        # ---------------------------------------------------------- command values
+        v = self.writer.values
+        commanding = (st == S.CMD or st == S.ENDCMD) and fri_state == C.FriState.CMD \
+            and power != 0
+        if not commanding:
+            self._mirror(m)
+            self.setpoint_status = SetpointStatus.NONE
+        elif self.mode == C.ControlMode.CART_IMPEDANCE:
+            self._command_cart(m, sp, now_wall_ns, dt, st == S.ENDCMD)
+        else:
+            self._command_jnt(m, sp, now_wall_ns, dt, st == S.ENDCMD)
+        v[C.CMD_S_CART] = self.cart.cmd
+        v[C.CMD_S_JNT] = self.jnt.cmd
+
+        if st == S.PRECMD or st == S.CMD:
+            req = C.KrlRequest.COMMAND
+        elif st == S.KILL:
+            req = C.KrlRequest.CLOSE
+        else:
+            req = C.KrlRequest.MONITOR
+        self.request = req
+        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+        v[C.I_SEND_SEQ] = self._tx_seq
+        v[C.I_REFL_SEQ] = seq
+        v[C.I_KRL_INT0 + C.KRL_INT_REQUEST] = int(req)
+        v[C.I_KRL_INT0 + C.KRL_INT_REMOTE_STATE] = int(st)
+        C.CMD_STRUCT.pack_into(self.writer.buf, 0, *v)
+        return C.CMD_SIZE
+
+    # ------------------------------------------------------------------ helpers
+
+    def _mirror(self, m: tuple[float | int, ...]) -> None:
+        self.cart.reset(m[C.MSR_S_MSR_CART])
+        j = self._mirror_jnt
+        o1 = C.MSR_S_CMD_JNT.start
+        o2 = C.MSR_S_CMD_JNT_OFS.start
+        for i in range(7):
+            j[i] = m[o1 + i] + m[o2 + i]
+        self.jnt.reset(j)
+        self._have_target = False
+
+    def _staleness(self, sp: Setpoint, now_wall_ns: int) -> SetpointStatus:
+        lim = self.cfg.limiter
+        if sp.valid and now_wall_ns - sp.stamp_ns <= lim.stale_ms * 1e6:
+            self._stale_since_ns = 0
+            self._settling = False
+            return SetpointStatus.FRESH
+        self.stale_cycles += 1
+        if self._stale_since_ns == 0:
+            self._stale_since_ns = now_wall_ns
+            return SetpointStatus.HOLD
+        if now_wall_ns - self._stale_since_ns <= lim.hold_ms * 1e6:
+            return SetpointStatus.HOLD
+        return SetpointStatus.SETTLE
+
+    def _command_cart(self, m: tuple[float | int, ...], sp: Setpoint, now_wall_ns: int,
+                      dt: float, ending: bool) -> None:
+        lim = self.cart
+        if not self._have_target:
+            self._target_cart[:] = lim.cmd
+            self._hold_cart[:] = lim.cmd
+            self._have_target = True
+        status = SetpointStatus.HOLD if ending else self._staleness(sp, now_wall_ns)
+        if status == SetpointStatus.FRESH:
+            if sp.seq != self._last_sp_seq:
+                self._last_sp_seq = sp.seq
+                if lim.check_target(sp.g_T_h) == TargetCheck.OK:
+                    self._target_cart[:] = sp.g_T_h
+                else:
+                    self.rejected_setpoints += 1
+                    status = SetpointStatus.REJECTED
+            target = self._target_cart
+            self._hold_cart[:] = lim.cmd
+        elif status == SetpointStatus.HOLD:
+            target = self._hold_cart
+        else:
+            if not self._settling:
+                self._settling = True
+                self._hold_cart[:] = m[C.MSR_S_MSR_CART]
+            target = self._hold_cart
+        self.setpoint_status = status
+        lim.step(target, dt)
+
+    def _command_jnt(self, m: tuple[float | int, ...], sp: Setpoint, now_wall_ns: int,
+                     dt: float, ending: bool) -> None:
+        lim = self.jnt
+        if not self._have_target:
+            self._target_jnt[:] = lim.cmd
+            self._hold_jnt[:] = lim.cmd
+            self._have_target = True
+        status = SetpointStatus.HOLD if ending else self._staleness(sp, now_wall_ns)
+        if status == SetpointStatus.FRESH:
+            if sp.seq != self._last_sp_seq:
+                self._last_sp_seq = sp.seq
+                if lim.check_target(sp.q) == TargetCheck.OK:
+                    self._target_jnt[:] = sp.q
+                else:
+                    self.rejected_setpoints += 1
+                    status = SetpointStatus.REJECTED
+            target = self._target_jnt
+            self._hold_jnt[:] = lim.cmd
+        elif status == SetpointStatus.HOLD:
+            target = self._hold_jnt
+        else:
+            if not self._settling:
+                self._settling = True
+                self._hold_jnt[:] = m[C.MSR_S_MSR_JNT]
+            target = self._hold_jnt
+        self.setpoint_status = status
+        lim.step(target, dt)
+
+    def _apply_params(self, sp: Setpoint) -> None:
+        """Stiffness/damping from the setpoint block (validated; bad values are rejected)."""
+        self._params_version = sp.params_version
+        cs, cd, js, jd = sp.cart_stiffness, sp.cart_damping, sp.jnt_stiffness, sp.jnt_damping
+        ok = all(math.isfinite(x) for x in (*cs, *cd, *js, *jd))
+        ok = ok and all(0.0 <= cs[i] <= _CART_STIFF_MAX[i] for i in range(6))
+        ok = ok and all(0.0 <= x <= 1.0 for x in (*cd, *jd))
+        ok = ok and all(0.0 <= x <= _JNT_STIFF_MAX for x in js)
+        if not ok:
+            self.rejected_setpoints += 1
+            return
+        self.cart_stiffness[:] = cs
+        self.cart_damping[:] = cd
+        self.jnt_stiffness[:] = js
+        self.jnt_damping[:] = jd
+        self._init_writer()
