@@ -1,0 +1,113 @@
+"""Catch (thesis 2.2.1): approach the saved marker pose fast, ignoring vision, then grab.
+
+Beyond the thesis (which docked a stationary marker), the aim is the marker pose PREDICTED
+at constant velocity (the estimate's velocity) at the time the flange is expected to get
+there, ``t + tau`` with ``tau = distance / v_max_catch + 1 / K_p_catch``: the distance term
+intercepts, the ``1/K_p`` term removes the steady-state lag of the P path generator on a
+target moving at constant velocity.  The grab is declared when the measured flange is
+within ``grab_tol_m`` / ``grab_tol_rad`` of the docking pose of the marker predicted for now.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from duav.strategy.config import StrategyConfig
+from duav.strategy.setpoint import dock_pose, predict_marker
+from duav.strategy.types import Estimate
+
+
+def catch_error(
+    g_T_h: np.ndarray, g_T_m: np.ndarray, standoff_m: float = 0.0
+) -> tuple[float, float]:
+    """Docking error of a flange pose against a marker pose.
+
+    Parameters
+    ----------
+    g_T_h : (4, 4) flange pose in g (measured, or simulation truth).
+    g_T_m : (4, 4) marker pose in g (estimate, or simulation truth).
+    standoff_m : docking offset of the flange origin along marker +z (config dock_standoff_m).
+
+    Returns
+    -------
+    (pos_err_m, ang_err_rad): distance from the flange origin to the docking point (the
+    marker origin for standoff 0), and the angle between the flange z axis and -marker z
+    (the magnetic grabber is symmetric about its axis, so roll is not an error).
+    """
+    g_T_h = np.asarray(g_T_h, dtype=float)
+    g_T_m = np.asarray(g_T_m, dtype=float)
+    p_dock = g_T_m[:3, 3] + standoff_m * g_T_m[:3, 2]
+    pos = float(np.linalg.norm(g_T_h[:3, 3] - p_dock))
+    c = float(np.clip(-(g_T_h[:3, 2] @ g_T_m[:3, 2]), -1.0, 1.0))
+    return pos, math.acos(c)
+
+
+class CatchPlanner:
+    """State of one catch attempt: the saved estimate, the aim, the grab test."""
+
+    def __init__(self, cfg: StrategyConfig, est: Estimate, start_ns: int) -> None:
+        self.cfg = cfg
+        self.start_ns = start_ns
+        self.saved = est
+        self.latest = est  # latest fresh reliable estimate seen during the attempt
+        self.initial_stamp_ns = est.stamp_ns
+        self.phase = "approach"
+        self.retreat_target: np.ndarray | None = None
+        self.retreat_start_ns = 0
+        #: first time the camera came within catch_min_vision_dist_m of the marker
+        self.close_since_ns: int | None = None
+
+    def marker_at(self, t_ns: int) -> np.ndarray:
+        """Saved marker pose predicted at constant velocity to ``t_ns``."""
+        dt = (t_ns - self.saved.stamp_ns) * 1e-9
+        return predict_marker(self.saved.g_T_m, self.saved.v_g, dt)
+
+    def offer(self, est: Estimate) -> bool:
+        """A new reliable estimate during the attempt; True if it re-seeds the prediction.
+
+        Always kept as the latest reference for the outcome.  In "tracked" mode it
+        replaces the saved estimate if it agrees with the prediction within catch_gate_m.
+        """
+        if est.stamp_ns <= self.latest.stamp_ns:
+            return False
+        self.latest = est
+        if self.cfg.catch_aim != "tracked":
+            return False
+        vision_ns = est.stamp_ns - int(est.vision_age_s * 1e9)
+        if self.close_since_ns is not None and vision_ns >= self.close_since_ns:
+            return False  # contains vision from closer than catch_min_vision_dist_m
+        pred = self.marker_at(est.stamp_ns)
+        if float(np.linalg.norm(pred[:3, 3] - est.g_T_m[:3, 3])) > self.cfg.catch_gate_m:
+            return False
+        self.saved = est
+        return True
+
+    def aim(self, now_ns: int, g_T_h_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(flange aim pose (4, 4), marker predicted for now (4, 4))."""
+        cfg = self.cfg
+        g_T_m_now = self.marker_at(now_ns)
+        dist = float(np.linalg.norm(g_T_h_now[:3, 3] - g_T_m_now[:3, 3]))
+        tau = min(dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch, cfg.catch_max_horizon_s)
+        g_T_m_aim = predict_marker(g_T_m_now, self.saved.v_g, tau)
+        return dock_pose(g_T_m_aim, cfg.dock_standoff_m), g_T_m_now
+
+    def note_camera(self, now_ns: int, g_T_c_now: np.ndarray) -> None:
+        """Record when the camera first comes closer than catch_min_vision_dist_m."""
+        if self.close_since_ns is None:
+            d = float(np.linalg.norm(g_T_c_now[:3, 3] - self.marker_at(now_ns)[:3, 3]))
+            if d < self.cfg.catch_min_vision_dist_m:
+                self.close_since_ns = now_ns
+
+    def grabbed(self, now_ns: int, g_T_h_now: np.ndarray) -> bool:
+        pos, ang = catch_error(g_T_h_now, self.marker_at(now_ns), self.cfg.dock_standoff_m)
+        return pos <= self.cfg.grab_trigger_m and ang <= self.cfg.grab_tol_rad
+
+    def reference(self, now_ns: int) -> tuple[np.ndarray, str]:
+        """Marker pose to judge the grab against: the latest estimate fresher than the
+        saved one (predicted to now), else the prediction."""
+        if self.latest.stamp_ns > self.initial_stamp_ns:
+            dt = (now_ns - self.latest.stamp_ns) * 1e-9
+            return predict_marker(self.latest.g_T_m, self.latest.v_g, dt), "estimate"
+        return self.marker_at(now_ns), "prediction"

@@ -1,0 +1,228 @@
+"""Configuration of the strategy operator (thesis 2.2, 3.1.1).
+
+Every parameter the thesis changed at runtime through the RQT reconfigure GUI (allowed
+strategies, gains, follow distances, limits) lives in :class:`StrategyConfig`; the node's
+params are validated against it and :meth:`duav.strategy.StrategyOperator.update_config`
+validates partial updates against it.
+
+Defaults follow the shared scene conventions: arm base ``g`` z up, LWR4+ shoulder at
+z = 0.31 m with a ~0.78 m reach, camera 6 cm beside the grabber along the flange y axis.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from duav.geometry import R_from_rpy, make_T
+
+Vec3 = tuple[float, float, float]
+
+
+class Strategy(StrEnum):
+    """Set-point generator strategies (thesis 2.2.1), ordered from resting to docking."""
+
+    IDLE = "idle"
+    SPOT = "spot"
+    WATCH = "watch"
+    STALK = "stalk"
+    PREY = "prey"
+    CATCH = "catch"
+
+
+#: The escalation chain: a strategy advances to the next *allowed* one in this order.
+CHAIN: tuple[Strategy, ...] = (
+    Strategy.SPOT,
+    Strategy.WATCH,
+    Strategy.STALK,
+    Strategy.PREY,
+    Strategy.CATCH,
+)
+
+FollowFrame = Literal["marker", "camera", "global"]
+
+
+class Sphere(BaseModel):
+    """A sphere of the reachable-space approximation (thesis fig. 3.4), in frame g."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    center_m: Vec3
+    radius_m: float = Field(gt=0.0, le=5.0)
+
+
+# Rotation of the default Spot / start pose: flange z along +x of g, flange x along -y of g,
+# flange y along -z of g (so the camera image is upright when looking along +x).
+_SPOT_RPY_RAD: Vec3 = (-math.pi / 2.0, 0.0, -math.pi / 2.0)
+
+
+class StrategyConfig(BaseModel):
+    """All parameters of :class:`duav.strategy.StrategyOperator`.
+
+    Units are SI (m, s, rad) unless the name says otherwise.  The model is frozen; change it
+    at runtime with ``StrategyOperator.update_config(partial_dict)``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # --- strategies the user allows (thesis: "(dis)allow any state"); idle is always allowed
+    allowed_strategies: tuple[Strategy, ...] = tuple(Strategy)
+    after_catch: Literal["idle", "spot"] = "idle"
+
+    # --- follow distances (thesis 2.2.2) and the frame each strategy follows in
+    d_stalk_m: float = Field(0.6, gt=0.05, le=3.0)
+    d_prey_m: float = Field(0.3, gt=0.05, le=3.0)
+    d_watch_max_m: float = Field(2.5, gt=0.1, le=10.0)
+    d_search_step_m: float = Field(0.005, gt=1e-4, le=0.1)
+    watch_frame: FollowFrame = "global"
+    stalk_frame: FollowFrame = "global"
+    prey_frame: FollowFrame = "marker"
+    #: direction in g from the marker to the camera for the "global" follow frame
+    d_global_dir: Vec3 = (-1.0, 0.0, 0.0)
+    #: velocity feed-forward: follow the marker predicted ``1/K_p`` ahead (removes P lag)
+    velocity_feedforward: bool = True
+
+    # --- hand-camera transform h_T_c (camera beside the grabber)
+    h_T_c_translation_m: Vec3 = (0.0, 0.06, 0.0)
+    h_T_c_rpy_rad: Vec3 = (0.0, 0.0, 0.0)
+
+    # --- Spot: the fixed pose from which the camera sees the scene (flange pose in g)
+    spot_position_m: Vec3 = (0.40, 0.0, 0.60)
+    spot_rpy_rad: Vec3 = _SPOT_RPY_RAD
+
+    # --- reachable space (thesis fig. 3.4): union of spheres minus excluded spheres, floor
+    reach_spheres: tuple[Sphere, ...] = (Sphere(center_m=(0.0, 0.0, 0.31), radius_m=0.78),)
+    reach_exclude: tuple[Sphere, ...] = (Sphere(center_m=(0.0, 0.0, 0.31), radius_m=0.25),)
+    reach_floor_z_m: float = Field(0.10, ge=-2.0, le=2.0)
+    #: a strategy is *advised* only when its target is this far inside the space (hysteresis)
+    reach_margin_m: float = Field(0.02, ge=0.0, le=0.2)
+
+    # --- estimator advice (thesis 3.1.1 "State Estimator"): freshness and covariance
+    max_estimate_age_s: float = Field(0.25, gt=0.0, le=5.0)
+    max_vision_age_s: float = Field(3.0, gt=0.0, le=30.0)
+    catch_max_vision_age_s: float = Field(0.3, gt=0.0, le=30.0)
+    lost_timeout_s: float = Field(1.0, ge=0.0, le=30.0)
+    watch_sigma_pos_m: float = Field(0.25, gt=0.0)
+    stalk_sigma_pos_m: float = Field(0.05, gt=0.0)
+    prey_sigma_pos_m: float = Field(0.02, gt=0.0)
+    catch_sigma_pos_m: float = Field(0.01, gt=0.0)
+    watch_sigma_ang_rad: float = Field(math.pi, gt=0.0)
+    stalk_sigma_ang_rad: float = Field(math.pi, gt=0.0)
+    prey_sigma_ang_rad: float = Field(0.10, gt=0.0)
+    catch_sigma_ang_rad: float = Field(0.05, gt=0.0)
+    #: a strategy is left when sigma exceeds ``cov_hysteresis`` x its threshold
+    cov_hysteresis: float = Field(2.0, ge=1.0, le=10.0)
+
+    # --- dwell / hysteresis of the machine
+    min_dwell_s: float = Field(0.5, ge=0.0, le=30.0)
+    advance_hold_s: float = Field(0.3, ge=0.0, le=30.0)
+    demote_hold_s: float = Field(0.2, ge=0.0, le=30.0)
+
+    # --- Prey -> Catch: the arm must be settled on the Prey target, marker slow enough
+    settle_pos_m: float = Field(0.02, gt=0.0, le=0.5)
+    settle_ang_rad: float = Field(0.10, gt=0.0, le=math.pi)
+    catch_max_marker_speed_mps: float = Field(0.15, ge=0.0, le=5.0)
+    #: Prey -> Catch only if the constant-velocity prediction is expected to hold:
+    #: 0.5 |a_est| T^2 <= catch_max_pred_error_m, T the time the aim relies on prediction
+    #: alone (the whole approach for "saved", the part closer than catch_min_vision_dist_m
+    #: for "tracked"); a_est is filtered from successive estimate velocities
+    catch_max_pred_error_m: float = Field(0.004, gt=0.0, le=1.0)
+    accel_filter_tau_s: float = Field(0.1, gt=0.0, le=5.0)
+
+    # --- path generator (thesis 2.2.3): twist = K_p log(g_T_h^-1 g_T_s), limited
+    k_p: float = Field(2.0, gt=0.0, le=100.0)
+    v_max_mps: float = Field(0.3, gt=0.0, le=2.0)
+    w_max_radps: float = Field(1.0, gt=0.0, le=5.0)
+    a_max_mps2: float = Field(1.0, gt=0.0, le=20.0)
+    alpha_max_radps2: float = Field(3.0, gt=0.0, le=50.0)
+    #: "commanded": integrate from the previous setpoint (re-anchored to the measured pose
+    #: when they differ by more than resync_*); "measured": thesis, from the measured pose
+    path_base: Literal["commanded", "measured"] = "commanded"
+    resync_pos_m: float = Field(0.05, gt=0.0, le=1.0)
+    resync_ang_rad: float = Field(0.2, gt=0.0, le=math.pi)
+    dt_max_s: float = Field(0.05, gt=0.0, le=1.0)
+    arm_state_max_age_s: float = Field(0.2, gt=0.0, le=5.0)
+    #: brake to zero under the acceleration limit when holding (False: stop at once)
+    hold_brake: bool = True
+
+    # --- catch (thesis 2.2.1 "Catch"), beyond the thesis: aims at the predicted pose
+    k_p_catch: float = Field(8.0, gt=0.0, le=100.0)
+    v_max_catch_mps: float = Field(0.8, gt=0.0, le=2.0)
+    w_max_catch_radps: float = Field(1.5, gt=0.0, le=5.0)
+    a_max_catch_mps2: float = Field(4.0, gt=0.0, le=20.0)
+    alpha_max_catch_radps2: float = Field(6.0, gt=0.0, le=50.0)
+    #: "saved": thesis, the last reliable estimate is saved and predicted at constant
+    #: velocity; "tracked": also re-seed from new reliable estimates within catch_gate_m
+    catch_aim: Literal["saved", "tracked"] = "tracked"
+    catch_gate_m: float = Field(0.05, gt=0.0, le=1.0)
+    #: vision is unreliable closer than this (thesis: 20 cm): in "tracked" mode an estimate
+    #: whose last vision measurement is from after the camera came this close is ignored
+    catch_min_vision_dist_m: float = Field(0.20, ge=0.0, le=2.0)
+    catch_max_horizon_s: float = Field(1.5, gt=0.0, le=10.0)
+    #: the grab is triggered within grab_trigger_m of the predicted dock point and judged a
+    #: success within grab_tol_m of the reference (thesis magnetic grabber: 1 cm)
+    grab_trigger_m: float = Field(0.004, gt=0.0, le=0.1)
+    grab_tol_m: float = Field(0.01, gt=0.0, le=0.1)
+    grab_tol_rad: float = Field(0.15, gt=0.0, le=math.pi)
+    dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
+    catch_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    retreat_distance_m: float = Field(0.15, ge=0.0, le=1.0)
+    retreat_tol_m: float = Field(0.01, gt=0.0, le=0.2)
+    retreat_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> StrategyConfig:
+        if self.d_prey_m >= self.d_stalk_m:
+            raise ValueError(f"d_prey_m ({self.d_prey_m}) must be < d_stalk_m ({self.d_stalk_m})")
+        if self.d_watch_max_m < self.d_stalk_m:
+            raise ValueError("d_watch_max_m must be >= d_stalk_m")
+        if not np.all(np.isfinite(self.d_global_dir)) or np.linalg.norm(self.d_global_dir) < 1e-6:
+            raise ValueError("d_global_dir must be a finite non-zero vector")
+        for name in ("h_T_c_translation_m", "h_T_c_rpy_rad", "spot_position_m", "spot_rpy_rad"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} must be finite")
+        if self.grab_trigger_m > self.grab_tol_m:
+            raise ValueError("grab_trigger_m must be <= grab_tol_m")
+        if not self.reach_spheres:
+            raise ValueError("reach_spheres must hold at least one sphere")
+        # Import here: reachable imports this module for Sphere.
+        from duav.strategy.reachable import ReachableSpace
+
+        space = ReachableSpace.from_config(self)
+        if not space.contains(np.asarray(self.spot_position_m)):
+            raise ValueError(
+                f"spot_position_m {self.spot_position_m} is outside the reachable space")
+        return self
+
+    # ----- derived values -------------------------------------------------------------
+    def h_T_c(self) -> np.ndarray:
+        """Hand-camera transform (4, 4): camera pose in the flange frame."""
+        return make_T(R_from_rpy(*self.h_T_c_rpy_rad), np.asarray(self.h_T_c_translation_m))
+
+    def g_T_spot(self) -> np.ndarray:
+        """Spot flange pose (4, 4) in g."""
+        return make_T(R_from_rpy(*self.spot_rpy_rad), np.asarray(self.spot_position_m))
+
+    def is_allowed(self, strategy: Strategy) -> bool:
+        return strategy is Strategy.IDLE or strategy in self.allowed_strategies
+
+    def sigma_limits(self, strategy: Strategy) -> tuple[float, float]:
+        """(position [m], angle [rad]) 1-sigma thresholds to *enter* ``strategy``."""
+        if strategy is Strategy.CATCH:
+            return self.catch_sigma_pos_m, self.catch_sigma_ang_rad
+        if strategy is Strategy.PREY:
+            return self.prey_sigma_pos_m, self.prey_sigma_ang_rad
+        if strategy is Strategy.STALK:
+            return self.stalk_sigma_pos_m, self.stalk_sigma_ang_rad
+        return self.watch_sigma_pos_m, self.watch_sigma_ang_rad
+
+    def follow_frame(self, strategy: Strategy) -> FollowFrame:
+        if strategy is Strategy.PREY:
+            return self.prey_frame
+        if strategy is Strategy.STALK:
+            return self.stalk_frame
+        return self.watch_frame

@@ -1,0 +1,719 @@
+"""The strategy operator: the thesis's Brain state, set-point generator and path controller.
+
+A node shell feeds it estimates and arm states as they arrive and calls :meth:`step` at a
+fixed rate; each step returns a frozen :class:`~duav.strategy.types.StrategyOutput` with the
+setpoint to send, the strategy, the transitions with their reasons and the counters.
+
+Brain rule (thesis 3.1.1): the strategy advances to the next allowed strategy only when
+BOTH the estimator advice (estimate usable: reliable, fresh, finite; covariance within the
+target strategy's threshold) and the set-point generator advice (target reachable with a
+margin; for Catch also: settled on the Prey target, marker slow enough) agree, continuously
+for ``advance_hold_s`` and after ``min_dwell_s`` in the current strategy.  It steps back
+when either adviser withdraws (outside the space, covariance above ``cov_hysteresis`` x the
+threshold) for ``demote_hold_s``; when the pose is lost for ``lost_timeout_s`` it goes to
+Spot.  The user can force Idle, start (Idle -> Spot) and (dis)allow strategies.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from duav.geometry import inv, is_transform, log_so3
+from duav.strategy.catch import CatchPlanner, catch_error
+from duav.strategy.config import CHAIN, Strategy, StrategyConfig
+from duav.strategy.path import PathLimits, PathStep, brake_step, path_step
+from duav.strategy.setpoint import FollowTarget, SetpointGenerator, predict_marker
+from duav.strategy.types import (
+    CatchOutcome,
+    Estimate,
+    StrategyCounters,
+    StrategyEvent,
+    StrategyOutput,
+    frozen_array,
+)
+
+_FOLLOWING = (Strategy.WATCH, Strategy.STALK, Strategy.PREY)
+_TWIST_ZERO_EPS = 1e-9
+
+
+def _pose_error(g_T_a: np.ndarray, g_T_b: np.ndarray) -> tuple[float, float]:
+    """(position distance [m], rotation angle [rad]) between two poses."""
+    dp = float(np.linalg.norm(g_T_a[:3, 3] - g_T_b[:3, 3]))
+    da = float(np.linalg.norm(log_so3(g_T_a[:3, :3].T @ g_T_b[:3, :3])))
+    return dp, da
+
+
+class StrategyOperator:
+    """Strategy machine + set-point generator + catch + path generator.
+
+    Parameters
+    ----------
+    cfg : validated configuration; defaults follow the shared scene conventions.
+
+    Notes
+    -----
+    Starts in Idle; ``request({"cmd": "start"})`` moves it to Spot.  No method raises on
+    bad input: it is refused with a reason and counted.
+    """
+
+    def __init__(self, cfg: StrategyConfig | None = None) -> None:
+        self._set_config(cfg or StrategyConfig())
+        self.strategy = Strategy.IDLE
+        self._since_ns: int | None = None
+        self._last_now_ns: int | None = None
+        self._est: Estimate | None = None  # latest accepted estimate (maybe unreliable)
+        self._est_status = "no estimate"
+        self._lost_since_ns: int | None = None
+        self._arm_T: np.ndarray | None = None
+        self._arm_ns: int | None = None
+        self._xi_prev = np.zeros(6)
+        self._g_T_cmd: np.ndarray | None = None
+        self._adv: tuple[Strategy, int] | None = None
+        self._demote_since_ns: int | None = None
+        self._events: list[StrategyEvent] = []
+        self._catch: CatchPlanner | None = None
+        self._outcome: CatchOutcome | None = None
+        self._n = {f.name: 0 for f in fields(StrategyCounters)}
+        self._acc_ref: tuple[int, np.ndarray] | None = None
+        self._acc_g: np.ndarray | None = None
+
+    # ================================================================== configuration
+    def _set_config(self, cfg: StrategyConfig) -> None:
+        self.cfg = cfg
+        self.sp = SetpointGenerator(cfg)
+        self._lim_follow = PathLimits(cfg.k_p, cfg.v_max_mps, cfg.w_max_radps,
+                                      cfg.a_max_mps2, cfg.alpha_max_radps2)
+        self._lim_catch = PathLimits(cfg.k_p_catch, cfg.v_max_catch_mps, cfg.w_max_catch_radps,
+                                     cfg.a_max_catch_mps2, cfg.alpha_max_catch_radps2)
+        if getattr(self, "_catch", None) is not None:
+            self._catch.cfg = cfg
+
+    def update_config(self, partial: dict[str, Any]) -> tuple[bool, str]:
+        """Validate and apply a partial configuration update.
+
+        Unknown fields, out-of-range values and unknown strategy names are refused with the
+        reason; the running configuration is then unchanged.
+        """
+        if not isinstance(partial, dict):
+            self._n["config_updates_refused"] += 1
+            return False, f"config update must be a dict, got {type(partial).__name__}"
+        merged = self.cfg.model_dump()
+        merged.update(partial)
+        try:
+            new = StrategyConfig.model_validate(merged)
+        except ValidationError as e:
+            self._n["config_updates_refused"] += 1
+            msgs = "; ".join(
+                f"{'.'.join(str(x) for x in err['loc']) or 'config'}: {err['msg']}"
+                for err in e.errors()
+            )
+            return False, f"refused: {msgs}"
+        self._set_config(new)
+        self._n["config_updates_ok"] += 1
+        return True, ("updated: " + ", ".join(sorted(partial))) if partial else "no change"
+
+    # ================================================================== user requests
+    def request(self, cmd: dict[str, Any], now_ns: int | None = None) -> tuple[bool, str]:
+        """User command.  Returns (ok, reason).
+
+        Commands: ``{"cmd": "start"}`` (Idle -> Spot), ``{"cmd": "idle"}`` (force Idle),
+        ``{"cmd": "allow", "strategy": name}``, ``{"cmd": "disallow", "strategy": name}``,
+        ``{"cmd": "config", "params": {...}}`` (same as :meth:`update_config`).
+        Transitions caused by a request appear in the next step's ``events``.
+        """
+        ok, reason = self._request(cmd, now_ns)
+        self._n["requests_ok" if ok else "requests_refused"] += 1
+        return ok, reason
+
+    def _request(self, cmd: Any, now_ns: int | None) -> tuple[bool, str]:
+        if not isinstance(cmd, dict) or not isinstance(cmd.get("cmd"), str):
+            return False, "request must be a dict with a string 'cmd'"
+        stamp = now_ns if isinstance(now_ns, int) else (self._last_now_ns or 0)
+        name = cmd["cmd"]
+        expected = {"start": {"cmd"}, "idle": {"cmd"}, "allow": {"cmd", "strategy"},
+                    "disallow": {"cmd", "strategy"}, "config": {"cmd", "params"}}
+        if name not in expected:
+            return False, f"unknown cmd {name!r}; expected one of {sorted(expected)}"
+        if set(cmd) != expected[name]:
+            return False, f"cmd {name!r} takes exactly the keys {sorted(expected[name])}"
+        if name == "start":
+            if self.strategy is not Strategy.IDLE:
+                return False, f"not idle (strategy is {self.strategy.value})"
+            if not self.cfg.is_allowed(Strategy.SPOT):
+                return False, "spot is disallowed"
+            self._go(Strategy.SPOT, stamp, "user start")
+            return True, "started: spot"
+        if name == "idle":
+            if self.strategy is Strategy.IDLE:
+                return True, "already idle"
+            self._abort_catch(stamp, "aborted: forced idle by user")
+            self._go(Strategy.IDLE, stamp, "forced idle by user")
+            return True, "forced idle"
+        if name == "config":
+            if not isinstance(cmd["params"], dict):
+                return False, "'params' must be a dict"
+            return self.update_config(cmd["params"])
+        try:
+            target = Strategy(cmd["strategy"])
+        except ValueError:
+            return False, (f"unknown strategy {cmd['strategy']!r}; "
+                           f"expected one of {[s.value for s in Strategy]}")
+        allowed = [s for s in self.cfg.allowed_strategies if s is not target]
+        if name == "allow":
+            allowed.append(target)
+        elif target is Strategy.IDLE:
+            return False, "idle cannot be disallowed"
+        order = list(Strategy)
+        allowed.sort(key=order.index)
+        ok, reason = self.update_config({"allowed_strategies": tuple(allowed)})
+        return ok, (f"{name}ed {target.value}" if ok else reason)
+
+    # ================================================================== inputs
+    def on_estimate(
+        self,
+        stamp_ns: int,
+        g_T_m: np.ndarray,
+        v_g: np.ndarray,
+        cov: np.ndarray,
+        reliable: bool,
+        vision_age_s: float,
+    ) -> tuple[bool, str]:
+        """A marker estimate from the fusion node.
+
+        Parameters
+        ----------
+        stamp_ns : time the estimate is valid for [ns].
+        g_T_m : (4, 4) marker pose in g.
+        v_g : (3,) marker velocity in g [m/s].
+        cov : (6, 6) pose covariance in tangent order (omega, v).
+        reliable : the estimator's verdict (thesis: < 90 % of recent poses failed).
+        vision_age_s : time since the last vision measurement entered the estimate [s].
+
+        Returns
+        -------
+        (used, reason).  Invalid input (NaN, shapes, not rigid, bad covariance) and
+        unreliable estimates mark the pose as not usable (the arm holds); out-of-order
+        estimates are ignored.  All are counted.
+        """
+        self._n["estimates_received"] += 1
+        try:
+            stamp = int(stamp_ns)
+            T = np.asarray(g_T_m, dtype=float)
+            v = np.asarray(v_g, dtype=float)
+            P = np.asarray(cov, dtype=float)
+            age = float(vision_age_s)
+        except (TypeError, ValueError) as e:
+            return self._invalid_estimate(f"not numeric: {e}")
+        if T.shape != (4, 4) or v.shape != (3,) or P.shape != (6, 6):
+            return self._invalid_estimate(
+                f"shapes g_T_m {T.shape}, v_g {v.shape}, cov {P.shape}; "
+                "expected (4, 4), (3,), (6, 6)")
+        if not (np.all(np.isfinite(T)) and np.all(np.isfinite(v)) and np.all(np.isfinite(P))
+                and math.isfinite(age)):
+            return self._invalid_estimate("non-finite values")
+        if not is_transform(T, tol=1e-5):
+            return self._invalid_estimate("g_T_m is not a rigid transform")
+        if not np.allclose(P, P.T, atol=1e-9 + 1e-6 * float(np.max(np.abs(P)))):
+            return self._invalid_estimate("covariance not symmetric")
+        ev = np.linalg.eigvalsh(0.5 * (P + P.T))
+        if ev[0] < -1e-12:
+            return self._invalid_estimate("covariance not positive semi-definite")
+        if age < 0.0:
+            return self._invalid_estimate("negative vision_age_s")
+        if self._est is not None and stamp < self._est.stamp_ns:
+            self._n["estimates_out_of_order"] += 1
+            return False, "out of order (older than the latest estimate)"
+        sig_p = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[3:, 3:]))), 0.0))
+        sig_a = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[:3, :3]))), 0.0))
+        est = Estimate(stamp, frozen_array(T), frozen_array(v), frozen_array(P),
+                       bool(reliable), age, sig_p, sig_a)
+        self._update_accel(est)
+        self._est = est
+        if not est.reliable:
+            self._est_status = "estimator says unreliable"
+            self._n["estimates_unreliable"] += 1
+            return False, "unreliable"
+        self._est_status = "ok"
+        self._n["estimates_used"] += 1
+        if self._catch is not None and self._catch.phase == "approach":
+            reseeded = self._catch.offer(est)
+            if not reseeded:
+                self._n["catch_estimates_ignored"] += 1
+        return True, "ok"
+
+    def _update_accel(self, est: Estimate) -> None:
+        """Low-pass marker acceleration from successive reliable estimate velocities."""
+        if not est.reliable:
+            self._acc_ref = None
+            return
+        ref = getattr(self, "_acc_ref", None)
+        if ref is None:
+            self._acc_ref = (est.stamp_ns, est.v_g)
+            return
+        dt = (est.stamp_ns - ref[0]) * 1e-9
+        if dt < 0.02:  # differentiate over >= 20 ms
+            return
+        a = (est.v_g - ref[1]) / dt
+        k = 1.0 - math.exp(-dt / self.cfg.accel_filter_tau_s)
+        self._acc_g = a if self._acc_g is None else self._acc_g + k * (a - self._acc_g)
+        self._acc_ref = (est.stamp_ns, est.v_g)
+
+    def _invalid_estimate(self, why: str) -> tuple[bool, str]:
+        self._n["estimates_invalid"] += 1
+        self._est_status = f"invalid estimate: {why}"
+        return False, f"invalid: {why}"
+
+    def on_arm_state(self, stamp_ns: int, g_T_h: np.ndarray) -> tuple[bool, str]:
+        """Measured flange pose (4, 4) in g at ``stamp_ns``.  Returns (used, reason)."""
+        self._n["arm_states_received"] += 1
+        try:
+            stamp = int(stamp_ns)
+            T = np.asarray(g_T_h, dtype=float)
+        except (TypeError, ValueError) as e:
+            self._n["arm_states_invalid"] += 1
+            return False, f"invalid: not numeric: {e}"
+        if not is_transform(T, tol=1e-5):
+            self._n["arm_states_invalid"] += 1
+            return False, "invalid: g_T_h is not a finite rigid (4, 4) transform"
+        if self._arm_ns is not None and stamp < self._arm_ns:
+            self._n["arm_states_invalid"] += 1
+            return False, "out of order"
+        self._arm_T = T.copy()
+        self._arm_ns = stamp
+        return True, "ok"
+
+    # ================================================================== advice
+    def _usable(self, now_ns: int) -> tuple[Estimate | None, str]:
+        """The latest estimate if it may be used for motion now, else (None, why)."""
+        est = self._est
+        if est is None or self._est_status != "ok":
+            return None, self._est_status
+        age = (now_ns - est.stamp_ns) * 1e-9
+        if age > self.cfg.max_estimate_age_s:
+            self._n["estimates_stale_steps"] += 1
+            return None, f"stale estimate ({age:.3f} s > {self.cfg.max_estimate_age_s} s)"
+        vis = est.vision_age_s + max(age, 0.0)
+        if vis > self.cfg.max_vision_age_s:
+            return None, f"no vision for {vis:.2f} s > {self.cfg.max_vision_age_s} s"
+        return est, "ok"
+
+    def _est_ok(self, est: Estimate | None, s: Strategy, now_ns: int, factor: float = 1.0
+                ) -> tuple[bool, str]:
+        if est is None:
+            return False, "pose not usable"
+        sp, sa = self.cfg.sigma_limits(s)
+        if est.sigma_pos_m > factor * sp:
+            return False, (f"sigma_pos {est.sigma_pos_m:.4f} m > {factor * sp:.4f} m "
+                           f"for {s.value}")
+        if est.sigma_ang_rad > factor * sa:
+            return False, (f"sigma_ang {est.sigma_ang_rad:.4f} rad > {factor * sa:.4f} rad "
+                           f"for {s.value}")
+        if s is Strategy.CATCH:
+            vis = est.vision_age_s + max((now_ns - est.stamp_ns) * 1e-9, 0.0)
+            if vis > self.cfg.catch_max_vision_age_s:
+                return False, (f"vision {vis:.2f} s old > "
+                               f"{self.cfg.catch_max_vision_age_s} s for catch")
+        return True, "ok"
+
+    def _marker_for(self, est: Estimate, now_ns: int, lead_s: float) -> np.ndarray:
+        return predict_marker(est.g_T_m, est.v_g, (now_ns - est.stamp_ns) * 1e-9 + lead_s)
+
+    def _targets(self, est: Estimate, now_ns: int) -> dict[str, Any]:
+        """Follow targets for the current estimate (with feed-forward lead) and margins."""
+        cfg = self.cfg
+        lead = 1.0 / cfg.k_p if cfg.velocity_feedforward else 0.0
+        g_T_m = self._marker_for(est, now_ns, lead)
+        arm = self._arm_T
+        return {
+            "g_T_m": g_T_m,
+            Strategy.WATCH: self.sp.watch(g_T_m, cfg.watch_frame, arm),
+            Strategy.STALK: self.sp.follow(g_T_m, cfg.d_stalk_m, cfg.stalk_frame, arm),
+            Strategy.PREY: self.sp.follow(g_T_m, cfg.d_prey_m, cfg.prey_frame, arm),
+        }
+
+    def _sp_ok(self, s: Strategy, est: Estimate, tg: dict[str, Any], now_ns: int,
+               keep: bool) -> tuple[bool, str]:
+        """Set-point generator advice for strategy ``s`` (``keep``: no margin, to stay)."""
+        cfg = self.cfg
+        margin = 0.0 if keep else cfg.reach_margin_m
+        if s is Strategy.WATCH:
+            t: FollowTarget = tg[Strategy.WATCH]
+            if t.found:
+                return True, "ok"
+            return False, "no reachable follow distance on the line of sight"
+        if s in (Strategy.STALK, Strategy.PREY):
+            t = tg[s]
+            if t.margin_m > margin:
+                return True, "ok"
+            return False, (f"{s.value} target outside the reachable space "
+                           f"(margin {t.margin_m:+.3f} m, need > {margin:.3f} m)")
+        if s is Strategy.CATCH:
+            if self.strategy is not Strategy.PREY:
+                return False, "catch only from prey"
+            if self._arm_T is None:
+                return False, "no arm state"
+            g_T_m_now = self._marker_for(est, now_ns, 0.0)
+            prey_now = self.sp.follow(g_T_m_now, cfg.d_prey_m, cfg.prey_frame, self._arm_T)
+            dp, da = _pose_error(self._arm_T, prey_now.g_T_h)
+            if dp > cfg.settle_pos_m or da > cfg.settle_ang_rad:
+                return False, f"not settled on prey target ({dp:.3f} m, {da:.3f} rad)"
+            speed = float(np.linalg.norm(est.v_g))
+            if speed > cfg.catch_max_marker_speed_mps:
+                return False, f"marker speed {speed:.3f} m/s > {cfg.catch_max_marker_speed_mps}"
+            dist = float(np.linalg.norm(self._arm_T[:3, 3] - g_T_m_now[:3, 3]))
+            tau = dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch
+            if self._acc_g is None:
+                return False, "no acceleration estimate yet"
+            blind = tau if cfg.catch_aim == "saved" else (
+                min(cfg.catch_min_vision_dist_m, dist) / cfg.v_max_catch_mps
+                + 1.0 / cfg.k_p_catch)
+            drift = 0.5 * float(np.linalg.norm(self._acc_g)) * blind**2
+            if drift > cfg.catch_max_pred_error_m:
+                return False, (f"marker too unpredictable: expected drift {drift:.4f} m "
+                               f"over {blind:.2f} s > {cfg.catch_max_pred_error_m} m")
+            for h in (0.0, tau):
+                d = self.sp.dock(predict_marker(g_T_m_now, est.v_g, h))
+                if d.margin_m <= margin:
+                    return False, ("dock pose outside the reachable space "
+                                   f"(margin {d.margin_m:+.3f} m)")
+            return True, "ok"
+        return True, "ok"
+
+    def _advice(self, est: Estimate | None, tg: dict[str, Any] | None, now_ns: int
+                ) -> tuple[Strategy, Strategy]:
+        """Highest strategy each adviser accepts (for reporting)."""
+        e_best = s_best = Strategy.SPOT
+        if est is None or tg is None:
+            return e_best, s_best
+        for s in (Strategy.WATCH, Strategy.STALK, Strategy.PREY, Strategy.CATCH):
+            if self._est_ok(est, s, now_ns)[0]:
+                e_best = s
+            if self._sp_ok(s, est, tg, now_ns, keep=False)[0]:
+                s_best = s
+        return e_best, s_best
+
+    # ================================================================== transitions
+    def _go(self, to: Strategy, now_ns: int, reason: str) -> None:
+        frm = self.strategy
+        self._events.append(StrategyEvent(int(now_ns), frm, to, reason))
+        self._n["transitions"] += 1
+        self.strategy = to
+        self._since_ns = now_ns
+        self._adv = None
+        self._demote_since_ns = None
+        if to is not Strategy.CATCH:
+            self._catch = None
+        if to in (Strategy.SPOT, Strategy.IDLE):
+            self._lost_since_ns = None
+
+    def _next_up(self, s: Strategy) -> Strategy | None:
+        if s not in CHAIN:
+            return None
+        for t in CHAIN[CHAIN.index(s) + 1:]:
+            if self.cfg.is_allowed(t):
+                return t
+        return None
+
+    def _ups(self, s: Strategy) -> list[Strategy]:
+        """Allowed strategies above ``s`` that may be advanced to, lowest first."""
+        if s not in CHAIN or s is Strategy.CATCH:
+            return []
+        if s is Strategy.PREY:
+            return [Strategy.CATCH] if self.cfg.is_allowed(Strategy.CATCH) else []
+        if s is Strategy.SPOT:
+            nxt = self._next_up(s)
+            return [] if nxt is None or nxt is Strategy.CATCH else [nxt]
+        return [t for t in CHAIN[CHAIN.index(s) + 1:]
+                if t is not Strategy.CATCH and self.cfg.is_allowed(t)]
+
+    def _next_down(self, s: Strategy) -> Strategy:
+        if s in CHAIN:
+            for t in reversed(CHAIN[: CHAIN.index(s)]):
+                if self.cfg.is_allowed(t):
+                    return t
+        return Strategy.IDLE
+
+    def _fallback(self) -> Strategy:
+        return Strategy.SPOT if self.cfg.is_allowed(Strategy.SPOT) else Strategy.IDLE
+
+    def _abort_catch(self, now_ns: int, reason: str) -> None:
+        c = self._catch
+        if c is None or c.phase != "approach":
+            return
+        g_T_h = self._arm_T if self._arm_T is not None else np.full((4, 4), np.nan)
+        self._finish(now_ns, False, reason, g_T_h, None, "prediction", math.nan, math.nan)
+
+    def _finish(self, now_ns: int, success: bool, reason: str, g_T_h: np.ndarray,
+                g_T_m_ref: np.ndarray | None, ref: str, pos: float, ang: float) -> None:
+        c = self._catch
+        assert c is not None
+        self._outcome = CatchOutcome(
+            success, reason, int(now_ns), (now_ns - c.start_ns) * 1e-9, pos, ang, ref,
+            frozen_array(g_T_h), frozen_array(g_T_m_ref))
+        self._n["catches_success" if success else "catches_failure"] += 1
+        c.phase = "retreat"
+        c.retreat_start_ns = now_ns
+        if self._arm_T is not None:
+            back = self._arm_T.copy()
+            back[:3, 3] -= self.cfg.retreat_distance_m * back[:3, 2]
+            p = self.sp.space.project(back[:3, 3], max(self.cfg.reach_margin_m, 1e-3))
+            if p is not None:
+                back[:3, 3] = p
+                c.retreat_target = back
+
+    # ================================================================== the step
+    def step(self, now_ns: int) -> StrategyOutput:
+        """Advance the machine and the path generator to ``now_ns``; returns the output."""
+        self._n["steps"] += 1
+        now_ns = int(now_ns)
+        if self._last_now_ns is not None and now_ns <= self._last_now_ns:
+            self._n["bad_clock_steps"] += 1
+            return self._output(now_ns, None, None, "", math.nan,
+                                "bad clock: now_ns not increasing",
+                                Strategy.SPOT, Strategy.SPOT, hold=True, move=False)
+        dt = 0.01 if self._last_now_ns is None else (now_ns - self._last_now_ns) * 1e-9
+        dt = min(dt, self.cfg.dt_max_s)
+        self._last_now_ns = now_ns
+        if self._since_ns is None:
+            self._since_ns = now_ns
+
+        arm_ok = (self._arm_T is not None and self._arm_ns is not None
+                  and (now_ns - self._arm_ns) * 1e-9 <= self.cfg.arm_state_max_age_s)
+        if not arm_ok:
+            self._n["arm_stale_steps"] += 1
+
+        # A strategy the user just disallowed is left at once.
+        if not self.cfg.is_allowed(self.strategy):
+            down = self._next_down(self.strategy)
+            self._abort_catch(now_ns, f"aborted: {self.strategy.value} disallowed by user")
+            self._go(down, now_ns, f"{self.strategy.value} disallowed by user")
+
+        est, why = self._usable(now_ns)
+        tg = self._targets(est, now_ns) if est is not None else None
+        e_adv, s_adv = self._advice(est, tg if arm_ok else None, now_ns)
+
+        target: np.ndarray | None = None
+        method = ""
+        d_m = math.nan
+        hold_reason = ""
+        lim = self._lim_follow
+        s = self.strategy
+
+        if s is Strategy.IDLE:
+            hold_reason = "idle"
+        elif s is Strategy.CATCH:
+            target, method, hold_reason, lim = self._step_catch(now_ns, arm_ok)
+        elif s in _FOLLOWING and est is None:
+            if self._lost_since_ns is None:
+                self._lost_since_ns = now_ns
+            lost_s = (now_ns - self._lost_since_ns) * 1e-9
+            if lost_s >= self.cfg.lost_timeout_s:
+                self._go(self._fallback(), now_ns, f"pose lost for {lost_s:.2f} s: {why}")
+                if self.strategy is Strategy.SPOT:
+                    target, method = self.cfg.g_T_spot(), "spot"
+                else:
+                    hold_reason = "idle"
+            else:
+                hold_reason = f"pose lost: {why}"
+        else:
+            self._lost_since_ns = None
+            if arm_ok:
+                self._transitions(now_ns, est, tg)
+            s = self.strategy
+            if s is Strategy.SPOT:
+                target, method = self.cfg.g_T_spot(), "spot"
+            elif s is Strategy.CATCH:
+                target, method, hold_reason, lim = self._step_catch(now_ns, arm_ok)
+            elif s in _FOLLOWING and tg is not None:
+                t = self._follow_target(s, tg)
+                target, method, d_m = t.g_T_h, t.method, t.d_m
+            elif s is Strategy.IDLE:
+                hold_reason = "idle"
+
+        if target is not None and not arm_ok:
+            hold_reason = "no fresh arm state"
+            target = None
+        return self._output(now_ns, target, lim, method, d_m, hold_reason, e_adv, s_adv,
+                            hold=target is None, move=arm_ok, dt=dt)
+
+    def _follow_target(self, s: Strategy, tg: dict[str, Any]) -> FollowTarget:
+        """Target of a following strategy; an unreachable one falls back to the Watch search
+        (while the demotion is pending) so no target outside the space is ever used."""
+        for cand in (s, Strategy.STALK) if s is Strategy.PREY else (s,):
+            if cand is Strategy.WATCH:
+                break
+            t = tg[cand]
+            if t.margin_m > 0.0:
+                return t
+        return tg[Strategy.WATCH]
+
+    def _transitions(self, now_ns: int, est: Estimate, tg: dict[str, Any]) -> None:
+        cfg = self.cfg
+        s = self.strategy
+        # ---- demotion: an adviser withdraws for demote_hold_s
+        if s in _FOLLOWING:
+            ok_e, why_e = self._est_ok(est, s, now_ns, factor=cfg.cov_hysteresis)
+            ok_s, why_s = self._sp_ok(s, est, tg, now_ns, keep=True)
+            if not (ok_e and ok_s):
+                if self._demote_since_ns is None:
+                    self._demote_since_ns = now_ns
+                if (now_ns - self._demote_since_ns) * 1e-9 >= cfg.demote_hold_s:
+                    self._go(self._next_down(s), now_ns, why_e if not ok_e else why_s)
+                return
+            self._demote_since_ns = None
+        # ---- advance: both advisers agree on the next allowed strategy.  Beyond the
+        # thesis, a following strategy whose target is infeasible is skipped (e.g. Watch ->
+        # Prey when the Stalk pose runs into the arm's body); Catch only follows Prey.
+        cand = None
+        for t in self._ups(s):
+            if self._est_ok(est, t, now_ns)[0] and self._sp_ok(t, est, tg, now_ns, False)[0]:
+                cand = t
+                break
+        if cand is None:
+            self._adv = None
+            return
+        if self._adv is None or self._adv[0] is not cand:
+            self._adv = (cand, now_ns)
+        held = (now_ns - self._adv[1]) * 1e-9
+        dwelt = (now_ns - (self._since_ns or now_ns)) * 1e-9
+        if held >= cfg.advance_hold_s and dwelt >= cfg.min_dwell_s:
+            reason = {
+                Strategy.WATCH: "marker found",
+                Strategy.STALK: f"stalk distance {cfg.d_stalk_m} m reachable",
+                Strategy.PREY: f"prey distance {cfg.d_prey_m} m reachable",
+                Strategy.CATCH: "settled on prey, dock pose reachable, covariance small",
+            }[cand]
+            self._go(cand, now_ns, f"{reason} (estimator and setpoint generator agree)")
+            if cand is Strategy.CATCH:
+                self._catch = CatchPlanner(cfg, est, now_ns)
+
+    def _step_catch(self, now_ns: int, arm_ok: bool
+                    ) -> tuple[np.ndarray | None, str, str, PathLimits]:
+        cfg = self.cfg
+        c = self._catch
+        if c is None or not arm_ok or self._arm_T is None:
+            return None, "", "catch: no arm state", self._lim_catch
+        g_T_h = self._arm_T
+        if c.phase == "approach":
+            elapsed = (now_ns - c.start_ns) * 1e-9
+            c.note_camera(now_ns, g_T_h @ self.sp.h_T_c)
+            if c.grabbed(now_ns, g_T_h):
+                g_T_m_ref, ref = c.reference(now_ns)
+                pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
+                ok = pos <= cfg.grab_tol_m and ang <= cfg.grab_tol_rad
+                reason = ("grabbed" if ok else f"grabbed on the prediction but {ref} "
+                          f"differs ({pos:.4f} m, {ang:.3f} rad)")
+                self._finish(now_ns, ok, reason, g_T_h, g_T_m_ref, ref, pos, ang)
+            elif elapsed > cfg.catch_timeout_s:
+                g_T_m_ref, ref = c.reference(now_ns)
+                pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
+                self._finish(now_ns, False, f"timeout after {elapsed:.2f} s", g_T_h,
+                             g_T_m_ref, ref, pos, ang)
+            else:
+                aim, _ = c.aim(now_ns, g_T_h)
+                margin = float(self.sp.space.signed_margin(aim[:3, 3]))
+                if margin > 0.0:
+                    return aim, "catch", "", self._lim_catch
+                g_T_m_ref, ref = c.reference(now_ns)
+                pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
+                self._finish(now_ns, False,
+                             f"catch aim left the reachable space (margin {margin:+.3f} m)",
+                             g_T_h, g_T_m_ref, ref, pos, ang)
+        # retreat
+        done_to = Strategy.SPOT if (cfg.after_catch == "spot"
+                                    and cfg.is_allowed(Strategy.SPOT)) else Strategy.IDLE
+        res = "success" if (self._outcome is not None and self._outcome.success) else "failure"
+        if c.retreat_target is None:
+            self._go(done_to, now_ns, f"catch {res}; no retreat pose")
+            return None, "", "idle", self._lim_follow
+        dp = float(np.linalg.norm(g_T_h[:3, 3] - c.retreat_target[:3, 3]))
+        if dp <= cfg.retreat_tol_m or (now_ns - c.retreat_start_ns) * 1e-9 > cfg.retreat_timeout_s:
+            how = "retreat complete" if dp <= cfg.retreat_tol_m else "retreat timed out"
+            self._go(done_to, now_ns, f"catch {res}; {how}")
+            if done_to is Strategy.SPOT:
+                return self.cfg.g_T_spot(), "spot", "", self._lim_follow
+            return None, "", "idle", self._lim_follow
+        return c.retreat_target, "retreat", "", self._lim_follow
+
+    # ================================================================== output
+    def _output(self, now_ns: int, target: np.ndarray | None, lim: PathLimits | None,
+                method: str, d_m: float, hold_reason: str, e_adv: Strategy, s_adv: Strategy,
+                hold: bool, move: bool, dt: float = 0.0) -> StrategyOutput:
+        g_T_s: np.ndarray | None = None
+        xi = np.zeros(6)
+        if move and self._arm_T is not None and lim is not None:
+            base = self._base()
+            if target is not None:
+                st: PathStep | None = path_step(base, target, self._xi_prev, dt, lim)
+            elif self.cfg.hold_brake and float(np.linalg.norm(self._xi_prev)) > _TWIST_ZERO_EPS:
+                st = brake_step(base, self._xi_prev, dt, lim)
+            else:
+                st = None
+            if st is not None:
+                g_T_s = st.g_T_s
+                xi = st.twist_b
+                if not self.sp.space.contains(g_T_s[:3, 3]):
+                    p = self.sp.space.project(g_T_s[:3, 3])
+                    if p is None:
+                        g_T_s, xi = None, np.zeros(6)
+                    else:
+                        g_T_s = g_T_s.copy()
+                        g_T_s[:3, 3] = p
+                        self._n["setpoints_projected"] += 1
+        if g_T_s is None:
+            self._xi_prev = np.zeros(6)
+            self._g_T_cmd = None
+        else:
+            self._xi_prev = xi
+            self._g_T_cmd = g_T_s
+            self._n["setpoints"] += 1
+        if hold:
+            self._n["hold_steps"] += 1
+        events = tuple(self._events)
+        self._events.clear()
+        outcome, self._outcome = self._outcome, None
+        c = self._catch
+        return StrategyOutput(
+            stamp_ns=now_ns,
+            strategy=self.strategy,
+            catch_phase=c.phase if (c is not None and self.strategy is Strategy.CATCH) else None,
+            g_T_s=frozen_array(g_T_s),
+            g_T_target=frozen_array(target),
+            twist_b=frozen_array(xi),
+            holding=hold,
+            hold_reason=hold_reason,
+            follow_distance_m=float(d_m),
+            target_method=method,
+            estimator_advice=e_adv,
+            setpoint_advice=s_adv,
+            events=events,
+            catch_outcome=outcome,
+            counters=StrategyCounters(**self._n),
+        )
+
+    def _base(self) -> np.ndarray:
+        """Pose the path step starts from: the previous command unless it drifted away."""
+        assert self._arm_T is not None
+        if self.cfg.path_base == "commanded" and self._g_T_cmd is not None:
+            dp, da = _pose_error(self._g_T_cmd, self._arm_T)
+            if dp <= self.cfg.resync_pos_m and da <= self.cfg.resync_ang_rad:
+                return self._g_T_cmd
+        return self._arm_T
+
+    # ================================================================== helpers
+    @property
+    def counters(self) -> StrategyCounters:
+        return StrategyCounters(**self._n)
+
+    def g_T_h_dock(self, g_T_m: np.ndarray) -> np.ndarray:
+        """Docking flange pose (4, 4) for a marker pose (convenience for nodes/evaluation)."""
+        return self.sp.dock(np.asarray(g_T_m, dtype=float)).g_T_h
+
+    @staticmethod
+    def flange_from_camera(g_T_c: np.ndarray, h_T_c: np.ndarray) -> np.ndarray:
+        return g_T_c @ inv(h_T_c)

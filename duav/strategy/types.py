@@ -1,0 +1,154 @@
+"""Frozen records crossing the strategy operator's API."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from duav.strategy.config import Strategy
+
+
+def frozen_array(a: np.ndarray | None) -> np.ndarray | None:
+    """A read-only float64 copy of ``a`` (None passes through)."""
+    if a is None:
+        return None
+    out = np.array(a, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One accepted estimate of the marker (internal record, arrays read-only).
+
+    Attributes
+    ----------
+    stamp_ns : time the estimate is valid for [ns].
+    g_T_m : (4, 4) marker pose in g.
+    v_g : (3,) marker linear velocity in g [m/s].
+    cov : (6, 6) pose covariance, tangent order (omega, v).
+    reliable : estimator's own verdict.
+    vision_age_s : time since the last vision measurement entered the estimate [s].
+    sigma_pos_m : sqrt of the largest eigenvalue of the position block.
+    sigma_ang_rad : sqrt of the largest eigenvalue of the rotation block.
+    """
+
+    stamp_ns: int
+    g_T_m: np.ndarray
+    v_g: np.ndarray
+    cov: np.ndarray
+    reliable: bool
+    vision_age_s: float
+    sigma_pos_m: float
+    sigma_ang_rad: float
+
+
+@dataclass(frozen=True)
+class StrategyEvent:
+    """A strategy transition; the node publishes it with its reason."""
+
+    stamp_ns: int
+    from_strategy: Strategy
+    to_strategy: Strategy
+    reason: str
+
+
+@dataclass(frozen=True)
+class CatchOutcome:
+    """Result of one catch attempt, judged against the operator's own estimate.
+
+    Attributes
+    ----------
+    success : grab within ``grab_tol_m`` / ``grab_tol_rad`` of the reference.
+    reason : human-readable cause ("grabbed", "timeout after 3.0 s", ...).
+    stamp_ns : time of the grab (or of the failure).
+    duration_s : time from entering Catch to the grab / failure.
+    pos_err_m : flange origin to reference marker origin [m] (nan if no grab).
+    ang_err_rad : angle between flange z and -marker z [rad] (nan if no grab).
+    reference : "estimate" (latest fresh reliable estimate, predicted to the grab time) or
+        "prediction" (the saved estimate predicted at constant velocity).
+    g_T_h : (4, 4) measured flange pose at the grab / failure.
+    g_T_m_ref : (4, 4) reference marker pose, or None.
+    """
+
+    success: bool
+    reason: str
+    stamp_ns: int
+    duration_s: float
+    pos_err_m: float
+    ang_err_rad: float
+    reference: str
+    g_T_h: np.ndarray
+    g_T_m_ref: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class StrategyCounters:
+    """Monotonic counters since construction."""
+
+    steps: int = 0
+    estimates_received: int = 0
+    estimates_used: int = 0
+    estimates_invalid: int = 0  # NaN, wrong shape, not a rigid transform, bad covariance
+    estimates_unreliable: int = 0
+    estimates_out_of_order: int = 0
+    estimates_stale_steps: int = 0  # steps during which the latest estimate was too old
+    arm_states_received: int = 0
+    arm_states_invalid: int = 0
+    arm_stale_steps: int = 0
+    hold_steps: int = 0
+    setpoints: int = 0
+    setpoints_projected: int = 0  # path step left the space and was projected back
+    catch_estimates_ignored: int = 0
+    transitions: int = 0
+    requests_ok: int = 0
+    requests_refused: int = 0
+    config_updates_ok: int = 0
+    config_updates_refused: int = 0
+    catches_success: int = 0
+    catches_failure: int = 0
+    bad_clock_steps: int = 0
+
+
+@dataclass(frozen=True)
+class StrategyOutput:
+    """Result of :meth:`duav.strategy.StrategyOperator.step`.
+
+    Attributes
+    ----------
+    stamp_ns : the ``now_ns`` of the step.
+    strategy : strategy after this step.
+    catch_phase : None, "approach" or "retreat" (only in Catch).
+    g_T_s : (4, 4) flange setpoint to send to the arm (the path generator's intermediate
+        pose, always inside the reachable space), or None while holding.
+    g_T_target : (4, 4) flange pose the path generator is heading to, or None.
+    twist_b : (6,) commanded body twist (omega [rad/s], v [m/s]); zeros while holding.
+    holding : True when no motion is commanded toward a target (g_T_s may still carry a
+        braking ramp when ``hold_brake``).
+    hold_reason : why it holds ("" when not holding).
+    follow_distance_m : camera-marker distance of the current target (nan if none).
+    target_method : how the target was made ("fixed", "search", "look_at", "dock", "spot",
+        "catch", "retreat", "" when none).
+    estimator_advice : strategy the estimator would allow next (its highest acceptable).
+    setpoint_advice : strategy the setpoint generator would allow next.
+    events : transitions made during this step (and user requests since the last step).
+    catch_outcome : set on the step that finished a catch attempt, else None.
+    counters : counters after this step.
+    """
+
+    stamp_ns: int
+    strategy: Strategy
+    catch_phase: str | None
+    g_T_s: np.ndarray | None
+    g_T_target: np.ndarray | None
+    twist_b: np.ndarray
+    holding: bool
+    hold_reason: str
+    follow_distance_m: float
+    target_method: str
+    estimator_advice: Strategy
+    setpoint_advice: Strategy
+    events: tuple[StrategyEvent, ...]
+    catch_outcome: CatchOutcome | None
+    counters: StrategyCounters
