@@ -1,0 +1,251 @@
+"""Marker pose from ordered dot centres: initial estimate, Levenberg-Marquardt, covariance.
+
+All functions work in *ideal* (undistorted) pixel coordinates: the detector undistorts the
+dot centres once with the camera model, so the projection here is the plain pinhole
+``u = fx x/z + cx``, ``v = fy y/z + cy`` (thesis eq. 2.2/2.4).
+
+Covariance convention
+---------------------
+``cov`` (6, 6) is the covariance of the twist ``xi = (omega, v)`` (rotation first, as
+:mod:`duav.geometry` and GTSAM's Pose3) of a RIGHT perturbation of the estimate::
+
+    c_T_m_true = c_T_m_hat @ exp_se3(xi),   xi ~ N(0, cov)
+
+i.e. ``xi`` is expressed in the marker frame m. ``cov = sigma^2 (J^T J)^+`` with ``J`` the
+(2N, 6) Jacobian of the reprojection residual with respect to ``xi`` at the optimum and
+``sigma`` the pixel noise of one centre coordinate. (GTSAM's Pose3 uses the same right
+perturbation, so the matrix can be used as a pose-factor noise model as it is.)
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from duav.geometry import exp_se3, make_T
+
+PERMS4 = np.array(list(itertools.permutations(range(4))), dtype=np.int64)  # (24, 4)
+
+
+def project_ideal(c_T_m: np.ndarray, p_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pinhole pixel coordinates (N, 2) of marker points ``p_m`` (N, 3) under ``c_T_m``."""
+    p_c = p_m @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+    z = p_c[:, 2]
+    return np.stack([K[0, 0] * p_c[:, 0] / z + K[0, 1] * p_c[:, 1] / z + K[0, 2],
+                     K[1, 1] * p_c[:, 1] / z + K[1, 2]], axis=1)
+
+
+def residual_and_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Residual ``project - uv`` (2N,) and its Jacobian (2N, 6) w.r.t. a right twist (omega, v)."""
+    R, t = c_T_m[:3, :3], c_T_m[:3, 3]
+    p_c = p_m @ R.T + t
+    x, y, z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
+    fx, fy = K[0, 0], K[1, 1]
+    iz = 1.0 / z
+    r = np.empty(2 * len(p_m))
+    r[0::2] = fx * x * iz + K[0, 2] - uv[:, 0]
+    r[1::2] = fy * y * iz + K[1, 2] - uv[:, 1]
+    # d(u,v)/d p_c, (N, 2, 3)
+    Jp = np.zeros((len(p_m), 2, 3))
+    Jp[:, 0, 0] = fx * iz
+    Jp[:, 0, 2] = -fx * x * iz * iz
+    Jp[:, 1, 1] = fy * iz
+    Jp[:, 1, 2] = -fy * y * iz * iz
+    # d p_c / d omega = -R [p_m]x ; d p_c / d v = R
+    px, py, pz = p_m[:, 0], p_m[:, 1], p_m[:, 2]
+    S = np.zeros((len(p_m), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -pz, py
+    S[:, 1, 0], S[:, 1, 2] = pz, -px
+    S[:, 2, 0], S[:, 2, 1] = -py, px
+    dpc_dw = -np.einsum("ij,njk->nik", R, S)
+    JR = Jp @ R  # (N, 2, 3)
+    J = np.concatenate([np.einsum("nij,njk->nik", Jp, dpc_dw), JR], axis=2)
+    return r, J.reshape(-1, 6)
+
+
+@dataclass(frozen=True)
+class PoseFit:
+    """Result of :func:`refine_lm`: pose (4, 4), residual (2N,), Jacobian (2N, 6), iterations."""
+
+    c_T_m: np.ndarray
+    residual: np.ndarray
+    J: np.ndarray
+    iterations: int
+    converged: bool
+
+    @property
+    def rms_px(self) -> float:
+        """RMS reprojection error per point (Euclidean), px."""
+        return float(math.sqrt(2.0 * np.mean(self.residual ** 2)))
+
+
+def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
+              max_iter: int = 30, tol: float = 1e-10, step_tol: float = 1e-9) -> PoseFit:
+    """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3))."""
+    T = np.array(c_T_m0, dtype=float)
+    r, J = residual_and_jacobian(T, p_m, uv, K)
+    cost = float(r @ r)
+    lam = 1e-3
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        H = J.T @ J
+        g = J.T @ r
+        A = H + lam * np.diag(np.diag(H) + 1e-12)
+        try:
+            dx = np.linalg.solve(A, -g)
+        except np.linalg.LinAlgError:
+            break
+        step2 = float(dx @ dx)
+        if step2 < step_tol ** 2:
+            converged = True
+            break
+        T_new = T @ exp_se3(dx)
+        if T_new[2, 3] <= 0:
+            lam *= 10.0
+            continue
+        r_new, J_new = residual_and_jacobian(T_new, p_m, uv, K)
+        cost_new = float(r_new @ r_new)
+        if cost_new <= cost:
+            T, r, J = T_new, r_new, J_new
+            done = cost - cost_new <= tol * max(cost, 1e-12)
+            cost = cost_new
+            lam = max(lam / 10.0, 1e-9)
+            if done:
+                converged = True
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                converged = True  # no descent possible: at a minimum to numerical precision
+                break
+    return PoseFit(T, r, J, it, converged)
+
+
+def covariance(J: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``sigma^2 (J^T J)^+`` (6, 6), right-perturbation twist (omega, v) of ``c_T_m``."""
+    return sigma_px ** 2 * np.linalg.pinv(J.T @ J)
+
+
+def rvec_tvec_to_T(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))
+    return make_T(R, np.asarray(tvec, float).ravel())
+
+
+def solve_sqpnp(p_m: np.ndarray, uv: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+    """SQPnP (globally optimal on the algebraic cost) initial pose (4, 4), or None."""
+    ok, rvec, tvec = cv2.solvePnP(p_m.astype(np.float64), uv.astype(np.float64), K, None,
+                                  flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        return None
+    return rvec_tvec_to_T(rvec, tvec)
+
+
+def solve_dlt(p_m: np.ndarray, uv: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+    """The thesis's DLT (2.5.3): P from the SVD null vector, ``s T = K^-1 P``, R orthonormalised.
+
+    Poorly conditioned on the nearly planar marker; kept as the baseline of the benchmark.
+    """
+    n = len(p_m)
+    A = np.zeros((2 * n, 12))
+    X = np.hstack([p_m, np.ones((n, 1))])
+    A[0::2, 0:4] = X
+    A[0::2, 8:12] = -uv[:, :1] * X
+    A[1::2, 4:8] = X
+    A[1::2, 8:12] = -uv[:, 1:2] * X
+    _, _, Vt = np.linalg.svd(A)
+    P = Vt[-1].reshape(3, 4)
+    M = np.linalg.solve(K, P)
+    Rs = M[:, :3]
+    det = np.linalg.det(Rs)
+    if not np.isfinite(det) or abs(det) < 1e-300:
+        return None
+    s = np.cbrt(det)
+    M = M / s
+    U, _, Vt2 = np.linalg.svd(M[:, :3])
+    R = U @ Vt2
+    if np.linalg.det(R) < 0:
+        return None
+    T = make_T(R, M[:, 3])
+    if T[2, 3] < 0:
+        return None
+    return T
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """Dot ordering: ``order[k]`` is the blob index of model dot ``k``; IPPE pose; cost ratio."""
+
+    order: np.ndarray
+    c_T_m: np.ndarray
+    best_cost: float
+    runner_up_cost: float
+
+
+def order_dots(uv: np.ndarray, p_m: np.ndarray, hull_idx: np.ndarray, inner_idx: np.ndarray,
+               K: np.ndarray, min_ratio: float, noise_floor_px2: float
+               ) -> Ordering | str:
+    """Sort 8 blobs into model order by the hull-corner + IPPE rotation test.
+
+    ``uv`` (N, 2) ideal pixel centres in any order. Returns an :class:`Ordering` or a failure
+    reason string ("ordering_ambiguous").
+    """
+    n_in = len(inner_idx)
+    if len(uv) != len(p_m) or len(hull_idx) != 4 or n_in != 4:
+        return "ordering_ambiguous"
+    hull = cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()
+    if len(hull) != 4:
+        return "ordering_ambiguous"
+    # Front-view winding of the model hull in the image: camera on +z looking at -z.
+    T_front = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 1.0])
+    mh = project_ideal(T_front, p_m[hull_idx], K)
+    hull_pts = uv[hull]
+
+    def area(q: np.ndarray) -> float:
+        return 0.5 * float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
+
+    if np.sign(area(mh)) != np.sign(area(hull_pts)):
+        hull = hull[::-1]
+    inner_blobs = np.array([i for i in range(len(uv)) if i not in set(hull.tolist())])
+    obj_c = p_m[hull_idx].astype(np.float64)
+    obj_in = p_m[inner_idx]
+    results = []
+    for rot in range(4):
+        idx = np.roll(hull, -rot)
+        img_c = uv[idx].astype(np.float64)
+        try:
+            n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj_c, img_c, K, None,
+                                                         flags=cv2.SOLVEPNP_IPPE)
+        except cv2.error:
+            n_sol = 0
+        best = (math.inf, None, None)
+        for s in range(n_sol):
+            T = rvec_tvec_to_T(rvecs[s], tvecs[s])
+            if T[2, 3] <= 0:
+                continue
+            pc = project_ideal(T, obj_c, K)
+            c_cost = float(np.sum((pc - img_c) ** 2))
+            pi = project_ideal(T, obj_in, K)  # (4, 2)
+            d2 = np.sum((pi[:, None, :] - uv[inner_blobs][None, :, :]) ** 2, axis=2)  # (4, 4)
+            costs = d2[np.arange(4)[None, :], PERMS4].sum(axis=1)
+            j = int(np.argmin(costs))
+            tot = c_cost + float(costs[j])
+            if tot < best[0]:
+                best = (tot, T, inner_blobs[PERMS4[j]])
+        results.append((best[0], rot, best[1], best[2], idx))
+    results.sort(key=lambda x: x[0])
+    c0, _, T0, inner_order, idx0 = results[0]
+    c1 = results[1][0]
+    if T0 is None or not math.isfinite(c0):
+        return "ordering_ambiguous"
+    if (c1 + noise_floor_px2) < min_ratio * (c0 + noise_floor_px2):
+        return "ordering_ambiguous"
+    order = np.empty(len(uv), dtype=np.int64)
+    order[hull_idx] = idx0
+    order[inner_idx] = inner_order
+    return Ordering(order, T0, c0, c1)
