@@ -54,6 +54,7 @@ class CatchPlanner:
         self.latest = est  # latest fresh reliable estimate seen during the attempt
         self.initial_stamp_ns = est.stamp_ns
         self.phase = "approach"
+        self.success = False
         self.retreat_target: np.ndarray | None = None
         self.retreat_start_ns = 0
         #: first time the camera came within catch_min_vision_dist_m of the marker

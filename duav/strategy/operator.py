@@ -457,6 +457,7 @@ class StrategyOperator:
             frozen_array(g_T_h), frozen_array(g_T_m_ref))
         self._n["catches_success" if success else "catches_failure"] += 1
         c.phase = "retreat"
+        c.success = success
         c.retreat_start_ns = now_ns
         if self._arm_T is not None:
             back = self._arm_T.copy()
@@ -627,7 +628,7 @@ class StrategyOperator:
         # retreat
         done_to = Strategy.SPOT if (cfg.after_catch == "spot"
                                     and cfg.is_allowed(Strategy.SPOT)) else Strategy.IDLE
-        res = "success" if (self._outcome is not None and self._outcome.success) else "failure"
+        res = "success" if c.success else "failure"
         if c.retreat_target is None:
             self._go(done_to, now_ns, f"catch {res}; no retreat pose")
             return None, "", "idle", self._lim_follow

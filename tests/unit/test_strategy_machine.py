@@ -1,0 +1,367 @@
+"""Strategy machine (thesis 2.2.1, 3.1.1): every transition and every refusal, driven by
+scripted estimate streams in a closed loop where the arm follows the setpoints perfectly."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from duav.strategy import Strategy, StrategyConfig, StrategyOperator, StrategyOutput
+from duav.strategy.closed_loop import marker_pose
+
+T0 = 1_000_000_000_000
+DT_NS = 10_000_000  # 100 Hz
+COV_GOOD = np.diag([0.01**2] * 3 + [0.003**2] * 3)
+
+FAR = np.array([1.6, 0.0, 0.55])  # Stalk pose out of reach: Watch
+MID = np.array([0.95, 0.0, 0.55])  # Stalk and Prey reachable, dock not (default scene)
+NEAR = np.array([0.70, 0.0, 0.50])  # dockable
+
+
+@dataclass
+class Est:
+    p: np.ndarray
+    v: np.ndarray | None = None
+    cov: np.ndarray | None = None
+    reliable: bool = True
+    vision_age_s: float = 0.05
+    nan: bool = False
+    send: bool = True
+
+
+class Driver:
+    """Feeds arm state + an estimate each 10 ms tick, steps, moves the arm to g_T_s."""
+
+    def __init__(self, op: StrategyOperator | None = None, **cfg: object) -> None:
+        self.op = op or StrategyOperator(StrategyConfig(**cfg))
+        self.g_T_h = self.op.cfg.g_T_spot()
+        self.now = T0
+        self.outs: list[StrategyOutput] = []
+
+    def run(self, seconds: float, est: Callable[[float], Est] | Est,
+            until: Callable[[StrategyOutput], bool] | None = None) -> StrategyOutput:
+        out = None
+        for k in range(int(round(seconds * 100))):
+            self.now += DT_NS
+            e = est(k * 0.01) if callable(est) else est
+            self.op.on_arm_state(self.now, self.g_T_h)
+            if e.send:
+                T = marker_pose(e.p)
+                if e.nan:
+                    T[0, 3] = np.nan
+                self.op.on_estimate(self.now, T, np.zeros(3) if e.v is None else e.v,
+                                    COV_GOOD if e.cov is None else e.cov, e.reliable,
+                                    e.vision_age_s)
+            out = self.op.step(self.now)
+            self.outs.append(out)
+            if out.g_T_s is not None:
+                self.g_T_h = np.array(out.g_T_s)
+            if until is not None and until(out):
+                break
+        assert out is not None
+        return out
+
+    def transitions(self) -> list[tuple[str, str]]:
+        return [(e.from_strategy.value, e.to_strategy.value) for o in self.outs for e in o.events]
+
+    def reasons(self) -> list[str]:
+        return [e.reason for o in self.outs for e in o.events]
+
+    def start(self) -> None:
+        ok, why = self.op.request({"cmd": "start"}, self.now)
+        assert ok, why
+
+
+def at(s: Strategy) -> Callable[[StrategyOutput], bool]:
+    return lambda o: o.strategy is s
+
+
+def test_starts_idle_holds_and_only_user_start_leaves_idle() -> None:
+    d = Driver()
+    out = d.run(2.0, Est(MID))
+    assert out.strategy is Strategy.IDLE and out.holding and out.g_T_s is None
+    assert d.transitions() == []
+    d.start()
+    out = d.run(0.01, Est(MID))
+    assert d.transitions() == [("idle", "spot")]
+    assert d.reasons() == ["user start"]
+
+
+def test_full_chain_spot_watch_stalk_prey_catch_retreat_idle() -> None:
+    d = Driver()
+    d.start()
+    d.run(5.0, Est(FAR), until=at(Strategy.WATCH))
+    out = d.run(3.0, Est(FAR))
+    assert out.strategy is Strategy.WATCH  # too far for d_stalk: Watch follows farther away
+    assert out.follow_distance_m > d.op.cfg.d_stalk_m + 0.1
+    assert d.op.sp.space.contains(out.g_T_target[:3, 3], d.op.cfg.reach_margin_m)
+    d.run(8.0, Est(MID), until=at(Strategy.PREY))
+    out = d.run(3.0, Est(MID))
+    assert out.strategy is Strategy.PREY  # dock pose not reachable at MID: stays in Prey
+    out = d.run(10.0, Est(NEAR), until=lambda o: o.catch_outcome is not None)
+    assert out.catch_outcome is not None and out.catch_outcome.success, out.catch_outcome
+    assert out.strategy is Strategy.CATCH and out.catch_phase == "retreat"
+    d.run(5.0, Est(NEAR), until=at(Strategy.IDLE))
+    assert d.transitions() == [("idle", "spot"), ("spot", "watch"), ("watch", "stalk"),
+                               ("stalk", "prey"), ("prey", "catch"), ("catch", "idle")]
+    assert "retreat complete" in d.reasons()[-1] and "success" in d.reasons()[-1]
+    # the retreat moved the flange back along -z of the flange by retreat_distance_m
+    grab = out.catch_outcome.g_T_h
+    back = np.linalg.norm(d.g_T_h[:3, 3] - grab[:3, 3])
+    assert back == pytest.approx(d.op.cfg.retreat_distance_m, abs=d.op.cfg.retreat_tol_m)
+
+
+def test_after_catch_spot_is_configurable() -> None:
+    d = Driver(after_catch="spot")
+    d.start()
+    d.run(20.0, Est(NEAR), until=lambda o: o.catch_outcome is not None)
+    d.run(5.0, Est(NEAR), until=lambda o: o.strategy is not Strategy.CATCH)
+    assert d.transitions()[-1] == ("catch", "spot")
+
+
+def test_demotions_prey_to_stalk_to_watch_when_targets_leave_the_space() -> None:
+    d = Driver()
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.PREY))
+    d.run(3.0, Est(np.array([1.25, 0.0, 0.55])), until=at(Strategy.STALK))
+    assert d.transitions()[-1] == ("prey", "stalk")
+    assert "prey target outside the reachable space" in d.reasons()[-1]
+    d.run(3.0, Est(FAR), until=at(Strategy.WATCH))
+    assert d.transitions()[-1] == ("stalk", "watch")
+
+
+def test_lost_pose_holds_then_goes_to_spot_after_the_timeout() -> None:
+    d = Driver()
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    n0 = len(d.outs)
+    out = d.run(5.0, Est(MID, send=False), until=at(Strategy.SPOT))
+    assert d.transitions()[-1] == ("stalk", "spot")
+    assert "pose lost" in d.reasons()[-1]
+    lost_for = (len(d.outs) - n0) * 0.01
+    cfg = d.op.cfg
+    assert cfg.lost_timeout_s + cfg.max_estimate_age_s - 0.02 <= lost_for
+    assert lost_for <= cfg.lost_timeout_s + cfg.max_estimate_age_s + 0.05
+    # while lost (after the estimate went stale) it held: no target, braking only
+    held = [o for o in d.outs[n0:] if o.hold_reason.startswith("pose lost")]
+    assert held and all(o.g_T_target is None for o in held)
+    assert out.counters.estimates_stale_steps > 0
+
+
+@pytest.mark.parametrize("bad", ["unreliable", "nan", "stale_vision"])
+def test_bad_estimates_never_move_the_arm_and_lead_to_spot(bad: str) -> None:
+    d = Driver()
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    s0 = d.run(3.0, Est(MID)).strategy  # settle (in Stalk or Prey)
+    g_T_h0 = d.g_T_h.copy()
+    bad_est = {"unreliable": Est(MID + 0.2, reliable=False),
+               "nan": Est(MID + 0.2, nan=True),
+               "stale_vision": Est(MID + 0.2, vision_age_s=10.0)}[bad]
+    n0 = len(d.outs)
+    d.run(0.5, bad_est)
+    # no motion toward the (moved) bad estimate: only the tiny braking of the settled arm
+    assert np.linalg.norm(d.g_T_h[:3, 3] - g_T_h0[:3, 3]) < 1e-3
+    assert all(o.g_T_target is None for o in d.outs[n0:])
+    assert all(o.holding for o in d.outs[n0:])
+    d.run(3.0, bad_est, until=at(Strategy.SPOT))
+    assert d.transitions()[-1] == (s0.value, "spot")
+    c = d.outs[-1].counters
+    if bad == "unreliable":
+        assert c.estimates_unreliable >= 50
+    elif bad == "nan":
+        assert c.estimates_invalid >= 50
+
+
+def test_brain_rule_unreliable_estimator_blocks_every_advance() -> None:
+    d = Driver()
+    d.start()
+    d.run(5.0, Est(MID, reliable=False))
+    assert d.transitions() == [("idle", "spot")]
+    assert d.outs[-1].strategy is Strategy.SPOT
+
+
+def test_brain_rule_covariance_too_large_for_the_next_strategy_blocks_it() -> None:
+    cfg = StrategyConfig()
+    # small enough for watch, too large for stalk
+    cov = np.diag([0.01**2] * 3 + [(0.5 * (cfg.watch_sigma_pos_m + cfg.stalk_sigma_pos_m))**2] * 3)
+    d = Driver()
+    d.start()
+    out = d.run(6.0, Est(MID, cov=cov))
+    assert out.strategy is Strategy.WATCH
+    assert out.estimator_advice is Strategy.WATCH and out.setpoint_advice is Strategy.PREY
+    # covariance improves: the estimator now agrees, the machine advances
+    d.run(6.0, Est(MID), until=at(Strategy.PREY))
+    assert d.transitions()[-2:] == [("watch", "stalk"), ("stalk", "prey")]
+
+
+def test_brain_rule_unreachable_target_blocks_the_advance() -> None:
+    d = Driver()
+    d.start()
+    out = d.run(8.0, Est(FAR))
+    assert out.strategy is Strategy.WATCH
+    assert out.estimator_advice is Strategy.CATCH or out.estimator_advice is Strategy.PREY
+    assert out.setpoint_advice is Strategy.WATCH
+
+
+def _boundary_flips(freq_hz: float, **cfg: object) -> int:
+    d = Driver(**cfg)
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    d.op.request({"cmd": "disallow", "strategy": "prey"}, d.now)
+    # the marker jumps across the Stalk reachability boundary (x = 1.3) at freq_hz
+    n0 = len(d.transitions())
+    d.run(6.0, lambda t: Est(np.array(
+        [1.3 + 0.03 * np.sign(np.sin(2 * np.pi * freq_hz * t)), 0.0, 0.55])))
+    return len(d.transitions()) - n0
+
+
+def test_dwell_and_hysteresis_no_chatter_at_the_reach_boundary() -> None:
+    no_dwell = {"min_dwell_s": 0.0, "advance_hold_s": 0.0, "demote_hold_s": 0.0}
+    # without dwell the machine follows every 5 Hz jump (the test can fail) ...
+    assert _boundary_flips(5.0, **no_dwell) >= 50
+    # ... with the default dwell / hold times it does not move at all
+    assert _boundary_flips(5.0) == 0
+    # a slow 1 Hz swing is followed (2 transitions per period), never faster
+    assert _boundary_flips(1.0) <= 12
+
+
+def test_forced_idle_from_any_strategy() -> None:
+    for target in (Strategy.SPOT, Strategy.WATCH, Strategy.STALK, Strategy.PREY):
+        d = Driver()
+        d.start()
+        d.run(10.0, Est(FAR if target is Strategy.WATCH else MID), until=at(target))
+        ok, why = d.op.request({"cmd": "idle"}, d.now)
+        assert ok, why
+        out = d.run(0.01, Est(MID))
+        assert out.strategy is Strategy.IDLE
+        assert d.transitions()[-1] == (target.value, "idle")
+        assert d.reasons()[-1] == "forced idle by user"
+        out = d.run(2.0, Est(MID))
+        assert out.strategy is Strategy.IDLE and out.g_T_target is None
+
+
+def test_forced_idle_during_catch_reports_an_aborted_catch() -> None:
+    d = Driver()
+    d.start()
+    d.run(20.0, Est(NEAR), until=at(Strategy.CATCH))
+    d.op.request({"cmd": "idle"}, d.now)
+    out = d.run(0.01, Est(NEAR))
+    assert out.strategy is Strategy.IDLE
+    assert out.catch_outcome is not None and not out.catch_outcome.success
+    assert "aborted" in out.catch_outcome.reason
+
+
+def test_disallowed_strategy_is_skipped_or_blocks() -> None:
+    d = Driver()
+    ok, why = d.op.request({"cmd": "disallow", "strategy": "stalk"})
+    assert ok, why
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.PREY))
+    assert ("watch", "prey") in d.transitions()
+    assert Strategy.STALK not in [o.strategy for o in d.outs]
+    d2 = Driver()
+    d2.op.request({"cmd": "disallow", "strategy": "catch"})
+    d2.start()
+    out = d2.run(10.0, Est(NEAR))
+    assert out.strategy is Strategy.PREY and out.setpoint_advice is Strategy.CATCH
+
+
+def test_disallowing_the_current_strategy_steps_down_and_allow_restores() -> None:
+    d = Driver()
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.PREY))
+    ok, _ = d.op.request({"cmd": "disallow", "strategy": "prey"}, d.now)
+    assert ok
+    d.run(0.01, Est(MID))
+    assert d.transitions()[-1] == ("prey", "stalk")
+    assert d.reasons()[-1] == "prey disallowed by user"
+    assert d.op.request({"cmd": "allow", "strategy": "prey"}, d.now)[0]
+    d.run(3.0, Est(MID), until=at(Strategy.PREY))
+    assert d.transitions()[-1] == ("stalk", "prey")
+
+
+@pytest.mark.parametrize(("cmd", "fragment"), [
+    ({"cmd": "disallow", "strategy": "idle"}, "idle cannot be disallowed"),
+    ({"cmd": "allow", "strategy": "pounce"}, "unknown strategy"),
+    ({"cmd": "jump"}, "unknown cmd"),
+    ({"cmd": "idle", "now": 1}, "takes exactly"),
+    ({"strategy": "spot"}, "must be a dict with a string 'cmd'"),
+    ({"cmd": "config", "params": {"d_stalk_m": -1.0}}, "d_stalk_m"),
+    ({"cmd": "config", "params": {"warp": 9}}, "warp"),
+])
+def test_refused_requests_return_a_reason_and_change_nothing(cmd: dict, fragment: str) -> None:
+    op = StrategyOperator()
+    before = op.cfg
+    ok, why = op.request(cmd)
+    assert not ok and fragment in why
+    assert op.cfg == before
+    assert op.counters.requests_refused == 1
+
+
+def test_start_is_refused_when_not_idle_or_spot_disallowed() -> None:
+    op = StrategyOperator()
+    assert op.request({"cmd": "start"}) == (True, "started: spot")
+    ok, why = op.request({"cmd": "start"})
+    assert not ok and "not idle" in why
+    op2 = StrategyOperator()
+    assert op2.request({"cmd": "disallow", "strategy": "spot"})[0]
+    ok, why = op2.request({"cmd": "start"})
+    assert not ok and "spot is disallowed" in why
+
+
+def test_runtime_parameter_change_moves_the_follow_distance() -> None:
+    d = Driver()
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    ok, why = d.op.request({"cmd": "disallow", "strategy": "prey"}, d.now)
+    assert ok, why
+    ok, why = d.op.update_config({"d_stalk_m": 0.5, "k_p": 3.0})
+    assert ok, why
+    d.run(4.0, Est(MID))
+    g_T_c = d.g_T_h @ d.op.cfg.h_T_c()
+    assert np.linalg.norm(g_T_c[:3, 3] - MID) == pytest.approx(0.5, abs=2e-3)
+
+
+def test_bad_clock_and_missing_arm_state_hold() -> None:
+    op = StrategyOperator()
+    op.request({"cmd": "start"})
+    out = op.step(T0)
+    assert out.g_T_s is None and out.hold_reason == "no fresh arm state"
+    op.on_arm_state(T0, StrategyConfig().g_T_spot())
+    op.step(T0 + DT_NS)
+    out = op.step(T0 + DT_NS)  # not increasing
+    assert out.g_T_s is None and out.counters.bad_clock_steps == 1
+    ok, why = op.on_arm_state(T0 + 2 * DT_NS, np.full((4, 4), np.nan))
+    assert not ok and op.counters.arm_states_invalid == 1
+
+
+@pytest.mark.parametrize(("kw", "fragment"), [
+    ({"g_T_m": np.eye(3)}, "shapes"),
+    ({"v_g": np.zeros(4)}, "shapes"),
+    ({"cov": np.full((6, 6), np.nan)}, "non-finite"),
+    ({"g_T_m": np.diag([2.0, 1.0, 1.0, 1.0])}, "rigid"),
+    ({"cov": -np.eye(6)}, "positive semi-definite"),
+    ({"cov": np.triu(np.ones((6, 6)))}, "symmetric"),
+    ({"vision_age_s": float("nan")}, "non-finite"),
+    ({"g_T_m": "garbage"}, "not numeric"),
+])
+def test_invalid_estimates_are_refused_and_counted(kw: dict, fragment: str) -> None:
+    op = StrategyOperator()
+    args = {"stamp_ns": T0, "g_T_m": marker_pose(MID), "v_g": np.zeros(3), "cov": COV_GOOD,
+            "reliable": True, "vision_age_s": 0.05}
+    args.update(kw)
+    ok, why = op.on_estimate(**args)
+    assert not ok and fragment in why
+    assert op.counters.estimates_invalid == 1
+
+
+def test_out_of_order_estimates_are_ignored() -> None:
+    op = StrategyOperator()
+    assert op.on_estimate(T0, marker_pose(MID), np.zeros(3), COV_GOOD, True, 0.0)[0]
+    ok, why = op.on_estimate(T0 - 1, marker_pose(MID), np.zeros(3), COV_GOOD, True, 0.0)
+    assert not ok and "out of order" in why
+    assert op.counters.estimates_out_of_order == 1
