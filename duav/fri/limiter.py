@@ -78,7 +78,9 @@ def _profile(
     """New velocity toward displacement d from velocity v (vector form, plain floats)."""
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist > 1e-12:
-        speed = min(vmax, math.sqrt(2.0 * amax * dist), dist / dt)
+        # discrete braking profile: v dt / 2 + v^2 / (2 a) <= d  (stops without overshoot)
+        h = 0.5 * amax * dt
+        speed = min(vmax, math.sqrt(h * h + 2.0 * amax * dist) - h, dist / dt)
         s = speed / dist
         wx, wy, wz = dx * s, dy * s, dz * s
     else:
@@ -243,9 +245,15 @@ class CartesianLimiter:
         vx, vy, vz = _profile(tx - c[3], ty - c[7], tz - c[11], lv[0], lv[1], lv[2],
                               cfg.max_lin_vel_m_s, cfg.max_lin_acc_m_s2, dt_s)
         lv[0], lv[1], lv[2] = vx, vy, vz
-        c[3] += vx * dt_s
-        c[7] += vy * dt_s
-        c[11] += vz * dt_s
+        nx, ny, nz = c[3] + vx * dt_s, c[7] + vy * dt_s, c[11] + vz * dt_s
+        # hard guarantee: the command itself never leaves the workspace
+        cx, cy, cz = self._clamp_workspace(nx, ny, nz)
+        if cx != nx or cy != ny or cz != nz:
+            inside = self._clamp_workspace(c[3], c[7], c[11]) == (c[3], c[7], c[11])
+            if inside:
+                nx, ny, nz = cx, cy, cz
+                lv[0], lv[1], lv[2] = (nx - c[3]) / dt_s, (ny - c[7]) / dt_s, (nz - c[11]) / dt_s
+        c[3], c[7], c[11] = nx, ny, nz
         ex, ey, ez = rot_delta(target, c)  # type: ignore[arg-type]
         av = self.ang_vel
         wx, wy, wz = _profile(ex, ey, ez, av[0], av[1], av[2],
@@ -306,7 +314,8 @@ class JointLimiter:
             t = min(max(q[i], -lim), lim)
             d = t - c[i]
             dist = abs(d)
-            w = math.copysign(min(vmax, math.sqrt(2.0 * amax * dist), dist / dt_s), d)
+            h = 0.5 * amax * dt_s
+            w = math.copysign(min(vmax, math.sqrt(h * h + 2.0 * amax * dist) - h, dist / dt_s), d)
             a = min(max(w - v[i], -amax * dt_s), amax * dt_s)
             v[i] += a
             c[i] += v[i] * dt_s

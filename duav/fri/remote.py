@@ -65,7 +65,8 @@ class FriConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     listen_host: str = "0.0.0.0"
-    port: int = Field(C.DEFAULT_PORT, ge=1, le=65535)
+    port: int = Field(C.DEFAULT_PORT, ge=0, le=65535)
+    """UDP port to bind (0: ephemeral, for tests)."""
     krc_host: str = "127.0.0.1"
     """Only datagrams from this IP are accepted."""
     krc_port: int | None = Field(None, ge=1, le=65535)
@@ -150,7 +151,7 @@ class FriRemote:
         self.rx = self.tx_count = self.malformed = self.foreign = 0
         self.out_of_order = self.seq_gaps = self.late = self.timeouts = 0
         self.rejected_setpoints = self.stale_cycles = self.krc_aborts = 0
-        self.command_refused = self.quality_exits = 0
+        self.command_refused = self.quality_exits = self.send_errors = 0
         self.hist = [0] * cfg.hist_bins
         self._bin_ns = cfg.hist_bin_us * 1000.0
         self._late_ns = cfg.late_us * 1000.0

@@ -98,6 +98,8 @@ class KrcConfig(BaseModel):
     max_jnt_torque_nm: float = Field(150.0, gt=0.0)
     jnt_pos_bandwidth_rad_s: float = Field(60.0, gt=0.0)
     dls_damping: float = Field(0.02, gt=0.0)
+    null_damping_1_s: float = Field(20.0, ge=0.0)
+    """Damping rate of the arm's self-motion (null space of the Jacobian) [1/s]."""
     start_position_m: Vec3 = (0.40, 0.0, 0.60)
     start_rotation: Mat33 = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0))
     """g_R_h at start: tool z along +x of g."""
@@ -525,9 +527,13 @@ class KrcSim:
         if tn > cfg.max_torque_nm:
             torque *= cfg.max_torque_nm / tn
         self.last_wrench = np.concatenate([torque, force])
-        twist_new = twist + np.concatenate([torque / inertia, force / m]) * dt_s
-        lam2 = cfg.dls_damping ** 2
-        qd = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_new)
+        dtwist = np.concatenate([torque / inertia, force / m]) * dt_s
+        # Only the velocity change goes through the damped pseudo-inverse (so DLS damping does
+        # not drag the motion); the null-space (self-motion) velocity is damped separately.
+        A = J @ J.T + cfg.dls_damping ** 2 * np.eye(6)
+        qd = self.qd + J.T @ np.linalg.solve(A, dtwist)
+        qd_task = J.T @ np.linalg.solve(A, J @ qd)
+        qd -= min(1.0, cfg.null_damping_1_s * dt_s) * (qd - qd_task)
         self._integrate_joints(qd, dt_s)
 
     # ------------------------------------------------------------------ accessors
@@ -564,59 +570,66 @@ def run_krc(
     """Run the simulated KRC over UDP until ``stop()`` is true (or ``max_cycles``).
 
     Sends one MSR per sample time to ``(remote_host, remote_port)`` on a deadline-based
-    schedule (``time.monotonic_ns``), waits for replies in ``recvmsg`` with a timeout up to the
-    next deadline (no busy-poll) and stamps them with the kernel receive time.  ``on_period``
-    is called once per period after the send (e.g. to publish truth).  Returns the sim.
+    schedule (``time.monotonic_ns`` + ``time.sleep``, i.e. clock_nanosleep; no busy-poll) and,
+    just before each send, drains the replies, which carry their kernel receive time
+    (``SO_TIMESTAMPNS``) so a reply counts as in time iff it *arrived* before the deadline.
+    ``on_period`` is called once per period after the send (e.g. to publish truth).
     """
     sim = sim or KrcSim(cfg)
     T_ns = int(cfg.sample_time_s * 1e9)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     sock.bind((cfg.bind_host, cfg.bind_port))
+    sock.setblocking(False)
     dest = (cfg.remote_host, cfg.remote_port)
     buf = bytearray(4096)
     mv = memoryview(buf)
+    bufs = [mv]
     cycles = 0
-    next_mono = time.monotonic_ns()
     overruns = 0
+    next_mono = time.monotonic_ns()
     try:
         while not stop() and (max_cycles is None or cycles < max_cycles):
+            # Deadline-based timer: clock_nanosleep (hrtimer) until the next period.
+            rem = next_mono - time.monotonic_ns()
+            if rem > 0:
+                time.sleep(rem * 1e-9)
+            # Replies carry their kernel arrival time, so draining them just before the
+            # next send decides in-time vs missed exactly, whenever this process woke up.
+            while True:
+                try:
+                    n, anc, flags, addr = sock.recvmsg_into(bufs, 64)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    sim.send_errors += 1  # ICMP port unreachable from an earlier send
+                    continue
+                recv_ns = time.time_ns()
+                for level, typ, d in anc:
+                    if level == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS and len(d) >= 16:
+                        sec, nsec = _TS.unpack_from(d)
+                        recv_ns = sec * 1_000_000_000 + nsec
+                if flags & socket.MSG_TRUNC:
+                    sim.malformed += 1
+                    continue
+                sim.on_cmd(mv[:n], addr, recv_ns)
             now_mono = time.monotonic_ns()
-            if now_mono >= next_mono:
-                now_wall = time.time_ns()
-                if now_mono - next_mono > T_ns:  # we fell behind by more than a period
-                    overruns += 1
-                    next_mono = now_mono
-                deadline_wall = now_wall + (next_mono + T_ns - now_mono)
-                data = sim.on_cycle(now_wall, deadline_wall)
-                if data is not None:
-                    try:
-                        sock.sendto(data, dest)
-                    except OSError:  # e.g. ECONNREFUSED: the remote is absent
-                        sim.send_errors += 1
-                sim.step_dynamics(cfg.sample_time_s)  # after the send: never delays it
-                next_mono += T_ns
-                cycles += 1
-                if on_period is not None:
-                    on_period(sim)
-                continue
-            timeout = (next_mono - now_mono) * 1e-9
-            sock.settimeout(max(timeout, 1e-6))
-            try:
-                n, anc, flags, addr = sock.recvmsg_into([mv], 64)
-            except TimeoutError:
-                continue
-            except OSError:
-                continue  # ICMP port unreachable surfaces here on Linux
-            recv_ns = time.time_ns()
-            for level, typ, d in anc:
-                if level == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS and len(d) >= 16:
-                    s, ns = _TS.unpack_from(d)
-                    recv_ns = s * 1_000_000_000 + ns
-            if flags & socket.MSG_TRUNC:
-                sim.malformed += 1
-                continue
-            sim.on_cmd(mv[:n], addr, recv_ns)
+            if now_mono - next_mono > T_ns:  # woke more than a period late: re-anchor
+                overruns += 1
+                next_mono = now_mono
+            now_wall = time.time_ns()
+            deadline_wall = now_wall + (next_mono + T_ns - now_mono)
+            data = sim.on_cycle(now_wall, deadline_wall)
+            if data is not None:
+                try:
+                    sock.sendto(data, dest)
+                except OSError:  # e.g. ECONNREFUSED: the remote is absent
+                    sim.send_errors += 1
+            sim.step_dynamics(cfg.sample_time_s)  # after the send: never delays it
+            next_mono += T_ns
+            cycles += 1
+            if on_period is not None:
+                on_period(sim)
     finally:
         sock.close()
     sim.overruns = overruns  # type: ignore[attr-defined]

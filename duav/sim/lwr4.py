@@ -191,7 +191,10 @@ def ik_dls(
         if ep < tol_pos_m and er < tol_rot_rad:
             return IkResult(q, True, it, ep, er)
         J = jacobian(q)
-        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
+        # damping fades near the solution (Levenberg-Marquardt-like) for fast final convergence
+        scale = min(1.0, 10.0 * float(np.linalg.norm(e)))
+        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * scale * scale * np.eye(6) + 1e-12 * np.eye(6),
+                                   e)
         m = float(np.max(np.abs(dq)))
         if m > max_step_rad:
             dq *= max_step_rad / m
