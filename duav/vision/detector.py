@@ -91,10 +91,11 @@ class VisionConfig(BaseModel):
     ordering_min_ratio: float = Field(9.0, ge=1.0)
     initial_pose: Literal["ippe_ordering", "sqpnp"] = "ippe_ordering"
     lm_max_iter: int = Field(30, ge=1, le=500)
-    pixel_sigma_px: float = Field(0.12, gt=0.0, le=20.0,
-                                  description="1-sigma noise of a dot centre coordinate")
+    pixel_sigma_px: float = Field(0.05, gt=0.0, le=20.0,
+                                  description="1-sigma noise of a centre coordinate (floor)")
     sigma_from_residual: bool = Field(
-        False, description="use max(pixel_sigma_px, residual RMS) instead of the fixed sigma")
+        True, description="sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6))): the pixel noise "
+                          "measured on this frame's residuals; False: pixel_sigma_px fixed")
     max_reproj_rms_px: float = Field(1.5, gt=0.0)
     max_pos_std_m: float = Field(0.05, gt=0.0)
     max_rot_std_rad: float = Field(0.2, gt=0.0)
@@ -421,7 +422,7 @@ class MarkerPipeline:
             return self._finish(self._last_T, m.dots_m, uv[tracked], centres_px[tracked], roi,
                                 len(uv))
         ordr = pnp.order_dots(uv, m.dots_m, m.hull_idx, m.inner_idx, K, cfg.ordering_min_ratio,
-                            noise_floor_px2=len(uv) * 2 * cfg.pixel_sigma_px ** 2)
+                            noise_floor_px2=len(uv) * 2 * max(cfg.pixel_sigma_px, 0.25) ** 2)
         if isinstance(ordr, str):
             return _fail(Reason.ORDERING_AMBIGUOUS, roi, len(uv))
         uv_o = uv[ordr.order]
@@ -446,8 +447,10 @@ class MarkerPipeline:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
         rms = fit.rms_px
         dist = float(np.linalg.norm(T[:3, 3]))
-        sigma = max(cfg.pixel_sigma_px, rms / math.sqrt(2)) if cfg.sigma_from_residual \
-            else cfg.pixel_sigma_px
+        dof = fit.residual.size - 6
+        sigma = cfg.pixel_sigma_px
+        if cfg.sigma_from_residual and dof > 0:
+            sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
         cov = pnp.covariance(fit.J, sigma)
         ex = {"iterations": fit.iterations, "sigma_px": sigma}
 

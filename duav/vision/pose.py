@@ -249,3 +249,22 @@ def order_dots(uv: np.ndarray, p_m: np.ndarray, hull_idx: np.ndarray, inner_idx:
     order[hull_idx] = idx0
     order[inner_idx] = inner_order
     return Ordering(order, T0, c0, c1)
+
+
+def pose_errors(c_T_m_true: np.ndarray, c_T_m_est: np.ndarray) -> tuple[float, float]:
+    """(translation error [m], rotation error [rad]) between two marker poses."""
+    from duav.geometry import inv, log_so3
+
+    dt = float(np.linalg.norm(c_T_m_est[:3, 3] - c_T_m_true[:3, 3]))
+    dr = float(np.linalg.norm(log_so3((inv(c_T_m_true) @ c_T_m_est)[:3, :3])))
+    return dt, dr
+
+
+def is_wrong_pose(c_T_m_true: np.ndarray, c_T_m_est: np.ndarray | None,
+                  max_rot_deg: float = 5.0, max_rel_dist: float = 0.1) -> bool:
+    """True if the estimate is > ``max_rot_deg`` or > ``max_rel_dist`` x distance off."""
+    if c_T_m_est is None:
+        return True
+    dt, dr = pose_errors(c_T_m_true, c_T_m_est)
+    return math.degrees(dr) > max_rot_deg or dt > max_rel_dist * float(
+        np.linalg.norm(c_T_m_true[:3, 3]))
