@@ -133,7 +133,9 @@ class StrategyOperator:
     def _request(self, cmd: Any, now_ns: int | None) -> tuple[bool, str]:
         if not isinstance(cmd, dict) or not isinstance(cmd.get("cmd"), str):
             return False, "request must be a dict with a string 'cmd'"
-        stamp = now_ns if isinstance(now_ns, int) else (self._last_now_ns or 0)
+        # Without a stamp the request is dated by the last step; the dwell then starts at
+        # the next step (stamp None).
+        stamp = now_ns if isinstance(now_ns, int) else self._last_now_ns
         name = cmd["cmd"]
         expected = {"start": {"cmd"}, "idle": {"cmd"}, "allow": {"cmd", "strategy"},
                     "disallow": {"cmd", "strategy"}, "config": {"cmd", "params"}}
@@ -398,9 +400,9 @@ class StrategyOperator:
         return e_best, s_best
 
     # ================================================================== transitions
-    def _go(self, to: Strategy, now_ns: int, reason: str) -> None:
+    def _go(self, to: Strategy, now_ns: int | None, reason: str) -> None:
         frm = self.strategy
-        self._events.append(StrategyEvent(int(now_ns), frm, to, reason))
+        self._events.append(StrategyEvent(int(now_ns or 0), frm, to, reason))
         self._n["transitions"] += 1
         self.strategy = to
         self._since_ns = now_ns
@@ -441,17 +443,18 @@ class StrategyOperator:
     def _fallback(self) -> Strategy:
         return Strategy.SPOT if self.cfg.is_allowed(Strategy.SPOT) else Strategy.IDLE
 
-    def _abort_catch(self, now_ns: int, reason: str) -> None:
+    def _abort_catch(self, now_ns: int | None, reason: str) -> None:
         c = self._catch
         if c is None or c.phase != "approach":
             return
         g_T_h = self._arm_T if self._arm_T is not None else np.full((4, 4), np.nan)
         self._finish(now_ns, False, reason, g_T_h, None, "prediction", math.nan, math.nan)
 
-    def _finish(self, now_ns: int, success: bool, reason: str, g_T_h: np.ndarray,
+    def _finish(self, now_ns: int | None, success: bool, reason: str, g_T_h: np.ndarray,
                 g_T_m_ref: np.ndarray | None, ref: str, pos: float, ang: float) -> None:
         c = self._catch
         assert c is not None
+        now_ns = c.start_ns if now_ns is None else now_ns
         self._outcome = CatchOutcome(
             success, reason, int(now_ns), (now_ns - c.start_ns) * 1e-9, pos, ang, ref,
             frozen_array(g_T_h), frozen_array(g_T_m_ref))
@@ -581,7 +584,8 @@ class StrategyOperator:
         if self._adv is None or self._adv[0] is not cand:
             self._adv = (cand, now_ns)
         held = (now_ns - self._adv[1]) * 1e-9
-        dwelt = (now_ns - (self._since_ns or now_ns)) * 1e-9
+        since = self._since_ns if self._since_ns is not None else now_ns
+        dwelt = (now_ns - since) * 1e-9
         if held >= cfg.advance_hold_s and dwelt >= cfg.min_dwell_s:
             reason = {
                 Strategy.WATCH: "marker found",
