@@ -91,8 +91,10 @@ class VisionConfig(BaseModel):
     ordering_min_ratio: float = Field(9.0, ge=1.0)
     initial_pose: Literal["ippe_ordering", "sqpnp"] = "ippe_ordering"
     lm_max_iter: int = Field(30, ge=1, le=500)
-    pixel_sigma_px: float = Field(0.05, gt=0.0, le=20.0,
-                                  description="1-sigma noise of a centre coordinate (floor)")
+    pixel_sigma_px: float = Field(
+        0.08, gt=0.0, le=20.0,
+        description="1-sigma noise of a centre coordinate (floor; 0.08 measured on renders: "
+                    "NEES ~ 5-8 for 6 DOF)")
     sigma_from_residual: bool = Field(
         True, description="sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6))): the pixel noise "
                           "measured on this frame's residuals; False: pixel_sigma_px fixed")
