@@ -408,6 +408,9 @@ class GtsamFusion(EstimatorBase):
 
     def _try_init(self, m: LiftedVision, n: int) -> bool:
         c = self.config
+        if n <= self._imu_start or self._imu_t[self._imu_start] > m.exposure_ns:
+            self.counters["vision_no_imu"] += 1  # e.g. exposed during an IMU outage
+            return False
         buf = self._init_buf
         buf.append(m)
         buf[:] = [b for b in buf if m.exposure_ns - b.exposure_ns <= c.init_window_s * 1e9]
@@ -483,10 +486,11 @@ class GtsamFusion(EstimatorBase):
         P = self._joint_P(key, R)
         self._kf_P = P
         bv = bias.vector()
-        b = _Base(nav, bias, bv[:3].copy(), bv[3:].copy(),
-                  gtsam.PreintegratedCombinedMeasurements(self._pparams, bias), t_k, t_k,
-                  np.zeros(3), np.zeros(3), P, 0.0, 0, np.zeros((6, 6)), np.zeros((3, 3)),
-                  math.inf, t_k, nav)
+        b = _Base(nav=nav, bias=bias, bias_a=bv[:3].copy(), bias_g=bv[3:].copy(),
+                  pim=gtsam.PreintegratedCombinedMeasurements(self._pparams, bias),
+                  kf_ns=t_k, last_ns=t_k, last_a=np.zeros(3), last_w=np.zeros(3), P=P,
+                  cov_dt=0.0, n=0, cov_ns=t_k, nav_now=nav, pose_cov=np.zeros((6, 6)),
+                  vel_cov=np.zeros((3, 3)), pos_sigma_max=math.inf)
         for _b_set in (b.bias_a, b.bias_g):
             _b_set.setflags(write=False)
         self._reintegrate(b, n)
