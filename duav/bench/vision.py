@@ -1,0 +1,194 @@
+"""vision: dot-marker pipeline (full frame, ROI) beside cv2.aruco tag36h11 + solvePnP.
+
+All frames are renders with known truth (duav.sim.camera).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import cv2
+import numpy as np
+
+from duav.bench.common import percentiles
+from duav.geometry import R_from_rpy, exp_se3, make_T
+from duav.sim.camera import ImageRect, RenderConfig, Renderer, tag_plane
+from duav.vision import pose as pnp
+from duav.vision.camera import CameraModel
+from duav.vision.detector import MarkerPipeline, VisionConfig
+from duav.vision.marker import load_marker
+
+TAG_M = 0.08  # tag black square = marker plate height
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=1000, help="frames per experiment")
+    parser.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
+
+
+def _pose(rng: np.random.Generator, d_lo: float, d_hi: float, tilt_deg: float = 50.0
+          ) -> np.ndarray:
+    d = rng.uniform(d_lo, d_hi)
+    tilt = rng.uniform(0, math.radians(tilt_deg))
+    az = rng.uniform(0, 2 * math.pi)
+    R = R_from_rpy(math.pi, 0, 0) @ R_from_rpy(tilt * math.cos(az), tilt * math.sin(az),
+                                               rng.uniform(-math.pi, math.pi))
+    return make_T(R, [rng.uniform(-0.25, 0.25) * d, rng.uniform(-0.12, 0.12) * d, d])
+
+
+def _blur_end(T: np.ndarray, blur_px: float, fx: float, rng: np.random.Generator) -> np.ndarray:
+    a = rng.uniform(0, 2 * math.pi)
+    dv = blur_px * T[2, 3] / fx
+    return exp_se3(np.array([0, 0, 0, dv * math.cos(a), dv * math.sin(a), 0])) @ T
+
+
+class _Tag:
+    """The baseline exactly as a user would write it: detectMarkers + solvePnP IPPE_SQUARE."""
+
+    def __init__(self, cam: CameraModel) -> None:
+        d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+        self.det = cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters())
+        s = TAG_M / 2
+        self.obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], np.float64)
+        self.cam = cam
+
+    def __call__(self, img: np.ndarray) -> np.ndarray | None:
+        corners, ids, _ = self.det.detectMarkers(img)
+        if ids is None or len(ids) == 0:
+            return None
+        ok, rvec, tvec = cv2.solvePnP(self.obj, corners[0].reshape(4, 2).astype(np.float64),
+                                      self.cam.K, self.cam.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        return pnp.rvec_tvec_to_T(rvec, tvec) if ok else None
+
+
+def run(args: argparse.Namespace) -> dict:
+    cv2.setNumThreads(args.threads)
+    n = 40 if args.smoke else args.frames
+    cam, m = CameraModel.load(), load_marker()
+    rng = np.random.default_rng(2024)
+    rows: list[dict] = []
+    tag = _Tag(cam)
+    det = MarkerPipeline(VisionConfig(), cam, m)
+    r = Renderer(RenderConfig(scene="office", seed=1), cam, m)
+
+    # (a) time per frame: marker and tag side by side in the same frames
+    t_full, t_roi, t_tag = [], [], []
+    for _ in range(max(n // 3, 20)):
+        T = _pose(rng, 0.4, 1.0, 35.0)
+        Tt = make_T(T[:3, :3], T[:3, 3] + [0.14 * T[2, 3], 0, 0])
+        img = r.render(T, planes=[tag_plane(Tt, TAG_M)]).copy()
+        det.reset_tracking()
+        t0 = time.perf_counter()
+        res = det.process(img)
+        t1 = time.perf_counter()
+        if res.ok:
+            det.process(img)
+            t2 = time.perf_counter()
+            det.process(img)
+            t_roi.append(time.perf_counter() - t2)
+        t_full.append(t1 - t0)
+        t0 = time.perf_counter()
+        tag(img)
+        t_tag.append(time.perf_counter() - t0)
+    pf, pr, pt = (percentiles(np.array(x) * 1e3) for x in (t_full, t_roi, t_tag))
+    rows.append({"exp": "a time", "case": "dots full frame", "p50_ms": pf["p50"],
+                 "p99_ms": pf["p99"], "tag_p50_ms": pt["p50"],
+                 "ratio_to_tag": pf["p50"] / pt["p50"]})
+    rows.append({"exp": "a time", "case": "dots ROI tracking", "p50_ms": pr["p50"],
+                 "p99_ms": pr["p99"], "tag_p50_ms": pt["p50"],
+                 "ratio_to_tag": pr["p50"] / pt["p50"]})
+
+    # (b) + (e) accuracy against distance, wrong poses
+    bins = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5)]
+    wrong_dots = wrong_tag = ok_total = tag_total = 0
+    per_bin = max(n // len(bins), 10)
+    for lo, hi in bins:
+        te, re, tt, rt, okd, okt = [], [], [], [], 0, 0
+        for _ in range(per_bin):
+            T = _pose(rng, lo, hi)
+            det.reset_tracking()
+            res = det.process(r.render(T))
+            if res.ok:
+                okd += 1
+                dt, dr = pnp.pose_errors(T, res.c_T_m)
+                te.append(dt)
+                re.append(dr)
+                wrong_dots += pnp.is_wrong_pose(T, res.c_T_m)
+            Tg = tag(r.render(None, planes=[tag_plane(T, TAG_M)]))
+            if Tg is not None:
+                okt += 1
+                dt, dr = pnp.pose_errors(T, Tg)
+                tt.append(dt)
+                rt.append(dr)
+                wrong_tag += pnp.is_wrong_pose(T, Tg)
+        ok_total += okd
+        tag_total += okt
+        med = lambda a: float(np.median(a)) if a else float("nan")  # noqa: E731
+        rows.append({"exp": "b accuracy", "case": f"{lo}-{hi} m", "rate": okd / per_bin,
+                     "t_med_mm": med(te) * 1e3, "t_p95_mm": float(np.percentile(te, 95)) * 1e3
+                     if te else float("nan"), "r_med_deg": math.degrees(med(re)),
+                     "tag_rate": okt / per_bin, "tag_t_med_mm": med(tt) * 1e3,
+                     "tag_r_med_deg": math.degrees(med(rt))})
+    rows.append({"exp": "e wrong poses", "case": ">5 deg or >10% dist", "frames": per_bin * 3,
+                 "ok": ok_total, "wrong": wrong_dots, "tag_ok": tag_total, "tag_wrong": wrong_tag})
+
+    # (c) detection rate against motion blur and occlusion
+    per = max(n // 5, 10)
+    for blur in (0, 4, 8, 12, 16):
+        okd = okt = 0
+        for _ in range(per):
+            T = _pose(rng, 0.4, 1.0, 40.0)
+            T1 = _blur_end(T, blur, cam.fx, rng)
+            det.reset_tracking()
+            okd += det.process(r.render(T, T1)).ok
+            okt += tag(r.render(None, planes=[tag_plane(T, TAG_M)]) if blur == 0 else
+                       _render_tag_blur(r, T, T1)) is not None
+        rows.append({"exp": "c blur", "case": f"{blur} px", "rate": okd / per,
+                     "tag_rate": okt / per})
+    okd = okt = 0
+    for _ in range(per):
+        T = _pose(rng, 0.4, 1.0, 40.0)
+        uv = r.project_dots(T)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        w = (hi - lo) * 0.3
+        x0 = rng.uniform(lo[0] - w[0], hi[0])
+        y0 = rng.uniform(lo[1] - w[1], hi[1])
+        occ = [ImageRect(x0, y0, x0 + w[0], y0 + w[1])]
+        det.reset_tracking()
+        okd += det.process(r.render(T, occluders=occ)).ok
+        okt += tag(r.render(None, planes=[tag_plane(T, TAG_M)], occluders=occ)) is not None
+    rows.append({"exp": "c occlusion", "case": "30% x 30% box", "rate": okd / per,
+                 "tag_rate": okt / per})
+
+    # (d) false detections on marker-free distractor scenes
+    false_dots = false_tag = 0
+    n_scenes = max(n // 50, 4)
+    frames_d = 0
+    for s in range(n_scenes):
+        rd = Renderer(RenderConfig(scene="distractors", seed=1000 + s, n_distractors=80), cam, m)
+        for _ in range(n // n_scenes):
+            img = rd.render(None)
+            det.reset_tracking()
+            false_dots += det.process(img).ok
+            false_tag += tag(img) is not None
+            frames_d += 1
+    rows.append({"exp": "d false det", "case": "distractor scenes", "frames": frames_d,
+                 "false": false_dots, "tag_false": false_tag})
+    return {"rows": rows, "threads": args.threads, "frames": n,
+            "goals": {"full_vs_tag": "<= 0.5", "roi_p50_ms": "< 1", "t_med_mm_0.5-1m": "< 1",
+                      "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
+
+
+def _render_tag_blur(r: Renderer, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
+    """Tag with the same motion blur: sub-frames averaged (as the marker renderer does)."""
+    from duav.geometry import interpolate
+
+    k = 12
+    acc = None
+    for i in range(k):
+        img = r.render(None, planes=[tag_plane(interpolate(T0, T1, (i + 0.5) / k), TAG_M)],
+                       noise=False).astype(np.float32)
+        acc = img if acc is None else acc + img
+    return np.clip(acc / k, 0, 255).astype(np.uint8)
