@@ -31,6 +31,7 @@ class Recorder(Node):
     """Records keys to MCAP; reports per-key counts in health and at stop."""
 
     Config = RecorderConfig
+    DRAIN_ON_STOP = True
 
     def setup(self) -> None:
         cfg = self.config
@@ -69,7 +70,7 @@ class Recorder(Node):
         self.extra_health["messages"] = sum(self.rec.counts.values())
 
     def on_stop(self) -> None:
-        # Drain what already arrived, then finish the file (summary and index).
+        # The runtime drained what had arrived; finish the file (summary and index).
         self.rec.close()
         counts = dict(sorted(self.rec.counts.items()))
         Path(str(self.rec.path) + ".counts.json").write_text(json.dumps(

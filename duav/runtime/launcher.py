@@ -199,6 +199,10 @@ class Launcher:
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             start_new_session=True)
         threading.Thread(target=self._pump, args=(proc, proc.popen), daemon=True).start()
+        log(f"started {proc.spec.id} (pid {proc.popen.pid}, {proc.path.name}"
+            + (f", cpu {proc.spec.cpu}" if proc.spec.cpu else "")
+            + (f", {proc.spec.realtime.policy} {proc.spec.realtime.priority}"
+               if proc.spec.realtime.policy != "other" else "") + ")")
 
     def _pump(self, proc: Proc, popen: subprocess.Popen[bytes]) -> None:
         assert popen.stdout is not None

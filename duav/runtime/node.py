@@ -161,6 +161,7 @@ class Node:
     RUN_ARG: ClassVar[str] = "arg"
     HEALTH_PERIOD_S: ClassVar[float] = 1.0
     AUTO_READY: ClassVar[bool] = True
+    DRAIN_ON_STOP: ClassVar[bool] = False  # dispatch queued messages before on_stop()
 
     def __init__(self, spec: NodeRuntimeSpec, session: zenoh.Session | None = None) -> None:
         self.spec = spec
@@ -184,6 +185,7 @@ class Node:
         self.counters: dict[str, int] = {}
         self.extra_health: dict[str, Any] = {}
         self._decls: list[Any] = []
+        self._setup_done = False
 
     # -- the API for node code -------------------------------------------------------------
 
@@ -299,11 +301,12 @@ class Node:
             self.key(f"control/stop/{self.id}"), stop_cb))
         self._decls.append(self.session.declare_queryable(
             self.key(f"config/{self.id}"), lambda q: self._q.put(("query", q))))
-        self.setup()
-        self.timer(self.HEALTH_PERIOD_S, self._publish_health)
-        if self.AUTO_READY:
-            self.ready()
         try:
+            self.setup()
+            self._setup_done = True
+            self.timer(self.HEALTH_PERIOD_S, self._publish_health)
+            if self.AUTO_READY:
+                self.ready()
             self._loop()
         finally:
             self._shutdown()
@@ -390,6 +393,16 @@ class Node:
         finally:
             query.drop()
 
+    def _drain(self, deadline: float) -> None:
+        """Dispatch the messages that already arrived (bounded by ``deadline``)."""
+        while time.monotonic() < deadline:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return
+            if item[0] == "msg":
+                self._dispatch(item)
+
     def _publish_health(self) -> None:
         dt = self.HEALTH_PERIOD_S
         rates = {}
@@ -417,15 +430,20 @@ class Node:
         self.session.put(self.key(f"health/{self.id}"), encode(h))
 
     def _shutdown(self) -> None:
+        """Stop cleanly even after a failure in setup() or a callback (then re-raised)."""
         try:
-            self.on_stop()
-            self._publish_health()  # final counts, for the launcher's summary
+            if self._setup_done:
+                if self.DRAIN_ON_STOP:
+                    self._drain(time.monotonic() + 5.0)
+                self.on_stop()
+                self._publish_health()  # final counts, for the launcher's summary
         finally:
             if self._token is not None:
                 self._token.undeclare()
                 self._token = None
             for inp in self._inputs.values():
-                inp.subscriber.undeclare()
+                if inp.subscriber is not None:
+                    inp.subscriber.undeclare()
             for d in self._decls:
                 d.undeclare()
             if self._own_session:
