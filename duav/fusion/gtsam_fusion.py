@@ -332,7 +332,7 @@ class GtsamFusion(EstimatorBase):
             remove = [self._imu_factor_idx[kb]]
         graph.add(gtsam.PriorFactorPose3(X(kn), gtsam.Pose3(m.g_T_i),
                                          gtsam.noiseModel.Gaussian.Covariance(m.cov_i)))
-        self._add_tilt_factor(graph, kn, t, n)
+        self._add_tilt_factor(graph, X(kn), t, n)
         values.insert(X(kn), pred.pose())
         values.insert(V(kn), pred.velocity())
         values.insert(B(kn), bias_a)
