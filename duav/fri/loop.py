@@ -221,10 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-mlock", action="store_true")
     p.add_argument("--shm", default=None, help="create this shared-memory segment")
     p.add_argument("--auto-command", action="store_true")
+    p.add_argument("--recv-timeout", type=float, default=0.1, help="KRC silence [s]")
     p.add_argument("--duration", type=float, default=None, help="seconds, then stop")
     p.add_argument("--result", default=None, help="write the LoopResult JSON here")
     a = p.parse_args(argv)
-    cfg = FriConfig(port=a.port, krc_host=a.krc_host, auto_command=a.auto_command)
+    cfg = FriConfig(port=a.port, krc_host=a.krc_host, auto_command=a.auto_command,
+                    recv_timeout_s=a.recv_timeout)
     shm = FriShm.create(a.shm) if a.shm else None
     rt = a.fifo > 0 or a.cpu is not None
     report = None

@@ -21,7 +21,9 @@ Handshake (KRL convention, docs/fri.md): the remote writes the control strategy 
 ``cmd.krl.intData[14]``, its request (10 monitor, 20 command, 30 close) into ``intData[15]`` and
 its state into ``intData[13]``; the KRC reports its KRL state in ``msr.krl.intData[15]``.
 Whenever the state is not CMD, or the KRC is not in command mode, or ``power == 0`` the command
-mirrors the measured pose (``cartPos = msrCartPos``, ``jntPos = cmdJntPos + offset``).
+mirrors the measured pose (``cartPos = msrCartPos``, ``jntPos = cmdJntPos + offset``); if the
+KRC still reports command mode (sync lost, e.g. after a timeout) it mirrors the KRC's commanded
+pose ``cmdCartPos`` instead, so that re-synchronising never makes a commanded step.
 """
 
 from __future__ import annotations
@@ -218,14 +220,15 @@ class FriRemote:
 
     def on_timeout(self, now_ns: int) -> None:
         """``recvfrom`` timed out: the KRC stopped sending (recv_timeout_s)."""
-        if self.link_ok:
-            self.timeouts += 1
-        self.link_ok = False
+        was_ok = self.link_ok
         self._last_seq = -1
         if self.state == RemoteState.KILL:
             self._set_state(RemoteState.IDLE, now_ns)
         elif self.state != RemoteState.IDLE:
             self._set_state(RemoteState.INIT, now_ns)
+        self.link_ok = False
+        if was_ok:
+            self.timeouts += 1  # counted once per outage, after the state changed
         if self._shutdown:
             self.finished = True
 
@@ -384,7 +387,13 @@ class FriRemote:
     # ------------------------------------------------------------------ helpers
 
     def _mirror(self, m: tuple[float | int, ...]) -> None:
-        self.cart.reset(m[C.MSR_S_MSR_CART])
+        # KRC in monitor mode: mirror the measured pose (friStart needs cmd == msr).  KRC still
+        # in command mode (we lost sync, or are ending): mirror its *commanded* pose, which is
+        # continuous with what it has, so the mirror itself never makes a commanded step.
+        if m[C.MSR_I_STATE] == C.FriState.CMD:
+            self.cart.reset(m[C.MSR_S_CMD_CART])
+        else:
+            self.cart.reset(m[C.MSR_S_MSR_CART])
         j = self._mirror_jnt
         o1 = C.MSR_S_CMD_JNT.start
         o2 = C.MSR_S_CMD_JNT_OFS.start

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from duav.fri import shm as S
+from duav.fri import shm as S  # noqa: N812
 
 
 @pytest.fixture()

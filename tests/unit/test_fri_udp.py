@@ -178,8 +178,6 @@ def test_krc_silence_times_out_and_resyncs() -> None:
         assert remote.timeouts == 1 and remote.state == RemoteState.INIT
         k.sim.fri_state = C.FriState.MON  # the real KRC drops to monitor on missed packets
         k.sim.krl_state = C.KrlState.MONITOR
-        with KrcThread(kc) as k2:
-            k2.sim = k.sim
         # resume with the same sim object
         k3 = KrcThread(kc)
         k3.sim = k.sim
