@@ -49,7 +49,7 @@ class Replay(Node):
         self.stats = RecordingStats()
         self._it = iter_recording(self.config.file, self._patterns, self.stats)
         self._first_ns: int | None = None
-        self._t0_mono = time.monotonic_ns()
+        self._t0_mono: int | None = None  # set at the first emission (after the graph starts)
         self._pending = self._next_in_window()
         if self._pending is None and self.stats.messages == 0:
             raise RecordingError(f"{self.config.file}: no messages on {self.config.keys}")
@@ -71,19 +71,25 @@ class Replay(Node):
         if self._pending is None:
             self._at_end()
             return
-        _key, log_ns, _ = self._pending
-        assert self._first_ns is not None
+        if self._t0_mono is None:
+            self.call_at(time.monotonic_ns(), self._emit)
+            return
+        self.call_at(self._due_ns(self._pending[1]), self._emit)
+
+    def _due_ns(self, log_ns: int) -> int:
+        assert self._first_ns is not None and self._t0_mono is not None
         offset = (log_ns - self._first_ns) / 1e9 - self.config.start_s
-        due = self._t0_mono + int(offset / self.config.speed * 1e9)
-        self.call_at(due, self._emit)
+        return self._t0_mono + int(offset / self.config.speed * 1e9)
 
     def _emit(self) -> None:
         now = time.monotonic_ns()
+        if self._t0_mono is None and self._pending is not None:
+            assert self._first_ns is not None
+            offset = (self._pending[1] - self._first_ns) / 1e9 - self.config.start_s
+            self._t0_mono = now - int(offset / self.config.speed * 1e9)
         while self._pending is not None:
             key, log_ns, payload = self._pending
-            assert self._first_ns is not None
-            offset = (log_ns - self._first_ns) / 1e9 - self.config.start_s
-            if self._t0_mono + int(offset / self.config.speed * 1e9) > now:
+            if self._due_ns(log_ns) > now:
                 break
             pub = self._pubs.get(key)
             if pub is None:

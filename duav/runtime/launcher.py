@@ -252,6 +252,7 @@ class Launcher:
         try:
             if not self._start_all():
                 return EXIT_FAILED
+            self._decls.append(self.session.liveliness().declare_token(f"{pfx}/started"))
             log(f"all {len(self.procs)} node(s) ready in {time.monotonic() - t_start:.1f} s"
                 + (f"; running for {self.args.duration:g} s" if self.args.duration else
                    "; Ctrl-C to stop"))

@@ -71,6 +71,7 @@ class NodeRuntimeSpec(BaseModel):
     params: dict[str, Any] = Field(default_factory=dict)
     inputs: dict[str, str] = Field(default_factory=dict)
     outputs: dict[str, str] = Field(default_factory=dict)
+    wait_start: bool = True  # hold timers until the launcher declares <prefix>/started
     cpu: list[int] | None = None
     rt_policy: str = "other"
     rt_priority: int = 0
@@ -307,10 +308,35 @@ class Node:
             self.timer(self.HEALTH_PERIOD_S, self._publish_health)
             if self.AUTO_READY:
                 self.ready()
+            if self.spec.wait_start:
+                self._wait_graph_started()
             self._loop()
         finally:
             self._shutdown()
         return 0
+
+    def _wait_graph_started(self) -> None:
+        """Block until the launcher says every node is ready, so no early message is lost.
+
+        The launcher declares the liveliness token ``<prefix>/started``; a node started
+        later (a restart) sees it at once through the token's history.
+        """
+        t_wait0 = time.monotonic_ns()
+        started = threading.Event()
+        sub = self.session.liveliness().declare_subscriber(
+            self.key("started"), lambda _s: (started.set(), self._q.put(("wake",))),
+            history=True)
+        try:
+            while not started.is_set() and not self._stop.is_set():
+                started.wait(0.5)
+        finally:
+            sub.undeclare()
+        now = time.monotonic_ns()
+        for _n, _i, t in self._timers:
+            # Periodic timers start now; one-shots keep their delay from setup().
+            t.next_ns = now + t.period_ns if t.period_ns else t.next_ns + (now - t_wait0)
+        self._timers = [(t.next_ns, i, t) for _n, i, t in self._timers]
+        heapq.heapify(self._timers)
 
     def _loop(self) -> None:
         q = self._q

@@ -24,7 +24,8 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from schemas import DecodeError, decode
@@ -108,18 +109,24 @@ def iter_recording(path: str | Path, keys: Iterable[str] | None = None,
         if magic != b"\x89MCAP0\r\n":
             raise RecordingError(f"{p}: not an MCAP file (starts with {magic[:8]!r})")
         f.seek(0)
-        reader = NonSeekingReader(f, validate_crcs=False)
-        it = reader.iter_messages()
+        channels: dict[int, str] = {}
+        records = StreamReader(f, skip_magic=False).records
         while True:
             try:
-                _schema, channel, message = next(it)
+                rec = next(records)
             except StopIteration:
                 break
             except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
                 st.truncated = True
-                st.error = f"{type(exc).__name__}: {exc}"
+                st.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 break
-            key = channel.topic
+            if isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+                continue
+            if not isinstance(rec, Message):
+                continue
+            message = rec
+            key = channels.get(rec.channel_id, "")
             if pats is not None and not key_matches(key, pats):
                 continue
             st.messages += 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -46,7 +48,8 @@ def test_estimate_round_trip(stamp, seq, g_T_m, v, cov, reliable, age, trace) ->
 
 
 @settings(max_examples=30, deadline=None)
-@given(h=st.integers(1, 40), w=st.integers(1, 40), c=st.sampled_from([1, 3]), seed=st.integers(0, 99))
+@given(h=st.integers(1, 40), w=st.integers(1, 40), c=st.sampled_from([1, 3]),
+       seed=st.integers(0, 99))
 def test_image_round_trip_is_zero_copy(h, w, c, seed) -> None:
     data = np.random.default_rng(seed).integers(0, 256, (h, w, c), dtype=np.uint8)
     payload = encode(Image(stamp_ns=1, data=data, encoding="bgr8" if c == 3 else "mono8"))
@@ -101,10 +104,9 @@ def test_wrong_type_version_and_shape_are_decode_errors() -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=600))
 def test_garbage_bytes_never_crash(data: bytes) -> None:
-    try:
+    # The only allowed failure is DecodeError (counted and dropped by the runtime).
+    with contextlib.suppress(DecodeError):
         decode(data)
-    except DecodeError:
-        pass  # the only allowed failure: counted and dropped by the runtime
 
 
 @settings(max_examples=200, deadline=None)
