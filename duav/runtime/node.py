@@ -254,6 +254,20 @@ class Node:
     def publish_raw(self, key_rel: str, payload: bytes) -> None:
         self.session.put(self.key(key_rel), payload)
 
+    def queryable(self, key_rel: str, handler: Callable[[bytes], bytes]) -> None:
+        """Answer queries on ``<prefix>/<key_rel>``: ``handler(payload) -> reply`` runs on the
+        event loop (so it may touch node state without locks)."""
+
+        def answer(query: Any) -> None:
+            try:
+                raw = query.payload.to_bytes() if query.payload is not None else b""
+                query.reply(query.key_expr, handler(raw))
+            finally:
+                query.drop()
+
+        self._decls.append(self.session.declare_queryable(
+            self.key(key_rel), lambda q: self._q.put(("call", answer, q))))
+
     def timer(self, period_s: float, callback: Callable[[], None]) -> _Timer:
         """Call ``callback()`` every ``period_s`` on the event loop (deadline based, no drift)."""
         t = _Timer(period_s, callback)
@@ -391,6 +405,8 @@ class Node:
             inp.callback(msg, Rx(recv_ns, pub_ns, key))
         elif kind == "query":
             self._answer_config(item[1])
+        elif kind == "call":
+            item[1](item[2])
 
     def _answer_config(self, query: Any) -> None:
         reply: dict[str, Any]

@@ -1,0 +1,77 @@
+"""Drone simulator: marker + IMU as one rigid body; publishes the IMU and (as truth) the pose.
+
+Publishes what a real IMU driver publishes on ``imu`` (raw accel/gyro in the body
+frame and the AHRS quaternion), and simulation truth on ``truth`` (``sim/drone``),
+which only simulators, the recorder and evaluation may read.
+"""
+
+from __future__ import annotations
+
+import time
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from duav.runtime.node import Node, run_node
+from duav.sim.drone import DroneConfig, DroneSim
+from duav.sim.imu import ImuConfig, ImuSim
+from schemas import ImuSample, SimDrone
+
+
+class DroneSimConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    drone: DroneConfig = Field(default_factory=DroneConfig)
+    imu: ImuConfig = Field(default_factory=ImuConfig)
+    truth_rate_hz: float = Field(default=100.0, gt=0, le=1000)
+    occlusions_s: list[tuple[float, float]] = Field(
+        default_factory=list, description="time windows [start, end] s after start, occluded")
+    occlude_y_band_m: tuple[float, float] | None = Field(
+        default=None, description="occluded while the marker's y in g is inside this band "
+        "(the thesis experiment: an occluder between A and B)")
+
+
+class DroneSimNode(Node):
+    """Seeded drone motion and IMU: the same seed gives the same motion and noise."""
+
+    Config = DroneSimConfig
+    OUTPUTS = ("imu", "truth")
+
+    def setup(self) -> None:
+        c = self.config
+        self.sim: DroneSim | None = None
+        self.imu = ImuSim(c.imu)
+        self.advertise("imu")
+        self.advertise("truth")
+        self.timer(1.0 / c.imu.rate_hz, self.on_imu)
+        self.timer(1.0 / c.truth_rate_hz, self.on_truth)
+        self.extra_health["yaw_offset_rad"] = self.imu.yaw_offset_rad
+
+    def _sim(self, now_ns: int) -> DroneSim:
+        if self.sim is None:  # time zero of the motion is the first tick after graph start
+            self.sim = DroneSim(self.config.drone, t0_ns=now_ns)
+        return self.sim
+
+    def on_imu(self) -> None:
+        now = time.time_ns()
+        s = self.imu.sample(now, self._sim(now).truth(now))
+        self.publish("imu", ImuSample(stamp_ns=now, accel_i=s.accel_i, gyro_i=s.gyro_i,
+                                      q_w_i=s.q_w_i))
+
+    def occluded(self, t_s: float, y_m: float) -> bool:
+        band = self.config.occlude_y_band_m
+        if band is not None and band[0] < y_m < band[1]:
+            return True
+        return any(a <= t_s < b for a, b in self.config.occlusions_s)
+
+    def on_truth(self) -> None:
+        now = time.time_ns()
+        sim = self._sim(now)
+        tr = sim.truth(now)
+        self.publish("truth", SimDrone(
+            stamp_ns=now, g_T_m=tr.g_T_m, g_T_i=tr.g_T_i, v_g=tr.v_g, a_g=tr.a_g,
+            omega_i=tr.omega_i, occluded=self.occluded(sim.t_s(now), float(tr.g_T_m[1, 3]))))
+
+
+NODE = DroneSimNode
+
+if __name__ == "__main__":
+    run_node(NODE)

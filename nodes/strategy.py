@@ -1,0 +1,119 @@
+"""Strategy operator: Idle/Spot/Watch/Stalk/Prey/Catch, setpoint and path generator.
+
+Commands (force Idle, start, allow/disallow a strategy) arrive as JSON queries on
+``<prefix>/strategy/command`` and are answered ``{"ok": ..., "reason": ...}``;
+parameters change through the usual ``<prefix>/config/strategy`` queryable.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+from pydantic import Field
+
+from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
+from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
+from schemas import ArmState, Estimate, Setpoint, StrategyState
+
+_NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s"}
+
+
+class StrategyNodeConfig(StrategyConfig):
+    rate_hz: float = Field(default=100.0, gt=0, le=1000)
+    auto_start: bool = Field(default=True, description="leave Idle for Spot at start")
+    state_period_s: float = Field(default=0.5, gt=0, le=60)
+
+
+class StrategyNode(Node):
+    """Runs the strategy machine at ``rate_hz``; publishes setpoints and transitions."""
+
+    Config = StrategyNodeConfig
+    INPUTS = ("estimate", "arm")
+    OUTPUTS = ("setpoint", "state")
+
+    def setup(self) -> None:
+        self.op = StrategyOperator(self._algo_cfg(self.config))
+        self.last_est_trace: dict[str, int] = {}
+        self.last_reason = "start"
+        self.last_catch: dict | None = None
+        self.advertise("setpoint")
+        self.advertise("state")
+        self.subscribe("estimate", Estimate, self.on_estimate)
+        self.subscribe("arm", ArmState, self.on_arm)
+        self.queryable("strategy/command", self.on_command)
+        if self.config.auto_start:
+            ok, why = self.op.request({"cmd": "start"}, time.time_ns())
+            self.last_reason = why if ok else f"auto start refused: {why}"
+        self.timer(1.0 / self.config.rate_hz, self.on_step)
+        self.timer(self.config.state_period_s, self.publish_state)
+
+    @staticmethod
+    def _algo_cfg(c: StrategyNodeConfig) -> StrategyConfig:
+        return StrategyConfig.model_validate(c.model_dump(exclude=_NODE_FIELDS))
+
+    def on_config(self, new: StrategyNodeConfig) -> None:  # type: ignore[override]
+        ok, why = self.op.update_config(new.model_dump(exclude=_NODE_FIELDS))
+        if not ok:
+            raise ConfigRejectedError(why)
+        self.config = new
+
+    def on_command(self, raw: bytes) -> bytes:
+        try:
+            cmd = json.loads(raw or b"{}")
+            ok, why = self.op.request(cmd, time.time_ns()) if isinstance(cmd, dict) else (
+                False, "a command must be a JSON object such as {\"cmd\": \"idle\"}")
+        except json.JSONDecodeError as exc:
+            ok, why = False, f"not JSON: {exc}"
+        self.event(f"command {raw!r}: {'accepted' if ok else 'refused'}: {why}")
+        return json.dumps({"ok": ok, "reason": why}).encode()
+
+    def on_estimate(self, m: Estimate, rx: Rx) -> None:
+        ok, _why = self.op.on_estimate(m.stamp_ns, m.g_T_m, m.v_g, m.cov, m.reliable,
+                                       m.vision_age_s)
+        if ok:
+            self.last_est_trace = {**m.trace, "estimate_rx": rx.recv_ns}
+        else:
+            self.count("estimates_refused")
+
+    def on_arm(self, m: ArmState, rx: Rx) -> None:
+        self.op.on_arm_state(m.stamp_ns, m.g_T_h)
+
+    def on_step(self) -> None:
+        now = time.time_ns()
+        out: StrategyOutput = self.op.step(now)
+        for ev in out.events:
+            self.last_reason = ev.reason
+            self.event(f"{ev.from_strategy} -> {ev.to_strategy}: {ev.reason}")
+        if out.catch_outcome is not None:
+            c = out.catch_outcome
+            self.last_catch = {"success": bool(c.success), "reason": c.reason,
+                               "stamp_ns": int(c.stamp_ns), "duration_s": float(c.duration_s),
+                               "pos_err_m": float(c.pos_err_m), "ang_err_rad": float(c.ang_err_rad),
+                               "reference": c.reference}
+            self.event(f"catch {'SUCCESS' if c.success else 'FAILED'}: {c.reason}",
+                       **self.last_catch)
+        if out.events or out.catch_outcome is not None:
+            self.publish_state(out)
+        if out.g_T_s is not None and np.all(np.isfinite(out.g_T_s)):
+            trace = {**self.last_est_trace, "setpoint": now}
+            self.publish("setpoint", Setpoint(stamp_ns=now, trace=trace, g_T_s=out.g_T_s,
+                                              strategy=str(out.strategy), twist=out.twist_b))
+        self.extra_health["strategy"] = str(out.strategy)
+        self.extra_health["hold_reason"] = out.hold_reason
+
+    def publish_state(self, out: StrategyOutput | None = None) -> None:
+        strat = str(out.strategy) if out is not None else str(self.op.strategy)
+        counters = {k: int(v) for k, v in vars(self.op.counters).items()
+                    if isinstance(v, int | np.integer)}
+        self.publish("state", StrategyState(
+            stamp_ns=time.time_ns(), strategy=strat, reason=self.last_reason,
+            allowed=[str(s) for s in self.op.cfg.allowed_strategies],
+            catch=self.last_catch, counters=counters))
+
+
+NODE = StrategyNode
+
+if __name__ == "__main__":
+    run_node(NODE)
