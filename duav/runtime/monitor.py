@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import contextlib
 import json
 import math
 import shutil
@@ -41,6 +40,7 @@ from typing import Any, TextIO
 
 import numpy as np
 import yaml
+import zenoh
 
 from duav.runtime.zsession import ZenohStartError, open_session
 from schemas import (
@@ -184,7 +184,7 @@ class MonitorState:
         self.k_arm = f"{p}/arm/state"
         self.k_truth = f"{p}/sim/drone"
 
-    def keys(self) -> list[str]:
+    def sample_keys(self) -> list[str]:
         """The key expressions to subscribe to (liveliness: :meth:`alive_key`)."""
         p = self.prefix
         return [f"{p}/health/*", f"{p}/events/*", self.k_strategy, self.k_estimate,
@@ -327,7 +327,8 @@ class MonitorState:
             return ["", f"ARM/FRI  - (nothing on {self.k_arm})"]
         a, recv = got
         hz = self._rates[self.k_arm].hz(now)
-        out = ["", f"ARM/FRI  remote {a.remote_state}  KRC {FRI_STATE.get(a.fri_state, a.fri_state)}"
+        krc = FRI_STATE.get(a.fri_state, a.fri_state)
+        out = ["", f"ARM/FRI  remote {a.remote_state}  KRC {krc}"
                f"  quality {QUALITY.get(a.quality, a.quality)}  power {a.power:#x}  {hz:.0f} Hz"
                f"  age {(now - recv) / 1e9:.1f} s"]
         p = a.g_T_h[:3, 3]
@@ -417,9 +418,9 @@ class _Stopper:
 def run_view(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     st = MonitorState(args.prefix)
     decls = [session.liveliness().declare_subscriber(
-        st.alive_key(), lambda s: st.on_alive(str(s.key_expr), s.kind.name == "PUT"),
+        st.alive_key(), lambda s: st.on_alive(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
         history=True)]
-    for k in st.keys():
+    for k in st.sample_keys():
         decls.append(session.declare_subscriber(
             k, lambda s: st.on_sample(str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
     try:
@@ -528,14 +529,14 @@ def run_hz(session: Any, args: argparse.Namespace, out: TextIO) -> int:
 
 def _query_config(session: Any, prefix: str, node: str, payload: bytes | None,
                   timeout_s: float) -> list[tuple[str, dict[str, Any] | str]]:
-    """(node, reply dict or error text) for every node answering on ``config/<node>``."""
+    """(node, reply dict or error text) for each reply on ``<prefix>/config/<node>``."""
     out: list[tuple[str, dict[str, Any] | str]] = []
     kw: dict[str, Any] = {"timeout": timeout_s}
     if payload is not None:
         kw["payload"] = payload
     for reply in session.get(f"{prefix}/config/{node}", **kw):
         if reply.ok is not None:
-            name = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+            name = node
             try:
                 doc = json.loads(reply.ok.payload.to_bytes())
             except ValueError as exc:
@@ -543,16 +544,15 @@ def _query_config(session: Any, prefix: str, node: str, payload: bytes | None,
                 continue
             out.append((name, doc if isinstance(doc, dict) else f"unexpected reply {doc!r}"))
         else:
-            out.append((node, f"error reply: {reply.err.payload.to_bytes().decode(errors='replace')}"))
+            text = reply.err.payload.to_bytes().decode(errors="replace")
+            out.append((node, f"error reply: {text}"))
     return out
 
 
 def _no_reply(session: Any, prefix: str, node: str, out: TextIO) -> int:
-    alive = [str(r.ok.key_expr).rsplit("/", 1)[-1]
-             for r in session.liveliness().get(f"{prefix}/alive/*", timeout=2.0)
-             if r.ok is not None]
+    alive = _alive_nodes(session, prefix)
     print(f"error: no node answered on {prefix}/config/{node} (alive nodes: "
-          f"{', '.join(sorted(alive)) or 'none'})", file=sys.stderr)
+          f"{', '.join(alive) or 'none'})", file=sys.stderr)
     return EXIT_ERROR
 
 
@@ -613,18 +613,31 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     return EXIT_REJECTED
 
 
+def _alive_nodes(session: Any, prefix: str) -> list[str]:
+    return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1]
+                  for r in session.liveliness().get(f"{prefix}/alive/*", timeout=2.0)
+                  if r.ok is not None)
+
+
 def run_get(session: Any, args: argparse.Namespace, out: TextIO) -> int:
-    node = args.node or "*"
-    replies = _query_config(session, args.prefix, node, None, args.timeout)
-    if not replies:
-        return _no_reply(session, args.prefix, node, out)
+    # Nodes reply on the query's key expression, so a wildcard query cannot tell who
+    # answered: ask each alive node by name.
+    nodes = [args.node] if args.node else _alive_nodes(session, args.prefix)
+    if not nodes:
+        print(f"error: no node alive on {args.prefix}/alive/*", file=sys.stderr)
+        return EXIT_ERROR
     status = EXIT_OK
-    for name, r in sorted(replies, key=lambda x: x[0]):
+    for node in nodes:
+        replies = _query_config(session, args.prefix, node, None, args.timeout)
+        if not replies:
+            status = max(status, _no_reply(session, args.prefix, node, out))
+            continue
+        r = replies[0][1]
         if isinstance(r, str):
-            print(f"error: {name}: {r}", file=sys.stderr)
+            print(f"error: {node}: {r}", file=sys.stderr)
             status = EXIT_ERROR
         else:
-            out.write(yaml.safe_dump({name: r.get("params", {})}, sort_keys=False))
+            out.write(yaml.safe_dump({node: r.get("params", {})}, sort_keys=False))
     return status
 
 
@@ -694,5 +707,4 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     except BrokenPipeError:  # `... | head`
         return EXIT_OK
     finally:
-        with contextlib.suppress(Exception):  # closing must not mask the exit status
-            session.close()
+        session.close()
