@@ -114,7 +114,7 @@ class Estimate(Message):
     v_g: Vec3  # marker velocity in g [m/s]
     bias_acc: Vec3 = Field(default_factory=lambda: np.zeros(3))
     bias_gyro: Vec3 = Field(default_factory=lambda: np.zeros(3))
-    cov: Cov6  # pose covariance, right perturbation of g_T_m, (omega, v)
+    cov: Cov6  # pose covariance (rotation, position) in g axes: R = Exp(dθ)·R̂, p = p̂ + dp
     reliable: bool
     vision_age_s: float
     success_rate: float = 0.0
