@@ -1,0 +1,210 @@
+"""Transport: duav Node runtime beside raw zenoh-python, process to process on loopback.
+
+(a) round trip of a ~500 B Estimate, ping -> pong -> ping between two OS processes, RTT
+reported (not halved); ours = both ends duav Nodes (Zenoh callback -> queue -> event loop ->
+decode -> callback -> encode -> publish), raw = zenoh-python callbacks putting bytes; plus a
+diagnostic variant ``node-bytes`` (event loop, no codec) that splits the overhead.
+(b) 1280x720x3 uint8 frames at 30 Hz: stamp -> receipt after decode, CPU % of each side,
+drops, Zenoh shared memory on (default config) vs off, ours beside raw.
+
+Topology = the runtime's: this process opens a router (as the launcher does) on an explicit
+tcp/127.0.0.1 port; each side is a peer process connecting to it and listening on
+tcp/127.0.0.1:0, so after gossip the two peers talk directly; multicast scouting off.
+Rounds of (a) interleave the variants so that machine load hits them alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from duav.bench._transport_proc import PREFIX
+from duav.bench.common import percentiles
+from duav.runtime.zsession import open_session
+
+REPO = Path(__file__).resolve().parents[2]
+PING_VARIANTS = {"raw": ("raw-pong", "raw-ping"), "node": ("node-pong", "node-ping"),
+                 "node-bytes": ("nodeb-pong", "nodeb-ping")}
+IMG_VARIANTS = {"raw": ("raw-img-rx", "raw-img-tx"), "node": ("node-img-rx", "node-img-tx")}
+
+
+class TransportBenchError(RuntimeError):
+    """A benchmark process failed, timed out or returned no result."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--pings", type=int, default=10_000,
+                        help="measured round trips per variant per round (default 10000)")
+    parser.add_argument("--warm-pings", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="rounds of (a); the variants are interleaved in each round")
+    parser.add_argument("--image-seconds", type=float, default=20.0,
+                        help="measured seconds of 30 Hz frames per configuration")
+    parser.add_argument("--rate-hz", type=float, default=30.0)
+    parser.add_argument("--skip", nargs="*", default=[], choices=("a", "b", "node-bytes"),
+                        help="leave out an experiment or the diagnostic variant")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _spawn(role: str, opt: dict[str, Any]) -> subprocess.Popen[str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                     else "")
+    return subprocess.Popen(
+        [sys.executable, "-m", "duav.bench._transport_proc", role, json.dumps(opt)],
+        cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _collect(p: subprocess.Popen[str], role: str, timeout_s: float) -> dict[str, Any]:
+    try:
+        out, err = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        raise TransportBenchError(f"{role} did not finish within {timeout_s} s; stderr:\n"
+                                  + err[-2000:]) from None
+    lines = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
+    if not lines:
+        raise TransportBenchError(f"{role} exited {p.returncode} without a result; stderr:\n"
+                                  + err[-2000:])
+    res: dict[str, Any] = json.loads(lines[-1][len("RESULT "):])
+    if "error" in res:
+        raise TransportBenchError(f"{role}: {res['error']}; stderr:\n{err[-2000:]}")
+    return res
+
+
+def _pair(responder: str, initiator: str, opt: dict[str, Any],
+          run_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Start both processes at once (the initiator waits on the responder's token)."""
+    opt = {**opt, "timeout_s": opt["setup_timeout_s"] + run_s + 5.0}
+    pr = _spawn(responder, opt)
+    pi = _spawn(initiator, opt)
+    try:
+        ri = _collect(pi, initiator, opt["timeout_s"] + 10.0)
+        rr = _collect(pr, responder, 15.0)
+    finally:
+        for p in (pi, pr):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.communicate()
+    return rr, ri
+
+
+def _ping_round(variant: str, opt: dict[str, Any]) -> dict[str, Any]:
+    responder, initiator = PING_VARIANTS[variant]
+    run_s = 2.0 + (opt["n"] + opt["warm"]) * 2e-3  # generous: 2 ms per round trip
+    pong, ping = _pair(responder, initiator, opt, run_s)
+    if not ping["complete"]:
+        raise TransportBenchError(f"{variant}: only {len(ping['rtt_ns'])} of {opt['n']} round "
+                                  "trips completed")
+    return {"rtt_us": np.asarray(ping["rtt_ns"], float) / 1e3, "resent": ping["resent"],
+            "stale": ping["stale"], "payload_bytes": ping["payload_bytes"],
+            "loop_us": pong.get("loop_us", []), "direct": bool(ping["peer"])}
+
+
+def run_pings(router: str, args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict]:
+    variants = ["raw", "node"] + ([] if args.smoke or "node-bytes" in args.skip
+                                  else ["node-bytes"])
+    n, warm, rounds = (300, 100, 1) if args.smoke else (args.pings, args.warm_pings, args.rounds)
+    opt = {"router": router, "n": n, "warm": warm, "setup_timeout_s": 10.0}
+    acc: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
+    for r in range(rounds):
+        order = variants if r % 2 == 0 else variants[::-1]
+        for v in order:
+            acc[v].append(_ping_round(v, opt))
+    rows, detail = [], {}
+    base: dict[str, float] = {}
+    for v in variants:
+        rtt = np.concatenate([x["rtt_us"] for x in acc[v]])
+        pc = percentiles(rtt)
+        loop = np.concatenate([np.asarray(x["loop_us"], float) for x in acc[v]])
+        if v == "raw":
+            base = pc
+        row: dict[str, Any] = {
+            "exp": "a rtt 500B", "variant": v, "n": pc["n"],
+            "p50_us": pc["p50"], "p99_us": pc["p99"], "p99.9_us": pc["p99.9"],
+            "max_us": pc["max"],
+            "x_raw_p50": pc["p50"] / base["p50"], "x_raw_p99": pc["p99"] / base["p99"],
+            "x_raw_p99.9": pc["p99.9"] / base["p99.9"],
+            "resent": sum(x["resent"] for x in acc[v]),
+            "direct": all(x["direct"] for x in acc[v]),
+        }
+        if loop.size:
+            row["pong_loop_p50_us"] = float(np.median(loop))
+        rows.append(row)
+        detail[v] = {"round_p50_us": [float(np.median(x["rtt_us"])) for x in acc[v]],
+                     "payload_bytes": acc[v][0]["payload_bytes"],
+                     "pong_enqueue_to_callback_us": percentiles(loop) if loop.size else None}
+    return rows, detail
+
+
+def run_images(router: str, args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict]:
+    seconds = 1.0 if args.smoke else args.image_seconds
+    n = max(1, round(seconds * args.rate_hz))
+    warm = 5 if args.smoke else round(args.rate_hz)  # 1 s of warm-up frames
+    rows, detail = [], {}
+    for shm in (True, False):
+        base: dict[str, float] = {}
+        for v in ("raw", "node"):
+            rx_role, tx_role = IMG_VARIANTS[v]
+            opt = {"router": router, "shm": shm, "n": n, "warm": warm, "rate_hz": args.rate_hz,
+                   "shape": [720, 1280, 3], "setup_timeout_s": 10.0}
+            rx, tx = _pair(rx_role, tx_role, opt, (n + warm) / args.rate_hz + 2.0)
+            lat = np.asarray(rx["lat_us"], float) / 1e3
+            pc = percentiles(lat)
+            if v == "raw":
+                base = pc
+            rows.append({
+                "exp": "b 720p 30Hz", "variant": v, "shm": "on" if shm else "off",
+                "n": pc.get("n", 0), "p50_ms": pc.get("p50", float("nan")),
+                "p99_ms": pc.get("p99", float("nan")), "max_ms": pc.get("max", float("nan")),
+                "x_raw_p50": pc.get("p50", float("nan")) / base.get("p50", float("nan")),
+                "sent": tx["sent"], "received": rx["received"],
+                "drops": tx["sent"] - rx["received"], "tx_cpu_pct": tx["cpu_pct"],
+                "rx_cpu_pct": rx["cpu_pct"], "direct": bool(tx["peer"]),
+            })
+            detail[f"{v}-shm-{'on' if shm else 'off'}"] = {
+                "keep_last_drops": rx["keep_last_drops"], "bad": rx["bad"],
+                "late_ticks": tx.get("late_ticks"), "frame_bytes": tx["frame_bytes"],
+                "got_end": rx["got_end"]}
+    return rows, detail
+
+
+def run(args: argparse.Namespace) -> dict:
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    router = open_session("router", [router_ep])
+    # as the launcher does once every node is ready: nodes hold their timers until they see it
+    started = router.liveliness().declare_token(f"{PREFIX}/started")
+    rows: list[dict[str, Any]] = []
+    detail: dict[str, Any] = {"router": router_ep, "rtt": "round trip (not halved)"}
+    try:
+        if "a" not in args.skip:
+            r, d = run_pings(router_ep, args)
+            rows += r
+            detail["a"] = d
+        if "b" not in args.skip:
+            r, d = run_images(router_ep, args)
+            rows += r
+            detail["b"] = d
+    finally:
+        started.undeclare()
+        router.close()
+    detail["wall_s"] = time.monotonic() - t0
+    return {"rows": rows, "detail": detail}
