@@ -433,13 +433,14 @@ def run_view(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         redraw = not args.plain and out.isatty()
         period = args.period if args.period else (0.5 if redraw else 2.0)
         if redraw:
-            out.write("\x1b[?25l")
+            out.write("\x1b[?25l\x1b[2J")
         try:
             while True:
                 if redraw:
                     size = shutil.get_terminal_size()
                     lines = st.render(width=size.columns)[:max(1, size.lines - 1)]
-                    out.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
+                    # home, each line then clear-to-end-of-line, clear below: no flicker
+                    out.write("\x1b[H" + "".join(ln + "\x1b[K\n" for ln in lines) + "\x1b[J")
                 else:
                     out.write("\n".join(st.render(width=10_000)) + "\n" + "-" * 40 + "\n")
                 out.flush()
