@@ -101,7 +101,7 @@ class CameraSim(Node):
         self.call_at(due, lambda: self._deliver(msg))
 
     def _deliver(self, msg: Image) -> None:
-        msg.trace["image_pub"] = time.time_ns()
+        msg.trace["image"] = time.time_ns()
         self.publish("image", msg)
 
 

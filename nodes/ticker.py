@@ -43,6 +43,9 @@ class Ticker(Node):
         assert isinstance(new, TickerConfig)
         if new.label == "forbidden":
             raise ConfigRejectedError("label 'forbidden' is refused by this node")
+        if new.rate_hz != self.config.rate_hz:
+            self._timer.active = False
+            self._timer = self.timer(1.0 / new.rate_hz, self.on_tick)
         self.config = new
 
     def on_tick(self) -> None:

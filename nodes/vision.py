@@ -44,7 +44,7 @@ class Vision(Node):
         t0 = time.perf_counter()
         res = self.pipeline.process(msg.data)
         done_ns = time.time_ns()
-        trace = {**msg.trace, "image_rx": rx.recv_ns, "detect": done_ns}
+        trace = {**msg.trace, "image_rx": rx.recv_ns, "detection": done_ns}
         self.count(f"result.{res.reason}")
         self.publish("marker", MarkerDetection(
             stamp_ns=msg.stamp_ns, trace=trace, ok=res.ok, reason=res.reason,

@@ -3,17 +3,19 @@
 Layout of one encoded message (the whole payload is valid msgpack, so any
 msgpack tool can read a recording)::
 
-    fixarray(2) [ header: map, blob: bin32 ]
+    fixarray(3) [ header_len: uint32, header: map, blob: bin32 ]
 
 ``header`` holds ``_t`` (message type name), ``_v`` (schema version),
-``_pub_ns`` (publish time, set by :func:`encode`) and every field; a numpy array
-field is replaced by ``{"__nd__": [dtype, shape, offset]}`` pointing into
-``blob``, the concatenated raw array bytes.  :func:`decode` rebuilds arrays with
-``np.frombuffer`` over the payload itself: an image decodes **without a copy**
-(the arrays are read-only views of the payload).
+``_pub_ns`` (publish time, set by :func:`encode`), ``_nd`` (the names of the
+array fields) and every field; an array field is ``[dtype, shape, offset]``
+pointing into ``blob``, the concatenated raw array bytes.  ``header_len`` lets
+the decoder parse the header with one ``msgpack.unpackb`` over exactly its bytes,
+and :func:`decode` builds arrays with ``np.frombuffer`` over the payload itself: an
+image decodes **without a copy** (the arrays are read-only views of the payload).
 
-Errors: every way a payload can be wrong raises :class:`DecodeError` (a
-``ValueError``), which the node runtime counts and drops.
+Arrays travel as top-level fields of a message (nested containers carry plain
+JSON-like values).  Errors: every way a payload can be wrong raises
+:class:`DecodeError` (a ``ValueError``), which the node runtime counts and drops.
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ import msgpack
 import numpy as np
 import pydantic
 
+_PREFIX = struct.Struct(">BBI")  # fixarray(3) marker, uint32 marker, header length
 _BIN32 = struct.Struct(">BI")
 _REGISTRY: dict[str, type] = {}
+_DTYPES: dict[str, np.dtype] = {}
 M = TypeVar("M")
 
 
@@ -46,89 +50,78 @@ def registry() -> dict[str, type]:
     return dict(_REGISTRY)
 
 
-def _flatten(value: Any, arrays: list[np.ndarray], offset: list[int]) -> Any:
-    if isinstance(value, np.ndarray):
-        a = np.ascontiguousarray(value)
-        ref = {"__nd__": [a.dtype.str, list(a.shape), offset[0]]}
-        arrays.append(a)
-        offset[0] += a.nbytes
-        return ref
-    if isinstance(value, dict):
-        return {k: _flatten(v, arrays, offset) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_flatten(v, arrays, offset) for v in value]
+def _plain(value: Any) -> Any:
     if isinstance(value, pydantic.BaseModel):
-        return {k: _flatten(getattr(value, k), arrays, offset) for k in type(value).model_fields}
+        return value.model_dump(mode="json")
+    if isinstance(value, np.generic):
+        return value.item()
     return value
 
 
 def encode(msg: pydantic.BaseModel, pub_ns: int | None = None) -> bytes:
     """Encode a registered message model into one payload (see module doc)."""
-    arrays: list[np.ndarray] = []
-    offset = [0]
-    header = {k: _flatten(getattr(msg, k), arrays, offset) for k in type(msg).model_fields}
+    arrays: list[memoryview] = []
+    offset = 0
+    header: dict[str, Any] = {}
+    nd: list[str] = []
+    for k in type(msg).model_fields:
+        v = getattr(msg, k)
+        if isinstance(v, np.ndarray):
+            a = np.ascontiguousarray(v)
+            header[k] = [a.dtype.str, a.shape, offset]
+            nd.append(k)
+            if a.nbytes:
+                arrays.append(memoryview(a.reshape(-1).view(np.uint8)))
+            offset += a.nbytes
+        else:
+            header[k] = _plain(v)
     header["_t"] = type(msg).__name__
     header["_v"] = getattr(msg, "SCHEMA_VERSION", 1)
     header["_pub_ns"] = time.time_ns() if pub_ns is None else pub_ns
+    header["_nd"] = nd
     head = msgpack.packb(header, use_bin_type=True)
-    parts = [b"\x92", head, _BIN32.pack(0xC6, offset[0])]
-    parts.extend(a.data for a in arrays)  # type: ignore[misc]
-    return b"".join(parts)
-
-
-def _rebuild(value: Any, buf: memoryview, base: int) -> Any:
-    if isinstance(value, dict):
-        nd = value.get("__nd__")
-        if nd is not None and len(value) == 1:
-            try:
-                dtype, shape, off = np.dtype(nd[0]), tuple(int(s) for s in nd[1]), int(nd[2])
-                count = math.prod(shape)
-                return np.frombuffer(buf, dtype=dtype, count=count, offset=base + off).reshape(
-                    shape)
-            except (TypeError, ValueError, IndexError) as exc:
-                raise DecodeError(f"bad array reference {nd!r}: {exc}") from exc
-        return {k: _rebuild(v, buf, base) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_rebuild(v, buf, base) for v in value]
-    return value
+    return b"".join([_PREFIX.pack(0x93, 0xCE, len(head)), head, _BIN32.pack(0xC6, offset),
+                     *arrays])
 
 
 def decode_header(payload: bytes | bytearray | memoryview) -> tuple[dict[str, Any], int]:
     """Parse the msgpack header; returns ``(header, blob_offset)`` without building arrays."""
     buf = memoryview(payload)
-    if len(buf) < 7 or buf[0] != 0x92:
-        raise DecodeError(f"not a duav message ({len(buf)} bytes, first byte "
-                          f"{buf[0] if len(buf) else None!r})")
-    # Feed the header in chunks: feeding the whole payload would copy a whole image.
-    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=len(buf), strict_map_key=False)
-    fed, chunk = 1, 2048
-    while True:
-        unpacker.feed(buf[fed:fed + chunk])
-        fed += chunk
-        try:
-            header = unpacker.unpack()
-            break
-        except msgpack.OutOfData:
-            if fed >= len(buf):
-                raise DecodeError("truncated msgpack header") from None
-            chunk *= 4
-        except (msgpack.exceptions.UnpackException, ValueError, TypeError) as exc:
-            raise DecodeError(f"bad msgpack header: {exc}") from exc
+    n = len(buf)
+    if n < 11 or buf[0] != 0x93 or buf[1] != 0xCE:
+        raise DecodeError(f"not a duav message ({n} bytes, starts {bytes(buf[:2])!r})")
+    _, _, hlen = _PREFIX.unpack_from(buf, 0)
+    pos = 6 + hlen
+    if pos + 5 > n:
+        raise DecodeError(f"truncated: header of {hlen} bytes in a {n}-byte payload")
+    try:
+        header = msgpack.unpackb(buf[6:pos], raw=False, strict_map_key=False)
+    except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError,
+            TypeError) as exc:
+        raise DecodeError(f"bad msgpack header: {exc}") from exc
     if not isinstance(header, dict) or "_t" not in header:
         raise DecodeError("header is not a map with a type name")
-    pos = 1 + unpacker.tell()
-    if len(buf) < pos + 5 or buf[pos] != 0xC6:
+    if buf[pos] != 0xC6:
         raise DecodeError("missing array blob")
     (_, blob_len) = _BIN32.unpack_from(buf, pos)
     base = pos + 5
-    if base + blob_len != len(buf):
-        raise DecodeError(f"blob length {blob_len} does not match payload ({len(buf) - base})")
+    if base + blob_len != n:
+        raise DecodeError(f"blob length {blob_len} does not match payload ({n - base})")
     return header, base
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:
     """Decode one payload into its message model (see :func:`decode_with_pub_ns`)."""
     return decode_with_pub_ns(payload, expected)[0]
+
+
+def _dtype(s: str) -> np.dtype:
+    dt = _DTYPES.get(s)
+    if dt is None:
+        dt = _DTYPES[s] = np.dtype(s)
+        if dt.hasobject:
+            raise TypeError("object arrays are not allowed")
+    return dt
 
 
 def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
@@ -151,6 +144,7 @@ def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
     header, base = decode_header(payload)
     tname, version = header.pop("_t"), header.pop("_v", None)
     pub_ns = header.pop("_pub_ns", None)
+    nd = header.pop("_nd", ())
     cls = _REGISTRY.get(tname) if expected is None else expected
     if cls is None:
         raise DecodeError(f"unknown message type {tname!r}")
@@ -159,9 +153,19 @@ def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
     want = getattr(cls, "SCHEMA_VERSION", 1)
     if version != want:
         raise DecodeError(f"{tname} schema version {version!r}, this build reads {want}")
-    fields = _rebuild(header, memoryview(payload), base)
+    if not isinstance(nd, list):
+        raise DecodeError("bad array index")
+    buf = payload if isinstance(payload, bytes | bytearray) else bytes(payload)
     try:
-        msg = cls.model_validate(fields)  # type: ignore[attr-defined]
+        for k in nd:
+            dtype, shape, off = header[k]
+            shape = tuple(shape)
+            header[k] = np.frombuffer(buf, dtype=_dtype(dtype), count=math.prod(shape),
+                                      offset=base + off).reshape(shape)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DecodeError(f"bad array field: {exc}") from exc
+    try:
+        msg = cls.model_validate(header)  # type: ignore[attr-defined]
     except pydantic.ValidationError as exc:
         raise DecodeError(f"{tname} failed validation: {exc.errors()[:3]}") from exc
     return msg, pub_ns if isinstance(pub_ns, int) else None

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from duav.runtime.graph import (
     REPO_ROOT,
     Graph,
@@ -68,6 +70,7 @@ class Proc:
     started_at: float = 0.0
     restart_at: float | None = None
     health: Health | None = None
+    zenoh: bool = True  # False: a plain process (the FRI loop): stopped by SIGTERM directly
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -143,7 +146,8 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
         configs[spec.id] = validate_params(spec, cls, graph.source)
         # The node process gets exactly what was validated (defaults and run argument included).
         spec.params = configs[spec.id].model_dump(mode="json")
-        procs.append(Proc(spec, resolve_run(spec.run, base_dir)))
+        procs.append(Proc(spec, resolve_run(spec.run, base_dir),
+                          zenoh=bool(getattr(cls, "ZENOH", True))))
     return graph, procs, configs
 
 
@@ -219,7 +223,7 @@ class Launcher:
         proc = self.by_id.get(node_id)
         if proc is None:
             return
-        alive = sample.kind.name == "PUT" if hasattr(sample.kind, "name") else True
+        alive = sample.kind == zenoh.SampleKind.PUT
         proc.ready = alive
         if alive:
             proc.state = "up"
@@ -399,6 +403,9 @@ class Launcher:
         log(f"stopping {len(alive)} node(s) ({why}): stop request")
         if self.session is not None:
             self.session.put(f"{self.graph.prefix}/control/stop", b"stop")
+        for p in alive:
+            if not p.zenoh:  # cannot hear the stop request: SIGTERM is its stop request
+                self._signal(p, signal.SIGTERM)
         if not self._wait_all(self.args.stop_timeout):
             late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
             log(f"SIGTERM to {late}")

@@ -79,6 +79,8 @@ class _Input:
     count: int = 0
     drops: int = 0
     decode_errors: int = 0
+    seq_gaps: int = 0  # messages lost upstream (transport, publisher), from seq numbers
+    last_seq: dict[str, int] = field(default_factory=dict)
     window_count: int = 0
     lat_ms: list[float] = field(default_factory=list)
     subscriber: Any = None
@@ -171,11 +173,14 @@ class Node:
         full = self.key(rel)
         inp = _Input(name, full, msg_type, callback, keep_last)
 
+        wildcard = "*" in full
+
         def on_sample(sample: zenoh.Sample, inp: _Input = inp) -> None:
+            # Runs on a Zenoh thread holding the GIL: copy the bytes, enqueue, nothing more.
             n = next(self._arrival)
             inp.latest = n
             self._q.put(("msg", inp, sample.payload.to_bytes(), time.time_ns(), n,
-                         str(sample.key_expr)))
+                         str(sample.key_expr) if wildcard else full))
 
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
         self._inputs[name] = inp
@@ -275,10 +280,33 @@ class Node:
                 self.ready()
             if self.spec.wait_start:
                 self._wait_graph_started()
-            self._loop()
+            self.main()
         finally:
             self._shutdown()
         return 0
+
+    def main(self) -> None:
+        """The node's main loop: by default the event loop.  A node with its own hard loop
+        (e.g. a 1 kHz UDP simulator) overrides this and calls :meth:`spin_once` often."""
+        self._loop()
+
+    def spin_once(self) -> None:
+        """Run due timers and dispatch queued messages without blocking."""
+        now = time.monotonic_ns()
+        while self._timers and self._timers[0][0] <= now:
+            _, _, t = heapq.heappop(self._timers)
+            if not t.active:
+                continue
+            t.callback()
+            if t.period_ns:
+                t.next_ns = max(t.next_ns + t.period_ns, now)
+                heapq.heappush(self._timers, (t.next_ns, next(self._timer_ids), t))
+        while True:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return
+            self._dispatch(item)
 
     def _wait_graph_started(self) -> None:
         """Block until the launcher says every node is ready, so no early message is lost.
@@ -350,6 +378,12 @@ class Node:
                     return
             inp.count += 1
             inp.window_count += 1
+            seq = getattr(msg, "seq", 0)
+            if seq:
+                last = inp.last_seq.get(key, 0)
+                if last and seq > last + 1:
+                    inp.seq_gaps += seq - last - 1
+                inp.last_seq[key] = seq
             stamp = getattr(msg, "stamp_ns", None)
             if stamp and len(inp.lat_ms) < 2000:
                 inp.lat_ms.append((recv_ns - stamp) / 1e6)
@@ -382,7 +416,9 @@ class Node:
                     reply = {"ok": False, "reason": "; ".join(reasons), "params": current}
                 except (ValueError, ConfigRejectedError) as exc:
                     reply = {"ok": False, "reason": str(exc), "params": current}
-            query.reply(query.key_expr, json.dumps(reply, default=_json_default).encode())
+            # Reply on our own key, so a wildcard get (config/*) tells the nodes apart.
+            query.reply(self.key(f"config/{self.id}"),
+                        json.dumps(reply, default=_json_default).encode())
         finally:
             query.drop()
 
@@ -416,7 +452,9 @@ class Node:
             stamp_ns=time.time_ns(), node=self.id, pid=os.getpid(),
             uptime_s=time.monotonic() - self._t0, rates_hz=rates, counts=counts,
             decode_errors={i.name: i.decode_errors for i in self._inputs.values()},
-            drops={i.name: i.drops for i in self._inputs.values()},
+            drops={**{i.name: i.drops for i in self._inputs.values()},
+                   **{f"{i.name}.seq_gap": i.seq_gaps for i in self._inputs.values()
+                      if i.seq_gaps}},
             latency_ms=lat, rss_mb=self._proc.memory_info().rss / 2**20,
             cpu_pct=self._proc.cpu_percent(None), extra=_jsonable(self.extra_health),
         )

@@ -1,0 +1,81 @@
+# The default duav graph: the whole docking mission in simulation, no hardware.
+#   python launcher.py graph.yaml            (Ctrl-C to stop; --duration S for a bounded run)
+# A drone (MTi-28 IMU, gusting hover) approaches the arm; the arm spots it, watches,
+# stalks, preys and catches it.  Simulation truth lives under sim/** and is read only by
+# the simulators, the recorder and evaluation (tests/unit/test_architecture.py checks it).
+name: docking-sim
+prefix: duav
+zenoh:
+  listen: ["tcp/127.0.0.1:7447"]   # the launcher's embedded router; a laptop monitor connects here
+recording:
+  enabled: true
+  dir: runs
+nodes:
+  - id: drone_sim
+    run: drone_sim
+    cpu: [0]
+    outputs: {imu: imu, truth: sim/drone}
+    params:
+      drone:
+        motion: waypoints
+        seed: 1
+        # IMU positions in g [t_s, x, y, z]: wait far away, then approach and hover (gusts on top)
+        waypoints: [[0, 1.30, 0.12, 0.52], [6, 1.30, 0.12, 0.52], [12, 0.76, 0.0, 0.45]]
+        gust_amplitude_m: 0.004
+        gust_bandwidth_hz: 0.5
+      imu: {profile: mti-28, rate_hz: 200, seed: 1}
+
+  - id: krc_sim
+    run: krc_sim
+    cpu: [0]
+    realtime: {policy: fifo, priority: 70}
+    outputs: {truth: sim/arm}
+    params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938}
+
+  - id: camera_sim
+    run: camera_sim
+    cpu: [0]
+    inputs: {drone: sim/drone, arm: sim/arm}
+    outputs: {image: camera/image}
+    params: {fps: 30, delay_s: 0.150, render: {seed: 1, scene: office}}
+
+  - id: vision
+    run: vision
+    cpu: [0]
+    inputs: {image: camera/image}
+    outputs: {marker: vision/marker}
+    params: {method: dots}
+
+  - id: fusion
+    run: fusion
+    cpu: [0]
+    inputs: {imu: imu, marker: vision/marker, arm: arm/state}
+    outputs: {estimate: fusion/estimate}
+    params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker}
+
+  - id: strategy
+    run: strategy
+    cpu: [0]
+    inputs: {estimate: fusion/estimate, arm: arm/state}
+    outputs: {setpoint: arm/setpoint, state: strategy/state}
+    params: {d_stalk_m: 0.40, d_prey_m: 0.25}
+
+  - id: fri_bridge
+    run: fri_bridge
+    cpu: [0]
+    inputs: {setpoint: arm/setpoint}
+    outputs: {state: arm/state}
+    params: {shm_name: duav_fri, loop_node: fri, publish_hz: 250}
+
+  - id: fri
+    run: fri
+    cpu: [1]
+    realtime: {policy: fifo, priority: 80}
+    restart: {policy: never}
+    params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
+
+  - id: recorder
+    run: recorder
+    cpu: [0]
+    params:
+      decimate: {camera/image: 10}   # 3 Hz of frames keeps a 10-minute run near 5 GB

@@ -1,0 +1,70 @@
+"""Fusion operator: GTSAM IMU preintegration with delayed vision keyframes (or the thesis EKF,
+or vision only), publishing the estimate for *now* at IMU rate.
+
+The smoother update runs on the event loop right after each vision result (30 Hz,
+~2 ms); the IMU-rate prediction is a few microseconds.  ``docs/fusion.md`` has the
+measured GIL stall that decided against a worker thread.
+"""
+
+from __future__ import annotations
+
+import time
+
+from duav.fusion import FusionConfig, make_estimator
+from duav.runtime.node import Node, Rx, run_node
+from schemas import ArmState, Estimate, ImuSample, MarkerDetection
+
+
+class FusionNode(Node):
+    """Estimates g_T_m from IMU, vision and the arm-state history."""
+
+    Config = FusionConfig
+    INPUTS = ("imu", "marker", "arm")
+    OUTPUTS = ("estimate",)
+
+    def setup(self) -> None:
+        self.f = make_estimator(self.config)
+        self.vision_trace: dict[str, int] = {}
+        self.advertise("estimate")
+        self.subscribe("arm", ArmState, self.on_arm)
+        self.subscribe("imu", ImuSample, self.on_imu)
+        self.subscribe("marker", MarkerDetection, self.on_marker)
+        self.timer(1.0, self.report)
+
+    def on_config(self, new: FusionConfig) -> None:  # type: ignore[override]
+        # A new estimator restarts from the next consistent vision poses.
+        self.f = make_estimator(new)
+        self.config = new
+        self.event(f"estimator re-created ({new.estimator})")
+
+    def on_arm(self, m: ArmState, rx: Rx) -> None:
+        self.f.on_arm_state(m.stamp_ns, m.g_T_h)
+
+    def on_marker(self, m: MarkerDetection, rx: Rx) -> None:
+        self.f.on_vision(m.stamp_ns, m.ok, m.c_T_m, m.cov, m.reason)
+        t0 = time.perf_counter_ns()
+        self.f.update()
+        self.count("update_us_total", (time.perf_counter_ns() - t0) // 1000)
+        if m.ok:
+            self.vision_trace = {**m.trace, "fusion_rx": rx.recv_ns}
+
+    def on_imu(self, m: ImuSample, rx: Rx) -> None:
+        est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
+        if est is None:
+            return
+        self.publish("estimate", Estimate(
+            stamp_ns=est.stamp_ns, trace={**self.vision_trace, "estimate": time.time_ns()},
+            estimator=est.estimator, g_T_m=est.g_T_m, v_g=est.v_m_g(),
+            bias_acc=est.accel_bias_i, bias_gyro=est.gyro_bias_i, cov=est.pose_cov,
+            reliable=est.reliable, vision_age_s=est.vision_age_s,
+            success_rate=est.success_rate))
+        self.extra_health["status"] = est.status
+
+    def report(self) -> None:
+        self.extra_health["counters"] = {k: v for k, v in self.f.counters.items() if v}
+
+
+NODE = FusionNode
+
+if __name__ == "__main__":
+    run_node(NODE)
