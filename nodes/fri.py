@@ -17,7 +17,7 @@ from duav.fri.loop import run
 from duav.fri.realtime import enter_realtime
 from duav.fri.remote import FriConfig
 from duav.fri.shm import FriShm
-from duav.runtime.spec import spec_from_env
+from duav.runtime.spec import die_with_parent, spec_from_env
 
 
 class FriLoopNode:
@@ -35,6 +35,7 @@ def main() -> int:
         print("nodes/fri.py is started by the launcher (or use python -m duav.fri.loop)",
               file=sys.stderr)
         return 2
+    die_with_parent()  # SIGTERM -> ENDCMD and a clean exit, even if the launcher was killed
     cfg = FriConfig.model_validate(spec.params)
     shm = FriShm.create(cfg.shm_name, replace=True)
     try:

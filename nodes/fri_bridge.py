@@ -39,7 +39,11 @@ class FriBridge(Node):
     Config = FriBridgeConfig
     INPUTS = ("setpoint",)
     OUTPUTS = ("state",)
-    AUTO_READY = True
+    PRESTART_PERIOD_S = 0.05
+
+    def prestart(self) -> None:
+        # The launcher waits for the loop's token before it starts the graph.
+        self.on_tick()
 
     def setup(self) -> None:
         self.shm: FriShm | None = None

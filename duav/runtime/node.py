@@ -48,7 +48,7 @@ import psutil
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling
+from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
 from schemas import DecodeError, Event, Health, decode_with_pub_ns, encode
 
@@ -116,6 +116,11 @@ class Node:
     HEALTH_PERIOD_S: ClassVar[float] = 1.0
     AUTO_READY: ClassVar[bool] = True
     DRAIN_ON_STOP: ClassVar[bool] = False  # dispatch queued messages before on_stop()
+    PRESTART_PERIOD_S: ClassVar[float] = 0.5
+
+    def prestart(self) -> None:
+        """Called every ``PRESTART_PERIOD_S`` while waiting for the graph to start (e.g. to
+        announce a process the node stands for). Override."""
 
     def __init__(self, spec: NodeRuntimeSpec, session: zenoh.Session | None = None) -> None:
         self.spec = spec
@@ -321,7 +326,9 @@ class Node:
             history=True)
         try:
             while not started.is_set() and not self._stop.is_set():
-                started.wait(0.5)
+                started.wait(self.PRESTART_PERIOD_S)
+                if not started.is_set():
+                    self.prestart()
         finally:
             sub.undeclare()
         now = time.monotonic_ns()
@@ -521,6 +528,7 @@ def run_node(cls: type[Node], argv: list[str] | None = None) -> None:
                                outputs=n.outputs)
     elif raw:
         spec = NodeRuntimeSpec.model_validate_json(raw)
+        die_with_parent()
     else:
         parser.error(f"no node spec: run me from the launcher, or give --graph and --node "
                      f"(or set {SPEC_ENV})")

@@ -63,6 +63,24 @@ def apply_scheduling(cpu: list[int] | None, policy: str, priority: int) -> list[
     return warnings
 
 
+def die_with_parent(sig: int = 15) -> None:
+    """Ask the kernel to send ``sig`` (SIGTERM) to this process when the launcher dies.
+
+    A launcher killed with SIGKILL cannot stop its nodes; this makes them stop anyway, so
+    no orphan keeps a port, a core or shared memory.  Linux only; elsewhere a no-op.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(1, sig, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the launcher died before prctl: stop now
+        os.kill(os.getpid(), sig)
+
+
 def spec_from_env() -> NodeRuntimeSpec | None:
     """The spec the launcher passed in ``DUAV_NODE_SPEC``, or None when run by hand."""
     raw = os.environ.get(SPEC_ENV)

@@ -132,3 +132,14 @@ def test_runtime_params_get_set_reject(tmp_path: Path, port: int,
     finally:
         s.close()
     assert lp.stop() == 0
+
+
+def test_launcher_killed_hard_leaves_no_orphans(tmp_path: Path, port: int,
+                                                 launcher_proc: list[LauncherProc]) -> None:
+    lp = LauncherProc(str(write_graph(tmp_path / "g.yaml", [A, B], port)))
+    launcher_proc.append(lp)
+    lp.wait_for("ready", timeout=30)
+    pids = _pids(lp.output)
+    lp.stop(signal.SIGKILL)  # no chance to clean up: the nodes must notice by themselves
+    for name, pid in pids.items():
+        wait_until(lambda pid=pid: not _alive(pid), 10, f"{name} (pid {pid}) to be gone")
