@@ -14,7 +14,7 @@ import numpy as np
 
 from duav.fri import codec as C  # noqa: N812
 from duav.fri.remote import RemoteState
-from duav.fri.shm import ArmState, FriShm
+from duav.fri.shm import ARM_INDEX, ArmState, FriShm
 
 MODES = {"joint_position": int(C.ControlMode.JOINT_POSITION),
          "cart_impedance": int(C.ControlMode.CART_IMPEDANCE),
@@ -79,7 +79,7 @@ class ArmRing:
                 "reply_p999_us": self.percentile_us(99.9)}
 
 
-_LAT = [i for i, name in enumerate(ArmState.__dataclass_fields__) if name == "latency_us"][0]
+_LAT = ARM_INDEX["latency_us"]  # position in the flat record tuple
 
 
 def arm_state_fields(rec: ArmState, ring: ArmRing) -> dict[str, Any]:
