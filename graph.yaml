@@ -25,9 +25,12 @@ nodes:
         gust_bandwidth_hz: 0.5
       imu: {profile: mti-28, rate_hz: 200, seed: 1}
 
+  # The simulated KRC stands in for the robot's own controller (another computer): it gets
+  # core 1 beside the FRI loop, below the loop's priority, so the graph's load on core 0
+  # cannot distort the KRC's clock and the loop always preempts it.
   - id: krc_sim
     run: krc_sim
-    cpu: [0]
+    cpu: [1]
     realtime: {policy: fifo, priority: 70}
     outputs: {truth: sim/arm}
     params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938}
