@@ -402,7 +402,9 @@ class Launcher:
         why = self.stop_requested or "end of run"
         log(f"stopping {len(alive)} node(s) ({why}): stop request")
         if self.session is not None:
-            self.session.put(f"{self.graph.prefix}/control/stop", b"stop")
+            # Per node: another machine's launcher of the same graph keeps its nodes running.
+            for p in alive:
+                self.session.put(f"{self.graph.prefix}/control/stop/{p.spec.id}", b"stop")
         for p in alive:
             if not p.zenoh:  # cannot hear the stop request: SIGTERM is its stop request
                 self._signal(p, signal.SIGTERM)
