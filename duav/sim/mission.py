@@ -1,0 +1,193 @@
+"""The whole docking mission in one process, on a simulated clock (no transport).
+
+Chains the same algorithm objects the nodes use — drone + IMU model, camera renderer
+with the 150 ms delivery delay, marker detector, fusion, strategy, FRI remote and the
+KRC simulator speaking FRI 1.0 datagrams through the real codec — deterministically and
+faster than real time.  Tests use it as the known-truth scenario of the whole chain and
+``python -m duav.bench docking --inprocess`` for many seeded runs; the real graph
+(``graph.yaml``) runs the same objects as processes on Zenoh.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from duav.fri.remote import FriConfig, FriRemote
+from duav.fri.shm import Setpoint as ShmSetpoint
+from duav.fusion import FusionConfig, make_estimator
+from duav.geometry import inv, make_T
+from duav.sim.camera import ImageRect, RenderConfig, Renderer
+from duav.sim.drone import DroneConfig, DroneSim
+from duav.sim.imu import ImuConfig, ImuSim
+from duav.sim.krc import KrcConfig, KrcSim
+from duav.strategy import StrategyConfig, StrategyOperator, catch_error
+from duav.vision import CameraModel, MarkerPipeline, VisionConfig, load_marker
+
+T0_NS = 1_800_000_000 * 10**9
+KRC_ADDR = ("127.0.0.1", 49939)
+REMOTE_ADDR = ("127.0.0.1", 49938)
+
+
+def default_drone() -> DroneConfig:
+    """The default graph's drone: waits far away, approaches, hovers with gusts."""
+    return DroneConfig(motion="waypoints", seed=1,
+                       waypoints=[(0, 1.30, 0.12, 0.52), (6, 1.30, 0.12, 0.52),
+                                  (12, 0.76, 0.0, 0.45)],
+                       gust_amplitude_m=0.004, gust_bandwidth_hz=0.5)
+
+
+class MissionConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    seed: int = 1
+    duration_s: float = Field(default=40.0, gt=0)
+    stop_after_catch: bool = True
+    drone: DroneConfig = Field(default_factory=default_drone)
+    imu: ImuConfig = Field(default_factory=ImuConfig)
+    fusion: FusionConfig = Field(
+        default_factory=lambda: FusionConfig(vision_cov_convention="marker"))
+    strategy: StrategyConfig = Field(
+        default_factory=lambda: StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25))
+    vision: VisionConfig = Field(default_factory=VisionConfig)
+    render: RenderConfig = Field(default_factory=RenderConfig)
+    fri_sample_s: float = Field(default=0.002, ge=0.001, le=0.01)
+    fps: float = 30.0
+    camera_delay_s: float = 0.150
+    occlusions_s: list[tuple[float, float]] = Field(default_factory=list)
+    h_T_c: list[list[float]] = Field(
+        default_factory=lambda: make_T(p=[0.0, 0.06, 0.0]).tolist())
+
+
+@dataclass
+class MissionResult:
+    transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+    catches: list[dict[str, Any]] = field(default_factory=list)
+    tracking_err_mm: list[float] = field(default_factory=list)
+    vision: collections.Counter[str] = field(default_factory=collections.Counter)
+    fri: dict[str, int] = field(default_factory=dict)
+    t_end_s: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        """A catch that the truth confirms: grabber within 1 cm of the marker."""
+        return any(c["truth_pos_err_m"] <= 0.01 for c in self.catches if c["success"])
+
+    @property
+    def time_to_catch_s(self) -> float:
+        for c in self.catches:
+            if c["success"] and c["truth_pos_err_m"] <= 0.01:
+                return float(c["t_s"])
+        return math.nan
+
+    def summary(self) -> dict[str, Any]:
+        e = np.asarray(self.tracking_err_mm) if self.tracking_err_mm else np.array([np.nan])
+        return {"success": self.success, "time_to_catch_s": self.time_to_catch_s,
+                "strategies": [t[2] for t in self.transitions],
+                "catches": self.catches, "tracking_err_mm_p50": float(np.nanmedian(e)),
+                "tracking_err_mm_p95": float(np.nanpercentile(e, 95)),
+                "vision": dict(self.vision), "fri": self.fri, "t_end_s": self.t_end_s}
+
+
+def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
+    """Run one seeded mission on a simulated clock; see :class:`MissionResult`."""
+    cfg = cfg or MissionConfig()
+    res = MissionResult()
+    drone = DroneSim(cfg.drone.model_copy(update={"seed": cfg.seed}), t0_ns=T0_NS)
+    imu = ImuSim(cfg.imu.model_copy(update={"seed": cfg.seed}))
+    krc = KrcSim(KrcConfig(sample_time_s=cfg.fri_sample_s))
+    remote = FriRemote(FriConfig(krc_host=KRC_ADDR[0]))
+    camera = CameraModel.load()
+    renderer = Renderer(cfg.render.model_copy(update={"seed": cfg.seed}), camera, load_marker())
+    vision = MarkerPipeline(cfg.vision, camera=camera)
+    fusion = make_estimator(cfg.fusion)
+    strat = StrategyOperator(cfg.strategy)
+    h_T_c = np.array(cfg.h_T_c, dtype=float)
+    sp = ShmSetpoint()
+    rx = bytearray(2048)
+    pending: collections.deque[tuple[int, Any]] = collections.deque()
+    strat.request({"cmd": "start"}, T0_NS)
+
+    dt_ns = int(cfg.fri_sample_s * 1e9)
+    frame_ns = int(1e9 / cfg.fps)
+    imu_ns = int(1e9 / cfg.imu.rate_hz)
+    next_frame = next_imu = T0_NS
+    next_step = next_arm = T0_NS
+    t = T0_NS
+    t_end = T0_NS + int(cfg.duration_s * 1e9)
+    while t < t_end:
+        # FRI: the KRC sends, the remote answers within the cycle (50 us here).
+        data = krc.on_cycle(t, t + dt_ns)
+        if data is not None:
+            n = len(data)
+            rx[:n] = data
+            if remote.on_datagram(rx, n, KRC_ADDR, t, t, sp):
+                krc.on_cmd(bytes(remote.tx), REMOTE_ADDR, t + 50_000)
+                remote.on_sent(t, t + 50_000)
+        krc.step_dynamics(cfg.fri_sample_s)
+        g_T_h = krc.g_T_h
+        if t >= next_arm:
+            fusion.on_arm_state(t, g_T_h)
+            strat.on_arm_state(t, g_T_h)
+            next_arm += 4_000_000
+        truth = None
+        if t >= next_imu:
+            truth = drone.truth(t)
+            s = imu.sample(t, truth)
+            est = fusion.on_imu(t, s.accel_i, s.gyro_i, s.q_w_i)
+            if est is not None:
+                strat.on_estimate(t, est.g_T_m, est.v_m_g(), est.pose_cov, est.reliable,
+                                  est.vision_age_s)
+                if est.reliable:
+                    res.tracking_err_mm.append(
+                        float(np.linalg.norm(est.g_T_m[:3, 3] - truth.g_T_m[:3, 3])) * 1e3)
+            next_imu += imu_ns
+        if t >= next_frame:
+            truth = truth or drone.truth(t)
+            c_T_m = inv(g_T_h @ h_T_c) @ truth.g_T_m
+            t_rel = (t - T0_NS) / 1e9
+            occ = []
+            if any(a <= t_rel < b for a, b in cfg.occlusions_s):
+                uv = renderer.project_dots(c_T_m)
+                (x0, y0), (x1, y1) = uv.min(axis=0) - 60, uv.max(axis=0) + 60
+                occ.append(ImageRect(float(x0), float(y0), float(x1), float(y1)))
+            det = vision.process(renderer.render(c_T_m, occluders=occ))
+            res.vision[det.reason] += 1
+            pending.append((t + int(cfg.camera_delay_s * 1e9), (t, det)))
+            next_frame += frame_ns
+        while pending and pending[0][0] <= t:
+            _, (exp_ns, det) = pending.popleft()
+            fusion.on_vision(exp_ns, det.ok, det.c_T_m, det.cov, det.reason)
+            fusion.update()
+        if t >= next_step:
+            out = strat.step(t)
+            for ev in out.events:
+                res.transitions.append(((ev.stamp_ns - T0_NS) / 1e9, str(ev.from_strategy),
+                                        str(ev.to_strategy), ev.reason))
+            if out.catch_outcome is not None:
+                c = out.catch_outcome
+                tr = drone.truth(c.stamp_ns)
+                pe, ae = catch_error(c.g_T_h, tr.g_T_m)
+                res.catches.append({"t_s": (c.stamp_ns - T0_NS) / 1e9, "success": c.success,
+                                    "reason": c.reason, "est_pos_err_m": float(c.pos_err_m),
+                                    "truth_pos_err_m": float(pe), "truth_ang_err_rad": float(ae)})
+            if out.g_T_s is not None:
+                sp.valid = True
+                sp.stamp_ns = t
+                sp.seq += 1
+                sp.request = 20
+                sp.mode = 20
+                sp.g_T_h[:] = out.g_T_s[:3].ravel().tolist()
+            next_step += 10_000_000
+            if cfg.stop_after_catch and res.catches and str(out.strategy) != "catch":
+                break
+        t += dt_ns
+    st = krc.stats()
+    res.fri = {"missed": st.missed, "trips": st.trips, "quality": st.quality,
+               "remote_rejected": remote.rejected_setpoints}
+    res.t_end_s = (t - T0_NS) / 1e9
+    return res
