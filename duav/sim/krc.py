@@ -172,6 +172,8 @@ class KrcSim:
         self.closed = False
         self._closing = 0
         self.writer = C.MsrWriter()
+        self._pending: tuple[float | int, ...] | None = None
+        self._fill_msr_data()
         self._t0_ns: int | None = None
         self._seq = 0
         self._out_seq = -1
@@ -267,7 +269,8 @@ class KrcSim:
 
     # ------------------------------------------------------------------ protocol
 
-    def on_cycle(self, now_ns: int, deadline_ns: int | None = None) -> memoryview | None:
+    def on_cycle(self, now_ns: int, deadline_ns: int | None = None,
+                 apply_pending: bool = True) -> memoryview | None:
         """Close the previous packet (missed if unanswered) and build the next MSR datagram.
 
         Parameters
@@ -275,9 +278,14 @@ class KrcSim:
         now_ns : send time of this datagram [ns] (same clock as ``recv_ns`` of :meth:`on_cmd`)
         deadline_ns : when the next MSR is due (default ``now_ns + sample_time``)
 
+        apply_pending : apply a command received since the last :meth:`step_dynamics` first
+            (the UDP driver passes False and lets ``step_dynamics`` apply it after the send)
+
         Returns the reused MSR buffer view, or None once FRI is closed (nothing to send).
         """
         cfg = self.cfg
+        if apply_pending:
+            self.apply_pending()
         if self._t0_ns is None:
             self._t0_ns = now_ns
         if self._out_seq >= 0 and not self._out_answered:
@@ -370,16 +378,19 @@ class KrcSim:
         v[C.MSR_I_POWER] = self.power
         v[C.MSR_I_CONTROL] = int(_CTRL_OF.get(self.strategy, C.FriCtrl.OTHER))
         v[C.MSR_I_ERROR] = int(self.error)
-        T = self.T
-        cart = (T[0, 0], T[0, 1], T[0, 2], T[0, 3], T[1, 0], T[1, 1], T[1, 2], T[1, 3],
-                T[2, 0], T[2, 1], T[2, 2], T[2, 3])
-        v[C.MSR_S_MSR_JNT] = self.q.tolist()
-        v[C.MSR_S_MSR_CART] = [float(x) for x in cart]
         commanding = self.fri_state == C.FriState.CMD
-        cq = self.cmd_q if commanding else self.q
-        v[C.MSR_S_CMD_JNT] = cq.tolist()
-        cT = self.cmd_T if commanding else T
-        v[C.MSR_S_CMD_CART] = cT[:3, :].ravel().tolist()
+        if commanding:
+            v[C.MSR_S_CMD_JNT] = self.cmd_q.tolist()
+            v[C.MSR_S_CMD_CART] = self.cmd_T[:3, :].ravel().tolist()
+        else:
+            v[C.MSR_S_CMD_JNT] = v[C.MSR_S_MSR_JNT]
+            v[C.MSR_S_CMD_CART] = v[C.MSR_S_MSR_CART]
+
+    def _fill_msr_data(self) -> None:
+        """The measured-state part of the MSR (after each dynamics step, off the send path)."""
+        v = self.writer.values
+        v[C.MSR_S_MSR_JNT] = self.q.tolist()
+        v[C.MSR_S_MSR_CART] = self.T[:3, :].ravel().tolist()
         v[C.MSR_S_CMD_CART_OFS] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
         v[C.MSR_S_JACOBIAN] = lwr4.fri_jacobian(self.J).ravel().tolist()
         v[C.MSR_S_TEMPERATURE] = [30.0] * 7
@@ -409,8 +420,15 @@ class KrcSim:
         self.hist[b] += 1
         if cfg.record_latencies:
             self.latencies_ns.append(lat)
-        self._apply_cmd(v)
+        self._pending = v  # applied by step_dynamics / on_cycle, after the next send
         return True
+
+    def apply_pending(self) -> None:
+        """Apply the last in-time command (KRC safety checks, handshake, setpoint)."""
+        v = self._pending
+        if v is not None:
+            self._pending = None
+            self._apply_cmd(v)
 
     def _apply_cmd(self, v: tuple[float | int, ...]) -> None:
         cfg = self.cfg
@@ -478,8 +496,9 @@ class KrcSim:
     # ------------------------------------------------------------------ dynamics
 
     def step_dynamics(self, dt_s: float) -> None:
-        """Advance the arm by ``dt_s`` seconds (semi-implicit Euler)."""
+        """Apply the pending command, advance the arm by ``dt_s`` (semi-implicit Euler)."""
         cfg = self.cfg
+        self.apply_pending()
         if self.power == 0:
             self.qd[:] = 0.0  # brakes engaged
             return
@@ -508,6 +527,7 @@ class KrcSim:
         self.q = q
         self.qd = qd
         self.T, self.J = lwr4.fk_and_jacobian(q)
+        self._fill_msr_data()
 
     def _cart_impedance(self, dt_s: float) -> None:
         cfg = self.cfg
@@ -619,13 +639,13 @@ def run_krc(
                 next_mono = now_mono
             now_wall = time.time_ns()
             deadline_wall = now_wall + (next_mono + T_ns - now_mono)
-            data = sim.on_cycle(now_wall, deadline_wall)
+            data = sim.on_cycle(now_wall, deadline_wall, apply_pending=False)
             if data is not None:
                 try:
                     sock.sendto(data, dest)
                 except OSError:  # e.g. ECONNREFUSED: the remote is absent
                     sim.send_errors += 1
-            sim.step_dynamics(cfg.sample_time_s)  # after the send: never delays it
+            sim.step_dynamics(cfg.sample_time_s)  # applies the reply, after the send
             next_mono += T_ns
             cycles += 1
             if on_period is not None:
