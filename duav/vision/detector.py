@@ -22,6 +22,7 @@ Steps of the colour detector (``method="dots"``):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal
@@ -86,6 +87,10 @@ class VisionConfig(BaseModel):
         0.25, ge=0.0, le=1.0, description="drop blobs smaller than this x the median dot area")
     dot_ring_min_magenta: float = Field(0.45, ge=0.0, le=1.0,
                                         description="fraction of magenta around each dot")
+    dot_min_contrast_frac_of_median: float = Field(
+        0.35, ge=0.0, le=1.0,
+        description="with more than 8 blobs left: drop blobs whose yellowness contrast to their "
+                    "ring is below this x the median blob's (background in the cut-out)")
     subpixel: bool = True
     # --- ordering / pose
     ordering_min_ratio: float = Field(9.0, ge=1.0)
@@ -161,30 +166,48 @@ def _open(mask: np.ndarray, k: int) -> np.ndarray:
                                                                              (k, k)))
 
 
-_YELLOWNESS = np.array([[-2.0, 1.0, 1.0]], dtype=np.float32)
-_K3 = np.ones((3, 3), np.uint8)
+_K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
 
 
-def _subpixel(yness: np.ndarray, blob: np.ndarray, ring: np.ndarray, allowed: np.ndarray
-              ) -> tuple[float, float] | None:
-    """Coverage-weighted centroid (window coordinates) of one dot.
+def _yness(bgr: np.ndarray) -> np.ndarray:
+    """Yellowness R + G - 2B of (..., 3) BGR values (float)."""
+    v = bgr.astype(np.float64)
+    return v[..., 2] + v[..., 1] - 2.0 * v[..., 0]
 
-    ``yness`` (h, w) float32 yellowness; ``blob``/``ring``/``allowed`` (h, w) uint8 0/1 masks.
-    Normalising yellowness between the ring's (magenta) and the blob's (yellow) level gives
-    each pixel's yellow coverage (exact under linear colour mixing: anti-aliasing, blur); its
-    first moment over the blob and its 2-px border is the sub-pixel centre.
-    """
-    s_bg = cv2.mean(yness, mask=ring)[0]
-    s_fg = cv2.mean(yness, mask=blob)[0]
-    if s_fg - s_bg < 20.0:
-        return None
-    w = cv2.multiply(cv2.subtract(yness, s_bg), 1.0 / (s_fg - s_bg))
-    np.clip(w, 0.0, 1.0, out=w)
-    w[allowed == 0] = 0.0
-    mo = cv2.moments(w)
-    if mo["m00"] <= 0:
-        return None
-    return mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
+
+def _labels(mask: np.ndarray) -> tuple[int, np.ndarray]:
+    """8-connected components of a 0/255 mask: (count incl. background, int32 label image).
+
+    (OpenCV's ``...WithStats`` variants cost 2-5x the labelling itself here; the few stats the
+    detector needs are computed from the pixel lists or per selected region instead.)"""
+    return cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+
+
+def _nonzero_xy(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(xs, ys) int64 of the non-zero pixels of a single-channel image (``cv2.findNonZero``)."""
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        z = np.zeros(0, np.int64)
+        return z, z
+    xy = pts.reshape(-1, 2).astype(np.int64)
+    return xy[:, 0], xy[:, 1]
+
+
+def _regions(mask: np.ndarray, min_area: float, max_regions: int
+             ) -> Iterator[tuple[np.ndarray, tuple[int, int, int, int], int]]:
+    """Connected regions of ``mask`` with >= ``min_area`` pixels, largest first (at most
+    ``max_regions``), lazily: (0/255 mask of the region over the whole image, bbox (x, y, w,
+    h), area). The caller usually stops at the first (the marker)."""
+    n, labels = _labels(mask)
+    if n < 2:
+        return
+    area = np.bincount(labels.ravel(), minlength=n)
+    area[0] = 0
+    for lab in np.argsort(-area, kind="stable")[:max_regions]:
+        if area[lab] < min_area or area[lab] == 0:
+            return
+        comp = cv2.compare(labels, int(lab), cv2.CMP_EQ)
+        yield comp, cv2.boundingRect(comp), int(area[lab])
 
 
 @dataclass
@@ -281,22 +304,17 @@ class MarkerPipeline:
         if self.config.method == "apriltag":
             return self._process_tag(img, roi)
         cfg = self.config
-        candidates = [roi] if roi is not None else self._coarse_candidates(img)
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
-        for rect in candidates:
+        for rect in self._coarse_candidates(img, roi):
             x, y, w, h = rect
             crop = img[y:y + h, x:x + w]
-            hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+            hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)  # only this candidate, never the frame
             mag_raw = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                                 cfg.magenta_v_min)
             mag = _open(mag_raw, cfg.magenta_open_px)
-            n, mlabels, stats, _ = cv2.connectedComponentsWithStats(mag, connectivity=8)
-            order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
-            for lab in order[: cfg.max_regions]:
-                if stats[lab, cv2.CC_STAT_AREA] < cfg.min_region_area_px:
-                    break
-                bx, by, bw, bh = (int(v) for v in stats[lab, :4])
-                comp = (mlabels[by:by + bh, bx:bx + bw] == lab).astype(np.uint8)
+            for comp_full, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px,
+                                                           cfg.max_regions):
+                comp = comp_full[by:by + bh, bx:bx + bw]
                 out = self._region(crop, hsv, mag_raw, comp, (bx, by, bw, bh), (x, y))
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
@@ -310,33 +328,45 @@ class MarkerPipeline:
                     best = _RegionOutcome(Reason(res.reason), out.n_dots)
         return _fail(best.reason, roi, best.n_dots)
 
-    def _coarse_candidates(self, img: np.ndarray) -> list[tuple[int, int, int, int]]:
+    def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
+                           ) -> Iterator[tuple[int, int, int, int]]:
+        """Full-resolution rectangles (x, y, w, h) around the magenta regions of a
+        ``coarse_downscale``-times subsampled copy of the frame (or of the ROI while tracking).
+
+        The sampling grid is the frame's (pixels ``s*i + s//2``) also inside a ROI, so a ROI
+        finds the same rectangles as the full frame."""
         cfg = self.config
         s = cfg.coarse_downscale
         H, W = img.shape[:2]
-        if s == 1:
-            return [(0, 0, W, H)]
-        small = np.ascontiguousarray(img[s // 2::s, s // 2::s])
+        X0, Y0, X1, Y1 = (0, 0, W, H) if roi is None else \
+            (roi[0], roi[1], roi[0] + roi[2], roi[1] + roi[3])
+        gx0, gy0 = X0 - X0 % s, Y0 - Y0 % s
+        nx, ny = (X1 - gx0) // s, (Y1 - gy0) // s
+        if s == 1 or nx < 2 or ny < 2:
+            yield (X0, Y0, X1 - X0, Y1 - Y0)
+            return
+        # nearest-neighbour subsampling (pixel centres s*i + s//2), one pass in C
+        small = cv2.resize(img[gy0:gy0 + ny * s, gx0:gx0 + nx * s], (nx, ny),
+                           interpolation=cv2.INTER_NEAREST_EXACT)
         hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
         mag = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                         cfg.magenta_v_min)
-        n, _, stats, _ = cv2.connectedComponentsWithStats(mag, connectivity=8)
-        rects = []
-        min_area = cfg.min_region_area_px / (s * s)
-        for lab in np.argsort(-stats[1:, cv2.CC_STAT_AREA])[: cfg.max_regions] + 1:
-            if stats[lab, cv2.CC_STAT_AREA] < min_area:
-                break
-            bx, by, bw, bh = (int(v) for v in stats[lab, :4])
-            pad = 2 * s + cfg.magenta_open_px + 4
-            x0, y0 = max(0, bx * s - pad), max(0, by * s - pad)
-            x1, y1 = min(W, (bx + bw) * s + pad), min(H, (by + bh) * s + pad)
-            rects.append((x0, y0, x1 - x0, y1 - y0))
-        return rects
+        pad = 2 * s + cfg.magenta_open_px + 4
+        for _, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px / (s * s),
+                                               cfg.max_regions):
+            x0, y0 = max(X0, gx0 + bx * s - pad), max(Y0, gy0 + by * s - pad)
+            x1, y1 = min(X1, gx0 + (bx + bw) * s + pad), min(Y1, gy0 + (by + bh) * s + pad)
+            yield (x0, y0, x1 - x0, y1 - y0)
 
     def _region(self, crop: np.ndarray, hsv: np.ndarray, mag_raw: np.ndarray, comp: np.ndarray,
                 bbox: tuple[int, int, int, int], origin: tuple[int, int]) -> _RegionOutcome:
-        """Yellow dots inside one magenta region (bbox in crop coordinates)."""
+        """Yellow dots inside one magenta region (bbox in crop coordinates).
+
+        Every blob test is computed for all blobs at once: second moments and yellowness from
+        the blobs' pixel lists (``np.bincount``), ring sums from integral images, the 2-px
+        border of each blob from a dilated label image."""
         cfg = self.config
+        nd_model = self.marker.n_dots
         bx, by, bw, bh = bbox
         sub_hsv = hsv[by:by + bh, bx:bx + bw]
         yel = _hue_mask(sub_hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
@@ -348,71 +378,117 @@ class MarkerPipeline:
         cv2.fillConvexPoly(filled, cv2.convexHull(np.vstack(contours)), 255)
         cv2.bitwise_and(yel, filled, dst=yel)
         yel = _open(yel, cfg.yellow_open_px)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(yel, connectivity=8)
+        n, labels = _labels(yel)
+        if n - 1 < nd_model:
+            return _RegionOutcome(Reason.DOT_COUNT, n - 1)
+        # per-blob area and bbox from the yellow pixel list (sorted by label)
+        xs_all, ys_all = _nonzero_xy(yel)
+        lab_all = labels[ys_all, xs_all]
+        srt = np.argsort(lab_all, kind="stable")
+        xs_all, ys_all, lab_all = xs_all[srt], ys_all[srt], lab_all[srt]
+        a_all = np.bincount(lab_all, minlength=n)[1:]
+        starts = np.concatenate([[0], np.cumsum(a_all)[:-1]])
+        x_lo = np.minimum.reduceat(xs_all, starts)
+        y_lo = np.minimum.reduceat(ys_all, starts)
+        w_all = np.maximum.reduceat(xs_all, starts) - x_lo + 1
+        h_all = np.maximum.reduceat(ys_all, starts) - y_lo + 1
         max_area = cfg.dot_max_area_frac * bw * bh
-        mag = mag_raw[by:by + bh, bx:bx + bw]
-        sub = crop[by:by + bh, bx:bx + bw]
-        a_all = stats[1:, cv2.CC_STAT_AREA]
-        w_all = stats[1:, cv2.CC_STAT_WIDTH]
-        h_all = stats[1:, cv2.CC_STAT_HEIGHT]
         keep = ((a_all >= cfg.dot_min_area_px) & (a_all <= max_area)
                 & (np.maximum(w_all, h_all) <= cfg.dot_max_aspect * np.minimum(w_all, h_all) + 2)
                 & (a_all >= 0.2 * w_all * h_all))
-        labs = np.flatnonzero(keep) + 1
-        if len(labs) < self.marker.n_dots:
-            return _RegionOutcome(Reason.DOT_COUNT, len(labs))
-        centres = []
-        areas = []
+        labs = np.flatnonzero(keep)  # label - 1
+        k = len(labs)
+        if k < nd_model:
+            return _RegionOutcome(Reason.DOT_COUNT, k)
+        sub = crop[by:by + bh, bx:bx + bw]
+        mag = mag_raw[by:by + bh, bx:bx + bw]
+        # pixel lists of the kept blobs, compact ids 0..k-1
+        lut = np.full(n, -1, np.int64)
+        lut[labs + 1] = np.arange(k)
+        ids = lut[lab_all]
+        sel = ids >= 0
+        ys, xs, ids = ys_all[sel], xs_all[sel], ids[sel]
+        st = np.stack([x_lo[labs], y_lo[labs], w_all[labs], h_all[labs]], axis=1)
+        lx, ly = xs - st[ids, 0], ys - st[ids, 1]  # blob-local coordinates (precision)
+        area = np.bincount(ids, minlength=k).astype(float)
+        mx = np.bincount(ids, lx, k) / area
+        my = np.bincount(ids, ly, k) / area
+        # second moments (+1/12: pixel area): aspect ratio and roundness
+        cxx = np.bincount(ids, lx * lx, k) / area - mx * mx + 1.0 / 12.0
+        cyy = np.bincount(ids, ly * ly, k) / area - my * my + 1.0 / 12.0
+        cxy = np.bincount(ids, lx * ly, k) / area - mx * my
+        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+        disc = np.sqrt(np.maximum(0.0, tr * tr / 4 - det))
+        l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 1e-9)
+        ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
+              & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
+                 >= cfg.dot_min_roundness))
+        # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
+        idimg = np.zeros((bh, bw), np.uint16)
+        idimg[ys, xs] = ids + 1
+        dl = cv2.dilate(idimg, _K5)
+        free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
+        bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
+        bids = dl[bys, bxs].astype(np.int64) - 1
+        # ring = window (bbox + e) minus the blob's 2-px dilation minus all yellow: box sums of
+        # integral images minus the border's share
+        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
+        wx0 = np.maximum(0, st[:, 0] - e)
+        wy0 = np.maximum(0, st[:, 1] - e)
+        wx1 = np.minimum(bw, st[:, 0] + st[:, 2] + e)
+        wy1 = np.minimum(bh, st[:, 1] + st[:, 3] + e)
+        free01 = free & 1
+        magfree = cv2.bitwise_and(mag, free01)
+        sub_free = cv2.bitwise_and(sub, sub, mask=free)
+        i_free = cv2.integral(free01)
+        i_mag = cv2.integral(magfree)
+        i_bgr = cv2.integral(sub_free)
+
+        def box(ii: np.ndarray) -> np.ndarray:
+            return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
+
+        b_mag = mag[bys, bxs] & 1
+        nring = box(i_free) - np.bincount(bids, minlength=k)
+        mring = box(i_mag) - np.bincount(bids, b_mag, k)
+        ok &= (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
         # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
-        yness = cv2.transform(sub.astype(np.float32), _YELLOWNESS) if cfg.subpixel else None
-        k3 = _K3
-        for lab in labs:
-            area = int(stats[lab, cv2.CC_STAT_AREA])
-            x, y, w, h = (int(v) for v in stats[lab, :4])
-            e = int(math.ceil(0.3 * math.sqrt(area))) + 2
-            wx0, wy0 = max(0, x - e), max(0, y - e)
-            wx1, wy1 = min(bw, x + w + e), min(bh, y + h + e)
-            lab_win = labels[wy0:wy1, wx0:wx1]
-            blob = (lab_win == lab).view(np.uint8)
-            mo = cv2.moments(blob, binaryImage=True)
-            m00 = mo["m00"]
-            # second moments (+1/12: pixel area): aspect ratio and roundness
-            cxx = mo["mu20"] / m00 + 1.0 / 12.0
-            cyy = mo["mu02"] / m00 + 1.0 / 12.0
-            cxy = mo["mu11"] / m00
-            tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-            disc = math.sqrt(max(0.0, tr * tr / 4 - det))
-            l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
-            if math.sqrt(l1 / l2) > cfg.dot_max_aspect:
-                continue
-            if area / (4.0 * math.pi * math.sqrt(max(det, 1e-12))) < cfg.dot_min_roundness:
-                continue
-            inner = cv2.dilate(blob, k3, iterations=2)
-            free = (lab_win == 0).view(np.uint8)
-            ring = cv2.bitwise_and(free, cv2.bitwise_not(inner) & 1)
-            nring = cv2.countNonZero(ring)
-            if nring == 0:
-                continue
-            mag_win = mag[wy0:wy1, wx0:wx1]
-            if cv2.countNonZero(cv2.bitwise_and(mag_win, mag_win, mask=ring)) < \
-                    cfg.dot_ring_min_magenta * nring:
-                continue
-            cx, cy = mo["m10"] / m00, mo["m01"] / m00
-            if yness is not None:
-                c = _subpixel(yness[wy0:wy1, wx0:wx1], blob, ring,
-                              cv2.bitwise_and(inner, free) | blob)
-                if c is not None:
-                    cx, cy = c
-            centres.append((cx + wx0 + bx + origin[0], cy + wy0 + by + origin[1]))
-            areas.append(area)
-        if len(areas) > self.marker.n_dots:
+        px_y = _yness(sub[ys, xs])
+        bd_y = _yness(sub[bys, bxs])
+        bgr_box = box(i_bgr)  # (k, 3)
+        s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
+        s_fg = np.bincount(ids, px_y, k) / area
+        contrast = s_fg - s_bg
+        cx = mx + st[:, 0]
+        cy = my + st[:, 1]
+        if cfg.subpixel:
+            # coverage-weighted centroid: yellowness normalised between the ring's (magenta)
+            # and the blob's (yellow) level = each pixel's yellow coverage (exact under linear
+            # colour mixing: anti-aliasing, blur); first moment over blob + 2-px border
+            den = np.where(contrast >= 20.0, contrast, np.inf)
+            aid = np.concatenate([ids, bids])
+            ay = np.concatenate([px_y, bd_y])
+            w = np.clip((ay - s_bg[aid]) / den[aid], 0.0, 1.0)
+            wm = np.bincount(aid, w, k)
+            wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
+            wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
+            good = (contrast >= 20.0) & (wm > 0)
+            cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
+            cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+        idx = np.flatnonzero(ok)
+        if len(idx) > nd_model:
             # specks (edge colour mixing, noise) far smaller than the typical dot
-            big = np.asarray(areas) >= cfg.dot_min_area_frac_of_median * float(np.median(areas))
-            centres = [c for c, b in zip(centres, big, strict=True) if b]
-        nd = len(centres)
-        if nd != self.marker.n_dots:
+            a = area[idx]
+            idx = idx[a >= cfg.dot_min_area_frac_of_median * float(np.median(a))]
+        if len(idx) > nd_model:
+            # background seen through the cut-out's concave parts (olive, khaki, edge mixing):
+            # far less yellow against its surroundings than the typical dot
+            c = contrast[idx]
+            idx = idx[c >= cfg.dot_min_contrast_frac_of_median * float(np.median(c))]
+        nd = len(idx)
+        if nd != nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
-        return _RegionOutcome(Reason.DOT_COUNT, nd, np.array(centres, dtype=float))
+        centres = np.stack([cx[idx] + bx + origin[0], cy[idx] + by + origin[1]], axis=1)
+        return _RegionOutcome(Reason.DOT_COUNT, nd, centres)
 
     # ------------------------------------------------------------------ pose
     def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None

@@ -26,9 +26,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from duav.geometry import exp_se3, make_T
+from duav.geometry import make_T
 
 PERMS4 = np.array(list(itertools.permutations(range(4))), dtype=np.int64)  # (24, 4)
+_ROT4 = (np.arange(4)[:, None] + np.arange(4)[None, :]) % 4  # row r: 0..3 rotated left by r
+_NEXT4 = _ROT4[1]
+_T_FRONT = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 1.0], [0, 0, 0, 1.0]])
 
 
 def project_ideal(c_T_m: np.ndarray, p_m: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -41,7 +44,38 @@ def project_ideal(c_T_m: np.ndarray, p_m: np.ndarray, K: np.ndarray) -> np.ndarr
 
 def residual_and_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Residual ``project - uv`` (2N,) and its Jacobian (2N, 6) w.r.t. a right twist (omega, v)."""
+    """Residual ``project - uv`` (2N,) and its Jacobian (2N, 6) w.r.t. a right twist (omega, v).
+
+    Closed form: with ``a`` a row of ``d(u,v)/d p_c @ R`` (the translation block), the rotation
+    block of the same row is ``p_m x a`` (``d p_c / d omega = -R [p_m]x``).
+    """
+    R, t = c_T_m[:3, :3], c_T_m[:3, 3]
+    p_c = p_m @ R.T + t
+    iz = 1.0 / p_c[:, 2]
+    xz = p_c[:, 0] * iz
+    yz = p_c[:, 1] * iz
+    fx, fy = K[0, 0], K[1, 1]
+    n = len(p_m)
+    r = np.empty(2 * n)
+    r[0::2] = fx * xz + K[0, 2] - uv[:, 0]
+    r[1::2] = fy * yz + K[1, 2] - uv[:, 1]
+    J = np.empty((n, 2, 6))
+    fiz = (fx * iz)[:, None]
+    giz = (fy * iz)[:, None]
+    a = J[:, :, 3:]
+    a[:, 0] = fiz * (R[0] - xz[:, None] * R[2])
+    a[:, 1] = giz * (R[1] - yz[:, None] * R[2])
+    px, py, pz = p_m[:, 0:1], p_m[:, 1:2], p_m[:, 2:3]
+    ax, ay, az = a[:, :, 0], a[:, :, 1], a[:, :, 2]
+    J[:, :, 0] = py * az - pz * ay
+    J[:, :, 1] = pz * ax - px * az
+    J[:, :, 2] = px * ay - py * ax
+    return r, J.reshape(-1, 6)
+
+
+def _residual_and_jacobian_reference(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray,
+                                     K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The chain-rule form of :func:`residual_and_jacobian` (kept to test the closed form)."""
     R, t = c_T_m[:3, :3], c_T_m[:3, 3]
     p_c = p_m @ R.T + t
     x, y, z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
@@ -50,20 +84,18 @@ def residual_and_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K:
     r = np.empty(2 * len(p_m))
     r[0::2] = fx * x * iz + K[0, 2] - uv[:, 0]
     r[1::2] = fy * y * iz + K[1, 2] - uv[:, 1]
-    # d(u,v)/d p_c, (N, 2, 3)
     Jp = np.zeros((len(p_m), 2, 3))
     Jp[:, 0, 0] = fx * iz
     Jp[:, 0, 2] = -fx * x * iz * iz
     Jp[:, 1, 1] = fy * iz
     Jp[:, 1, 2] = -fy * y * iz * iz
-    # d p_c / d omega = -R [p_m]x ; d p_c / d v = R
     px, py, pz = p_m[:, 0], p_m[:, 1], p_m[:, 2]
     S = np.zeros((len(p_m), 3, 3))
     S[:, 0, 1], S[:, 0, 2] = -pz, py
     S[:, 1, 0], S[:, 1, 2] = pz, -px
     S[:, 2, 0], S[:, 2, 1] = -py, px
     dpc_dw = -np.einsum("ij,njk->nik", R, S)
-    JR = Jp @ R  # (N, 2, 3)
+    JR = Jp @ R
     J = np.concatenate([np.einsum("nij,njk->nik", Jp, dpc_dw), JR], axis=2)
     return r, J.reshape(-1, 6)
 
@@ -84,6 +116,22 @@ class PoseFit:
         return float(math.sqrt(2.0 * np.mean(self.residual ** 2)))
 
 
+def _retract(T: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """``T`` moved by the right twist ``dx`` = (omega, v): ``R exp(omega)``, ``t + R v``.
+
+    Equal to ``T @ exp_se3(dx)`` to first order (same tangent space, so the Jacobian of
+    :func:`residual_and_jacobian` and the covariance convention hold); a cheaper retraction for
+    the LM steps (``cv2.Rodrigues`` instead of the full SE(3) exponential).
+    """
+    dR, _ = cv2.Rodrigues(dx[:3].reshape(3, 1))
+    out = np.empty((4, 4))
+    R = T[:3, :3]
+    out[:3, :3] = R @ dR
+    out[:3, 3] = T[:3, 3] + R @ dx[3:]
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
               max_iter: int = 30, tol: float = 1e-10, step_tol: float = 1e-9) -> PoseFit:
     """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3))."""
@@ -96,7 +144,8 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
     for it in range(1, max_iter + 1):  # noqa: B007
         H = J.T @ J
         g = J.T @ r
-        A = H + lam * np.diag(np.diag(H) + 1e-12)
+        A = H.copy()
+        A.flat[::7] += lam * (H.flat[::7] + 1e-12)
         try:
             dx = np.linalg.solve(A, -g)
         except np.linalg.LinAlgError:
@@ -105,7 +154,7 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
         if step2 < step_tol ** 2:
             converged = True
             break
-        T_new = T @ exp_se3(dx)
+        T_new = _retract(T, dx)
         if T_new[2, 3] <= 0:
             lam *= 10.0
             continue
@@ -128,8 +177,17 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
 
 
 def covariance(J: np.ndarray, sigma_px: float) -> np.ndarray:
-    """``sigma^2 (J^T J)^+`` (6, 6), right-perturbation twist (omega, v) of ``c_T_m``."""
-    return sigma_px ** 2 * np.linalg.pinv(J.T @ J)
+    """``sigma^2 (J^T J)^+`` (6, 6), right-perturbation twist (omega, v) of ``c_T_m``.
+
+    ``J^T J`` positive definite (the usual case, 8 dots): its inverse; else the pseudo-inverse.
+    """
+    H = J.T @ J
+    try:
+        np.linalg.cholesky(H)
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        Hi = np.linalg.pinv(H)
+    return sigma_px ** 2 * Hi
 
 
 def rvec_tvec_to_T(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
@@ -202,49 +260,64 @@ def order_dots(uv: np.ndarray, p_m: np.ndarray, hull_idx: np.ndarray, inner_idx:
     if len(hull) != 4:
         return "ordering_ambiguous"
     # Front-view winding of the model hull in the image: camera on +z looking at -z.
-    T_front = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 1.0])
-    mh = project_ideal(T_front, p_m[hull_idx], K)
+    mh = project_ideal(_T_FRONT, p_m[hull_idx], K)
     hull_pts = uv[hull]
 
     def area(q: np.ndarray) -> float:
-        return 0.5 * float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
+        q1 = q[_NEXT4]
+        return 0.5 * float(np.sum(q[:, 0] * q1[:, 1] - q1[:, 0] * q[:, 1]))
 
     if np.sign(area(mh)) != np.sign(area(hull_pts)):
         hull = hull[::-1]
-    inner_blobs = np.array([i for i in range(len(uv)) if i not in set(hull.tolist())])
+    in_hull = np.zeros(len(uv), bool)
+    in_hull[hull] = True
+    inner_blobs = np.flatnonzero(~in_hull)
     obj_c = p_m[hull_idx].astype(np.float64)
-    obj_in = p_m[inner_idx]
-    results = []
+    # all IPPE solutions of the 4 hull rotations, then every projection and cost in one go
+    idx_all = hull[_ROT4]  # (4, 4): row r = the hull rotated by r (blob of each model corner)
+    rots, Rs, ts = [], [], []
     for rot in range(4):
-        idx = np.roll(hull, -rot)
-        img_c = uv[idx].astype(np.float64)
+        img_c = uv[idx_all[rot]].astype(np.float64)
         try:
             n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj_c, img_c, K, None,
                                                          flags=cv2.SOLVEPNP_IPPE)
         except cv2.error:
             n_sol = 0
-        best = (math.inf, None, None)
         for s in range(n_sol):
-            T = rvec_tvec_to_T(rvecs[s], tvecs[s])
-            if T[2, 3] <= 0:
+            if float(tvecs[s][2, 0]) <= 0:
                 continue
-            pc = project_ideal(T, obj_c, K)
-            c_cost = float(np.sum((pc - img_c) ** 2))
-            pi = project_ideal(T, obj_in, K)  # (4, 2)
-            d2 = np.sum((pi[:, None, :] - uv[inner_blobs][None, :, :]) ** 2, axis=2)  # (4, 4)
-            costs = d2[np.arange(4)[None, :], PERMS4].sum(axis=1)
-            j = int(np.argmin(costs))
-            tot = c_cost + float(costs[j])
-            if tot < best[0]:
-                best = (tot, T, inner_blobs[PERMS4[j]])
-        results.append((best[0], rot, best[1], best[2], idx))
-    results.sort(key=lambda x: x[0])
-    c0, _, T0, inner_order, idx0 = results[0]
-    c1 = results[1][0]
-    if T0 is None or not math.isfinite(c0):
+            Rs.append(cv2.Rodrigues(rvecs[s])[0])
+            ts.append(tvecs[s].ravel())
+            rots.append(rot)
+    if not rots:
+        return "ordering_ambiguous"
+    Ra, ta, rot_a = np.array(Rs), np.array(ts), np.array(rots)
+    pts = np.concatenate([obj_c, p_m[inner_idx]])  # (8, 3): 4 corners, 4 inner
+    pc = pts @ Ra.transpose(0, 2, 1) + ta[:, None, :]  # (M, 8, 3)
+    xz, yz = pc[..., 0] / pc[..., 2], pc[..., 1] / pc[..., 2]
+    proj = np.stack([K[0, 0] * xz + K[0, 1] * yz + K[0, 2], K[1, 1] * yz + K[1, 2]], axis=-1)
+    c_cost = np.sum((proj[:, :4] - uv[idx_all[rot_a]]) ** 2, axis=(1, 2))  # (M,)
+    d2 = np.sum((proj[:, 4:, None, :] - uv[inner_blobs][None, None, :, :]) ** 2, axis=3)
+    costs = d2[:, np.arange(4)[None, :], PERMS4].sum(axis=2)  # (M, 24)
+    j_best = np.argmin(costs, axis=1)
+    tot = c_cost + costs[np.arange(len(rot_a)), j_best]
+    tot = np.where(np.isfinite(tot), tot, np.inf)
+    per_rot = np.full(4, np.inf)
+    sol_of_rot = np.full(4, -1)
+    for k in np.argsort(tot, kind="stable"):
+        if sol_of_rot[rot_a[k]] < 0:
+            sol_of_rot[rot_a[k]] = k
+            per_rot[rot_a[k]] = tot[k]
+    rank = np.argsort(per_rot, kind="stable")
+    c0, c1 = float(per_rot[rank[0]]), float(per_rot[rank[1]])
+    if not math.isfinite(c0):
         return "ordering_ambiguous"
     if (c1 + noise_floor_px2) < min_ratio * (c0 + noise_floor_px2):
         return "ordering_ambiguous"
+    k0 = int(sol_of_rot[rank[0]])
+    T0 = make_T(Ra[k0], ta[k0])
+    idx0 = idx_all[rank[0]]
+    inner_order = inner_blobs[PERMS4[j_best[k0]]]
     order = np.empty(len(uv), dtype=np.int64)
     order[hull_idx] = idx0
     order[inner_idx] = inner_order

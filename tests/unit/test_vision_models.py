@@ -163,3 +163,17 @@ def test_lm_jacobian_matches_finite_differences():
         rm, _ = pnp.residual_and_jacobian(T @ exp_se3(-d), m.dots_m, uv, K)
         Jn[:, k] = (rp - rm) / 2e-7
     np.testing.assert_allclose(J, Jn, rtol=1e-5, atol=1e-3)
+
+
+
+def test_closed_form_jacobian_matches_chain_rule():
+    K, p_m = CameraModel.load().K, load_marker().dots_m
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        T = exp_se3(rng.normal(0, 0.4, 6))
+        T[2, 3] = abs(T[2, 3]) + 0.4
+        uv = rng.normal(600, 150, (8, 2))
+        r, J = pnp.residual_and_jacobian(T, p_m, uv, K)
+        r2, J2 = pnp._residual_and_jacobian_reference(T, p_m, uv, K)
+        np.testing.assert_allclose(r, r2, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(J, J2, rtol=0, atol=1e-9 * np.abs(J2).max())

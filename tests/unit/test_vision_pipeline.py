@@ -225,3 +225,49 @@ def test_calibration_round_trip(cam, marker):
     assert cal.rms_px < 0.3
     with pytest.raises(CalibrationError):
         calibrate([np.zeros((100, 100), np.uint8)] * 5, (9, 6), sq)
+
+
+# Office-scene views (seed 1) where olive/khaki background inside the cut-out's concave part
+# passed every blob test (ring ~0.5 magenta) and made a 9th blob: 5-6 % of the bench's frames.
+_NINTH_BLOB_VIEWS = [
+    [2.096659419, 1.3500100068, -0.1325511661, -0.533255781, 0.7167736289, 0.4049359203],
+    [-2.2675652236, 1.98822148, 0.8061643899, -0.6990786003, -0.5165780418, 0.058660444],
+    [-2.3060981146, 1.9085656859, -0.1607834809, -0.7810118388, -0.9893177042, 0.0418010359],
+    [-0.5624101151, 2.7243807505, 0.2048070626, -0.8648199598, -0.1887993981, 0.2581779336],
+]
+
+
+@pytest.mark.parametrize("xi", _NINTH_BLOB_VIEWS)
+def test_background_in_cut_out_dropped_by_contrast_rule(cam, marker, xi):
+    T = exp_se3(np.array(xi))
+    img = Renderer(RenderConfig(scene="office", seed=1), cam, marker).render(T).copy()
+    off = MarkerPipeline(VisionConfig(dot_min_contrast_frac_of_median=0.0), cam, marker)
+    res_off = off.process(img)
+    assert res_off.reason == "dot_count" and res_off.n_dots == 9
+    res = MarkerPipeline(VisionConfig(), cam, marker).process(img)
+    assert res.ok, res.reason
+    dt, dr = pnp.pose_errors(T, res.c_T_m)
+    assert dt < 2e-3 and math.degrees(dr) < 0.5
+    np.testing.assert_allclose(res.image_points, r_project(cam, marker, T), atol=0.6)
+
+
+def r_project(cam, marker, T):
+    return Renderer(RenderConfig(scene="plain"), cam, marker).project_dots(T)
+
+
+def test_roi_tracking_searches_only_around_the_marker(cam, marker):
+    """While tracking, the coarse search runs inside the ROI only: a second marker-like target
+    outside the ROI is not looked at, and the ROI result equals the full-frame one."""
+    r = Renderer(RenderConfig(scene="office", seed=2), cam, marker)
+    T = make_T(R_from_rpy(np.pi + 0.2, 0.1, 0.3), [-0.05, 0.0, 0.8])
+    img = r.render(T).copy()
+    det = MarkerPipeline(VisionConfig(), cam, marker)
+    full = det.process(img)
+    assert full.ok and full.roi is None
+    x, y, w, h = det.predicted_roi()
+    rects = list(det._coarse_candidates(img, (x, y, w, h)))
+    assert rects and all(x <= rx and rx + rw <= x + w and y <= ry and ry + rh <= y + h
+                         for rx, ry, rw, rh in rects)
+    roi = det.process(img)
+    assert roi.ok and roi.roi == (x, y, w, h)
+    np.testing.assert_allclose(roi.image_points, full.image_points, atol=1e-9)
