@@ -35,9 +35,11 @@ nodes:
     outputs: {truth: sim/arm}
     params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938}
 
+  # The camera simulator also stands in for a device, not for robot-PC work: it shares core 1
+  # under the normal scheduler, so the FRI loop (SCHED_FIFO 80) preempts it at once.
   - id: camera_sim
     run: camera_sim
-    cpu: [0]
+    cpu: [1]
     inputs: {drone: sim/drone, arm: sim/arm}
     outputs: {image: camera/image}
     params: {fps: 30, delay_s: 0.150, render: {seed: 1, scene: office}}

@@ -135,16 +135,23 @@ def interpolate(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
 
 
 def is_transform(T: np.ndarray, tol: float = 1e-6) -> bool:
-    """True iff ``T`` is a finite (4, 4) rigid transform (orthonormal, det +1)."""
+    """True iff ``T`` is a finite (4, 4) rigid transform (orthonormal, det +1).
+
+    Hot path (every arm state and estimate is checked): plain Python floats, ~3 us.
+    """
     T = np.asarray(T)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+    if T.shape != (4, 4):
         return False
-    R = T[:3, :3]
-    return (
-        bool(np.allclose(R.T @ R, np.eye(3), atol=tol))
-        and abs(float(np.linalg.det(R)) - 1.0) < tol
-        and bool(np.allclose(T[3], [0, 0, 0, 1], atol=tol))
-    )
+    a, b, c, _, d, e, f, _, g, h, i, _, l0, l1, l2, l3 = T.ravel().tolist()
+    # Rows orthonormal (R R^T = I) and a right-handed triple product: det = +1.
+    # NaN fails every comparison, so a non-finite T is rejected too.
+    checks = (a * a + b * b + c * c - 1.0, d * d + e * e + f * f - 1.0,
+              g * g + h * h + i * i - 1.0, a * d + b * e + c * f, a * g + b * h + c * i,
+              d * g + e * h + f * i,
+              a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) - 1.0,
+              l0, l1, l2, l3 - 1.0)
+    return all(abs(x) < tol for x in checks) and all(
+        math.isfinite(x) for x in (T[0, 3], T[1, 3], T[2, 3]))
 
 
 def quat_from_R(R: np.ndarray) -> np.ndarray:

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from schemas import ArmState, DecodeError, Estimate, SimDrone, StrategyState, decode
+from duav.strategy.catch import catch_error
+from schemas import ArmState, DecodeError, Estimate, SimArm, SimDrone, StrategyState, decode
 
 
 class Progress:
@@ -25,7 +26,6 @@ class Progress:
         self.reason = ""
         self.transitions: list[tuple[float, str, str]] = []
         self.catches: list[dict[str, Any]] = []
-        self.truth: SimDrone | None = None
         self.err_mm: list[float] = []
         self.reliable = False
         self.quality = -1
@@ -38,6 +38,7 @@ class Progress:
             session.declare_subscriber(f"{prefix}/fusion/estimate", self._on_estimate),
             session.declare_subscriber(f"{prefix}/sim/drone", self._on_truth),
             session.declare_subscriber(f"{prefix}/arm/state", self._on_arm),
+            session.declare_subscriber(f"{prefix}/sim/arm", self._on_sim_arm),
         ]
         self._est_n = 0
 
@@ -54,14 +55,42 @@ class Progress:
             if m.strategy != self.strategy:
                 self.transitions.append((time.monotonic() - self._t0, m.strategy, m.reason))
             self.strategy, self.reason = m.strategy, m.reason
-            if m.catch and (not self.catches or self.catches[-1] != m.catch):
-                self.catches.append(m.catch)
+            if m.catch and not any(c.get("stamp_ns") == m.catch.get("stamp_ns")
+                                   for c in self.catches):
+                c = dict(m.catch)
+                truth, arm = self.truth, self.sim_arm
+                if truth is not None and arm is not None:
+                    # Judged against simulation truth (the grabber's 1 cm tolerance).
+                    pe, ae = catch_error(arm.g_T_h, truth.g_T_m)
+                    c["truth_pos_err_mm"] = round(pe * 1e3, 2)
+                    c["truth_ang_err_deg"] = round(float(np.degrees(ae)), 2)
+                    c["truth_success"] = bool(pe <= 0.01)
+                self.catches.append(c)
+                print(f"[mission] catch {'SUCCESS' if c.get('success') else 'FAILED'}: "
+                      f"{c.get('reason')}"
+                      + (f"; against truth {c['truth_pos_err_mm']} mm, "
+                         f"{c['truth_ang_err_deg']} deg" if "truth_pos_err_mm" in c else ""),
+                      flush=True)
 
+    # Truth arrives at 100-250 Hz: keep the raw bytes, decode only when needed.
     def _on_truth(self, sample: Any) -> None:
+        self._truth_raw = sample.payload.to_bytes()
+
+    @property
+    def truth(self) -> SimDrone | None:
+        raw = getattr(self, "_truth_raw", None)
         try:
-            self.truth = decode(sample.payload.to_bytes(), SimDrone)
+            return decode(raw, SimDrone) if raw else None
         except DecodeError:
-            return
+            return None
+
+    @property
+    def sim_arm(self) -> SimArm | None:
+        raw = getattr(self, "_sim_arm_raw", None)
+        try:
+            return decode(raw, SimArm) if raw else None
+        except DecodeError:
+            return None
 
     def _on_estimate(self, sample: Any) -> None:
         self._est_n += 1
@@ -80,7 +109,13 @@ class Progress:
                 if len(self.err_mm) > 100_000:
                     del self.err_mm[:50_000]
 
+    def _on_sim_arm(self, sample: Any) -> None:
+        self._sim_arm_raw = sample.payload.to_bytes()
+
     def _on_arm(self, sample: Any) -> None:
+        self._arm_n = getattr(self, "_arm_n", 0) + 1
+        if self._arm_n % 25:  # 250 Hz in; 10 Hz is plenty for a status line
+            return
         try:
             a = decode(sample.payload.to_bytes(), ArmState)
         except DecodeError:
@@ -120,7 +155,13 @@ class Progress:
                 out.append(f"tracking error vs truth: median {np.median(e):.1f} mm, p95 "
                            f"{np.percentile(e, 95):.1f} mm over {e.size} samples")
             for c in self.catches:
-                out.append(f"catch: {c}")
+                verdict = "SUCCESS" if c.get("truth_success", c.get("success")) else "FAILED"
+                out.append(f"catch {verdict}: {c.get('reason')} after {c.get('duration_s', 0):.1f}"
+                           f" s in Catch; estimate error {1e3 * c.get('pos_err_m', 0):.1f} mm"
+                           + (f", truth error {c['truth_pos_err_mm']} mm "
+                              f"{c['truth_ang_err_deg']} deg" if "truth_pos_err_mm" in c else ""))
+            if not self.catches:
+                out.append("no catch attempted")
             if self.remote_state:
                 out.append(f"FRI: {self.remote_state}, quality {self.quality}, counters "
                            f"{self.fri_counters}")
