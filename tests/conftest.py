@@ -73,6 +73,12 @@ class LauncherProc:
         raise AssertionError(f"no line with {text!r} within {timeout} s; output:\n"
                              + "\n".join(self.lines[-40:]))
 
+    def wait(self, timeout: float = 60) -> int:
+        """Wait for the launcher to exit by itself (e.g. after ``--duration``)."""
+        out, _ = self.p.communicate(timeout=timeout)
+        self.lines.extend((out or "").splitlines())
+        return self.p.returncode
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 30) -> int:
         if self.p.poll() is None:
             os.kill(self.p.pid, sig)

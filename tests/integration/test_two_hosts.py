@@ -36,8 +36,7 @@ def test_two_launchers_share_one_graph(tmp_path: Path,
                          "--connect", f"tcp/127.0.0.1:{p1}", "--status-period", "0",
                          "--duration", "3")
     launcher_proc.append(robot)
-    robot.wait_for("summary", timeout=40)
-    assert robot.stop() == 0, robot.output
+    assert robot.wait(timeout=60) == 0, robot.output
     assert "started a " in robot.output and "started b " not in robot.output
     assert main.stop() == 0, main.output
     assert "started b " in main.output and "started a " not in main.output
