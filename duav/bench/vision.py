@@ -73,32 +73,52 @@ def run(args: argparse.Namespace) -> dict:
     det = MarkerPipeline(VisionConfig(), cam, m)
     r = Renderer(RenderConfig(scene="office", seed=1), cam, m)
 
-    # (a) time per frame: marker and tag side by side in the same frames
+    # (a) time per frame: marker and tag side by side in the same frames, interleaved. Each
+    # frame is measured in 3 rounds (full frame, ROI, tag); round 1 gives the p50/p99 figures,
+    # the per-frame best of the 3 rounds a second, scheduler-noise-free figure for both.
+    rounds = 3
     t_full, t_roi, t_tag = [], [], []
+    b_full, b_roi, b_tag = [], [], []
     for _ in range(max(n // 3, 20)):
         T = _pose(rng, 0.4, 1.0, 35.0)
         Tt = make_T(T[:3, :3], T[:3, 3] + [0.14 * T[2, 3], 0, 0])
         img = r.render(T, planes=[tag_plane(Tt, TAG_M)]).copy()
-        det.reset_tracking()
-        t0 = time.perf_counter()
-        res = det.process(img)
-        t1 = time.perf_counter()
-        if res.ok:
-            det.process(img)
-            t2 = time.perf_counter()
-            det.process(img)
-            t_roi.append(time.perf_counter() - t2)
-        t_full.append(t1 - t0)
-        t0 = time.perf_counter()
-        tag(img)
-        t_tag.append(time.perf_counter() - t0)
+        tf, tr, tt = [], [], []
+        for _ in range(rounds):
+            det.reset_tracking()
+            t0 = time.perf_counter()
+            res = det.process(img)
+            t1 = time.perf_counter()
+            if res.ok:
+                det.process(img)
+                t2 = time.perf_counter()
+                det.process(img)
+                tr.append(time.perf_counter() - t2)
+            tf.append(t1 - t0)
+            t0 = time.perf_counter()
+            tag(img)
+            tt.append(time.perf_counter() - t0)
+        t_full.append(tf[0])
+        t_tag.append(tt[0])
+        b_full.append(min(tf))
+        b_tag.append(min(tt))
+        if tr:
+            t_roi.append(tr[0])
+            b_roi.append(min(tr))
     pf, pr, pt = (percentiles(np.array(x) * 1e3) for x in (t_full, t_roi, t_tag))
+    bf, br, bt = (percentiles(np.array(x) * 1e3) for x in (b_full, b_roi, b_tag))
     rows.append({"exp": "a time", "case": "dots full frame", "p50_ms": pf["p50"],
                  "p99_ms": pf["p99"], "tag_p50_ms": pt["p50"],
                  "ratio_to_tag": pf["p50"] / pt["p50"]})
     rows.append({"exp": "a time", "case": "dots ROI tracking", "p50_ms": pr["p50"],
                  "p99_ms": pr["p99"], "tag_p50_ms": pt["p50"],
                  "ratio_to_tag": pr["p50"] / pt["p50"]})
+    rows.append({"exp": "a time", "case": "dots full frame, best of 3", "p50_ms": bf["p50"],
+                 "p99_ms": bf["p99"], "tag_p50_ms": bt["p50"],
+                 "ratio_to_tag": bf["p50"] / bt["p50"]})
+    rows.append({"exp": "a time", "case": "dots ROI tracking, best of 3", "p50_ms": br["p50"],
+                 "p99_ms": br["p99"], "tag_p50_ms": bt["p50"],
+                 "ratio_to_tag": br["p50"] / bt["p50"]})
 
     # (b) + (e) accuracy against distance, wrong poses
     bins = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5)]
@@ -177,8 +197,19 @@ def run(args: argparse.Namespace) -> dict:
     rows.append({"exp": "d false det", "case": "distractor scenes", "frames": frames_d,
                  "false": false_dots, "tag_false": false_tag})
     return {"rows": rows, "threads": args.threads, "frames": n,
+            "loadavg_1min": _loadavg(),
             "goals": {"full_vs_tag": "<= 0.5", "roi_p50_ms": "< 1", "t_med_mm_0.5-1m": "< 1",
                       "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
+
+
+def _loadavg() -> float:
+    """1-minute load average at the end of the run (the machine is shared)."""
+    try:
+        import os
+
+        return float(os.getloadavg()[0])
+    except (OSError, AttributeError):
+        return float("nan")
 
 
 def _render_tag_blur(r: Renderer, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
