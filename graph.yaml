@@ -33,7 +33,7 @@ nodes:
     cpu: [1]
     realtime: {policy: fifo, priority: 70}
     outputs: {truth: sim/arm}
-    params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938}
+    params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938, truth_rate_hz: 100}
 
   # The camera simulator also stands in for a device, not for robot-PC work: it shares core 1
   # under the normal scheduler, so the FRI loop (SCHED_FIFO 80) preempts it at once.
@@ -63,7 +63,8 @@ nodes:
     cpu: [0]
     inputs: {estimate: fusion/estimate, arm: arm/state}
     outputs: {setpoint: arm/setpoint, state: strategy/state}
-    params: {d_stalk_m: 0.40, d_prey_m: 0.25}
+    # Spot: back and low enough to see both the far drone and its docking hover point.
+    params: {d_stalk_m: 0.40, d_prey_m: 0.25, spot_position_m: [0.28, 0.0, 0.50]}
 
   - id: fri_bridge
     run: fri_bridge

@@ -31,7 +31,7 @@ nodes:
   cpu: [1]
   realtime: {policy: fifo, priority: 70}
   outputs: {truth: sim/arm}
-  params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938}
+  params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938, truth_rate_hz: 100}
 - id: camera_sim
   run: camera_sim
   cpu: [1]

@@ -61,6 +61,7 @@ def catch_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str
             cfg = MissionConfig(seed=seed, duration_s=12.0 if args.smoke else 30.0,
                                 drone=_hover(seed, args.gust_m),
                                 strategy=StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
+                                                        spot_position_m=(0.28, 0.0, 0.50),
                                                         catch_aim=aim))
             r = run_mission(cfg).summary()
             results.append(r)

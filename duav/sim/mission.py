@@ -52,7 +52,8 @@ class MissionConfig(BaseModel):
     fusion: FusionConfig = Field(
         default_factory=lambda: FusionConfig(vision_cov_convention="marker"))
     strategy: StrategyConfig = Field(
-        default_factory=lambda: StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25))
+        default_factory=lambda: StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
+                                               spot_position_m=(0.28, 0.0, 0.50)))
     vision: VisionConfig = Field(default_factory=VisionConfig)
     render: RenderConfig = Field(default_factory=RenderConfig)
     fri_sample_s: float = Field(default=0.002, ge=0.001, le=0.01)

@@ -1,0 +1,60 @@
+"""The default graph end to end: real processes on Zenoh, FRI over UDP, recorded to MCAP.
+
+``python launcher.py graph.yaml`` must bring the arm from its start pose into the
+mission (Spot -> Watch -> Stalk ...), track the drone against simulation truth, command
+the (simulated) KRC in FRI command mode without tripping its safety, stop cleanly and
+leave a recording that the report reads.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from duav.bench.docking import analyse_graph_run
+from duav.runtime.recording import RecordingStats, iter_recording
+from schemas import SimArm, decode
+from tests.conftest import REPO, free_port, run_launcher
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def test_default_graph_runs_the_mission(tmp_path: Path) -> None:
+    rec = tmp_path / "mission.mcap"
+    udp = free_port()
+    r = run_launcher(
+        str(REPO / "graph.yaml"), "--duration", "45", "--record", str(rec),
+        "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5", "--quiet",
+        "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
+        "--set", f"fri.shm_name=duav_fri_test_{udp}",
+        "--set", f"fri_bridge.shm_name=duav_fri_test_{udp}", timeout=150)
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert "all 9 node(s) ready" in r.stderr
+    timeline = re.search(r"strategy timeline: (.*)", r.stderr)
+    assert timeline, r.stderr[-3000:]
+    reached = re.findall(r"(\w+)@", timeline.group(1))
+    assert reached[:4] == ["spot", "watch", "stalk", "prey"], timeline.group(1)
+
+    stats = RecordingStats()
+    keys = {k for k, *_ in iter_recording(rec, None, stats)}
+    assert not stats.truncated
+    for k in ("imu", "sim/drone", "sim/arm", "camera/image", "vision/marker",
+              "fusion/estimate", "arm/setpoint", "arm/state", "strategy/state"):
+        assert f"duav/{k}" in keys, k
+    run = analyse_graph_run(rec)
+    assert run["strategies"][:4] == ["spot", "watch", "stalk", "prey"]
+    # The image-to-setpoint path and the memory budget are reported by bench docking;
+    # here: the whole graph stays far below 2 GB.
+    assert run["rss_total_max_mb"] < 2048
+    # The KRC never disengaged the drives, and the remote commanded it.
+    last = None
+    for _k, _l, _p, payload in iter_recording(rec, ["duav/sim/arm"]):
+        last = decode(payload, SimArm)
+    assert last is not None and last.counters["trips"] == 0
+    assert run["fri_counters"]["rejected_setpoints"] == 0
+    err = re.search(r"tracking error vs truth: median ([\d.]+) mm", r.stderr)
+    assert err and float(err.group(1)) < 5.0, r.stderr[-2000:]
+    assert np.isfinite(run["image_rx -> setpoint"]["p50"])
