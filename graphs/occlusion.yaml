@@ -62,6 +62,7 @@ nodes:
     d_stalk_m: 0.4
     d_prey_m: 0.25
     allowed_strategies: [idle, spot, watch, stalk]
+    spot_position_m: [0.28, 0.0, 0.5]
 - id: fri_bridge
   run: fri_bridge
   cpu: [0]
