@@ -21,7 +21,9 @@ class DroneSimConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     drone: DroneConfig = Field(default_factory=DroneConfig)
     imu: ImuConfig = Field(default_factory=ImuConfig)
-    truth_rate_hz: float = Field(default=100.0, gt=0, le=1000)
+    truth_every: int = Field(default=2, ge=1, le=100,
+                             description="publish truth with every Nth IMU sample "
+                             "(200 Hz IMU / 2 = 100 Hz truth, at the same instants)")
     occlusions_s: list[tuple[float, float]] = Field(
         default_factory=list, description="time windows [start, end] s after start, occluded")
     occlude_y_band_m: tuple[float, float] | None = Field(
@@ -41,8 +43,8 @@ class DroneSimNode(Node):
         self.imu = ImuSim(c.imu)
         self.advertise("imu")
         self.advertise("truth")
-        self.timer(1.0 / c.imu.rate_hz, self.on_imu)
-        self.timer(1.0 / c.truth_rate_hz, self.on_truth)
+        self.n = 0
+        self.timer(1.0 / c.imu.rate_hz, self.on_tick)
         self.extra_health["yaw_offset_rad"] = self.imu.yaw_offset_rad
 
     def _sim(self, now_ns: int) -> DroneSim:
@@ -50,25 +52,26 @@ class DroneSimNode(Node):
             self.sim = DroneSim(self.config.drone, t0_ns=now_ns)
         return self.sim
 
-    def on_imu(self) -> None:
+    def on_tick(self) -> None:
+        # One truth evaluation per tick serves the IMU sample and, every Nth tick, the truth.
         now = time.time_ns()
-        s = self.imu.sample(now, self._sim(now).truth(now))
+        sim = self._sim(now)
+        tr = sim.truth(now)
+        s = self.imu.sample(now, tr)
         self.publish("imu", ImuSample(stamp_ns=now, accel_i=s.accel_i, gyro_i=s.gyro_i,
                                       q_w_i=s.q_w_i))
+        self.n += 1
+        if self.n % self.config.truth_every == 0:
+            self.publish("truth", SimDrone(
+                stamp_ns=now, g_T_m=tr.g_T_m, g_T_i=tr.g_T_i, v_g=tr.v_g, a_g=tr.a_g,
+                omega_i=tr.omega_i,
+                occluded=self.occluded(sim.t_s(now), float(tr.g_T_m[1, 3]))))
 
     def occluded(self, t_s: float, y_m: float) -> bool:
         band = self.config.occlude_y_band_m
         if band is not None and band[0] < y_m < band[1]:
             return True
         return any(a <= t_s < b for a, b in self.config.occlusions_s)
-
-    def on_truth(self) -> None:
-        now = time.time_ns()
-        sim = self._sim(now)
-        tr = sim.truth(now)
-        self.publish("truth", SimDrone(
-            stamp_ns=now, g_T_m=tr.g_T_m, g_T_i=tr.g_T_i, v_g=tr.v_g, a_g=tr.a_g,
-            omega_i=tr.omega_i, occluded=self.occluded(sim.t_s(now), float(tr.g_T_m[1, 3]))))
 
 
 NODE = DroneSimNode

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from duav.runtime.node import Node, Rx, run_node
 from duav.runtime.recording import McapRecorder, key_matches
-from schemas.codec import DecodeError, decode_header
+from schemas.codec import pub_ns_of
 
 
 class RecorderConfig(BaseModel):
@@ -60,13 +60,10 @@ class Recorder(Node):
             self._seen[key] = seen + 1
             if seen % n:
                 return
-        try:
-            header, _ = decode_header(payload)
-            pub = header.get("_pub_ns")
-        except DecodeError:
+        pub = pub_ns_of(payload)  # fixed offset: no parsing per message
+        if pub is None:
             self.count("undecodable_recorded")
-            pub = None
-        self.rec.write(key, payload, rx.recv_ns, pub if isinstance(pub, int) else rx.recv_ns)
+        self.rec.write(key, payload, rx.recv_ns, pub if pub is not None else rx.recv_ns)
         self.extra_health["messages"] = sum(self.rec.counts.values())
 
     def on_stop(self) -> None:

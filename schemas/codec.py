@@ -3,15 +3,16 @@
 Layout of one encoded message (the whole payload is valid msgpack, so any
 msgpack tool can read a recording)::
 
-    fixarray(3) [ header_len: uint32, header: map, blob: bin32 ]
+    fixarray(4) [ header_len: uint32, pub_ns: uint64, header: map, blob: bin32 ]
 
-``header`` holds ``_t`` (message type name), ``_v`` (schema version),
-``_pub_ns`` (publish time, set by :func:`encode`), ``_nd`` (the names of the
-array fields) and every field; an array field is ``[dtype, shape, offset]``
-pointing into ``blob``, the concatenated raw array bytes.  ``header_len`` lets
-the decoder parse the header with one ``msgpack.unpackb`` over exactly its bytes,
-and :func:`decode` builds arrays with ``np.frombuffer`` over the payload itself: an
-image decodes **without a copy** (the arrays are read-only views of the payload).
+``pub_ns`` is the publish time (set by :func:`encode`; at a fixed offset, so a
+recorder reads it without parsing: :func:`pub_ns_of`).  ``header`` holds ``_t``
+(message type name), ``_v`` (schema version), ``_nd`` (the names of the array
+fields) and every field; an array field is ``[dtype, shape, offset]`` pointing into
+``blob``, the concatenated raw array bytes.  ``header_len`` lets the decoder parse
+the header with one ``msgpack.unpackb`` over exactly its bytes, and :func:`decode`
+builds arrays with ``np.frombuffer`` over the payload itself: an image decodes
+**without a copy** (the arrays are read-only views of the payload).
 
 Arrays travel as top-level fields of a message (nested containers carry plain
 JSON-like values).  Errors: every way a payload can be wrong raises
@@ -29,7 +30,8 @@ import msgpack
 import numpy as np
 import pydantic
 
-_PREFIX = struct.Struct(">BBI")  # fixarray(3) marker, uint32 marker, header length
+_PREFIX = struct.Struct(">BBIBQ")  # fixarray(4), uint32 header length, uint64 publish time
+_HEAD0 = _PREFIX.size
 _BIN32 = struct.Struct(">BI")
 _REGISTRY: dict[str, type] = {}
 _DTYPES: dict[str, np.dtype] = {}
@@ -77,30 +79,38 @@ def encode(msg: pydantic.BaseModel, pub_ns: int | None = None) -> bytes:
             header[k] = _plain(v)
     header["_t"] = type(msg).__name__
     header["_v"] = getattr(msg, "SCHEMA_VERSION", 1)
-    header["_pub_ns"] = time.time_ns() if pub_ns is None else pub_ns
     header["_nd"] = nd
     head = msgpack.packb(header, use_bin_type=True)
-    return b"".join([_PREFIX.pack(0x93, 0xCE, len(head)), head, _BIN32.pack(0xC6, offset),
-                     *arrays])
+    stamp = time.time_ns() if pub_ns is None else pub_ns
+    return b"".join([_PREFIX.pack(0x94, 0xCE, len(head), 0xCF, stamp), head,
+                     _BIN32.pack(0xC6, offset), *arrays])
+
+
+def pub_ns_of(payload: bytes | bytearray | memoryview) -> int | None:
+    """The publish time of a payload, read at its fixed offset (None if not a duav message)."""
+    if len(payload) < _HEAD0 or payload[0] != 0x94 or payload[1] != 0xCE or payload[6] != 0xCF:
+        return None
+    return int(_PREFIX.unpack_from(payload, 0)[4])
 
 
 def decode_header(payload: bytes | bytearray | memoryview) -> tuple[dict[str, Any], int]:
     """Parse the msgpack header; returns ``(header, blob_offset)`` without building arrays."""
     buf = memoryview(payload)
     n = len(buf)
-    if n < 11 or buf[0] != 0x93 or buf[1] != 0xCE:
+    if n < _HEAD0 + 6 or buf[0] != 0x94 or buf[1] != 0xCE or buf[6] != 0xCF:
         raise DecodeError(f"not a duav message ({n} bytes, starts {bytes(buf[:2])!r})")
-    _, _, hlen = _PREFIX.unpack_from(buf, 0)
-    pos = 6 + hlen
+    _, _, hlen, _, pub_ns = _PREFIX.unpack_from(buf, 0)
+    pos = _HEAD0 + hlen
     if pos + 5 > n:
         raise DecodeError(f"truncated: header of {hlen} bytes in a {n}-byte payload")
     try:
-        header = msgpack.unpackb(buf[6:pos], raw=False, strict_map_key=False)
+        header = msgpack.unpackb(buf[_HEAD0:pos], raw=False, strict_map_key=False)
     except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError,
             TypeError) as exc:
         raise DecodeError(f"bad msgpack header: {exc}") from exc
     if not isinstance(header, dict) or "_t" not in header:
         raise DecodeError("header is not a map with a type name")
+    header["_pub_ns"] = pub_ns
     if buf[pos] != 0xC6:
         raise DecodeError("missing array blob")
     (_, blob_len) = _BIN32.unpack_from(buf, pos)

@@ -124,3 +124,12 @@ def test_truncated_or_corrupted_messages_raise_decode_error(cut, flip, byte) -> 
         assert m.g_T_m.shape == (4, 4)
     except DecodeError:
         pass  # either decodes to a valid Estimate or is rejected: never anything else
+
+
+def test_publish_time_at_a_fixed_offset() -> None:
+    from schemas.codec import pub_ns_of
+
+    payload = encode(Setpoint(stamp_ns=3, g_T_s=np.eye(4)), pub_ns=1_234_567_890_123)
+    assert pub_ns_of(payload) == 1_234_567_890_123
+    assert decode_with_pub_ns(payload)[1] == 1_234_567_890_123
+    assert pub_ns_of(b"garbage") is None and pub_ns_of(b"") is None
