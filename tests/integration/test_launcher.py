@@ -143,3 +143,29 @@ def test_launcher_killed_hard_leaves_no_orphans(tmp_path: Path, port: int,
     lp.stop(signal.SIGKILL)  # no chance to clean up: the nodes must notice by themselves
     for name, pid in pids.items():
         wait_until(lambda pid=pid: not _alive(pid), 10, f"{name} (pid {pid}) to be gone")
+
+
+def test_bad_messages_are_dropped_and_counted(tmp_path: Path, port: int,
+                                              launcher_proc: list[LauncherProc]) -> None:
+    import numpy as np
+
+    from schemas import Health, decode, encode
+    from schemas.messages import Setpoint
+
+    lp = LauncherProc(str(write_graph(tmp_path / "g.yaml", [B], port)))
+    launcher_proc.append(lp)
+    lp.wait_for("ready", timeout=30)
+    s = client_session(port)
+    seen: list[Health] = []
+    sub = s.declare_subscriber("t/health/b",
+                               lambda smp: seen.append(decode(smp.payload.to_bytes(), Health)))
+    try:
+        for payload in (b"", b"garbage", b"\x94\xce\x00\x00\x00\x05", encode(
+                Setpoint(stamp_ns=1, g_T_s=np.eye(4)))):  # last: valid, but the wrong type
+            s.put("t/a/tick", payload)
+        wait_until(lambda: bool(seen) and seen[-1].decode_errors.get("echo_in", 0) == 4, 10,
+                   "b to count 4 decode errors")
+    finally:
+        sub.undeclare()
+        s.close()
+    assert lp.stop() == 0, lp.output  # still alive and stops cleanly
