@@ -42,7 +42,8 @@ nodes:
     cpu: [1]
     inputs: {drone: sim/drone, arm: sim/arm}
     outputs: {image: camera/image}
-    params: {fps: 30, delay_s: 0.150, render: {seed: 1, scene: office}}
+    params: {fps: 30, delay_s: 0.150,
+             render: {seed: 1, scene: office, blur_px_per_substep: 2.0, blur_max_substeps: 8}}
 
   - id: vision
     run: vision

@@ -40,7 +40,7 @@ nodes:
   params:
     fps: 30
     delay_s: 0.15
-    render: {seed: 1, scene: office}
+    render: {seed: 1, scene: office, blur_px_per_substep: 2.0, blur_max_substeps: 8}
 - id: vision
   run: vision
   cpu: [0]
