@@ -68,9 +68,10 @@ def test_loop_thread_reaches_command_mode_and_stops_cleanly() -> None:
                                                                   remote=remote)))
     th.start()
     try:
-        with KrcThread(krc_cfg(port)) as k:
-            assert k.reached.wait(20), k.sim.stats()
-            assert remote.state == RemoteState.CMD
+        both_cmd = (lambda s: s.fri_state == C.FriState.CMD  # noqa: E731
+                    and remote.state == RemoteState.CMD)
+        with KrcThread(krc_cfg(port), both_cmd) as k:
+            assert k.reached.wait(20), (k.sim.stats(), remote.state)
             stop.set()
             th.join(5)
             assert not th.is_alive()
