@@ -2,10 +2,15 @@
 
 Beyond the thesis (which docked a stationary marker), the aim is the marker pose PREDICTED
 at constant velocity (the estimate's velocity) at the time the flange is expected to get
-there, ``t + tau`` with ``tau = distance / v_max_catch + 1 / K_p_catch``: the distance term
-intercepts, the ``1/K_p`` term removes the steady-state lag of the P path generator on a
-target moving at constant velocity.  The grab is declared when the measured flange is
-within ``grab_tol_m`` / ``grab_tol_rad`` of the docking pose of the marker predicted for now.
+there, ``t + tau`` with ``tau = distance / v_max_catch + 1 / K_p_catch + arm_lag_s``: the
+distance term intercepts, the ``1/K_p`` term removes the steady-state lag of the P path
+generator on a target moving at constant velocity and ``arm_lag_s`` the lag of the
+measured flange behind the command (Cartesian impedance).  The grab is declared when the
+MEASURED flange is within ``grab_trigger_m`` / ``grab_tol_rad`` of the docking pose of the
+marker predicted for now, and judged against the latest estimate (``grab_tol_m``).  In
+"tracked" mode the prediction is re-seeded from every fresh reliable estimate that agrees with
+it (``catch_gate_m``): the fused estimate of now is IMU-propagated, far better than a
+constant-velocity extrapolation of an old one.
 """
 
 from __future__ import annotations
@@ -42,6 +47,16 @@ def catch_error(
     pos = float(np.linalg.norm(g_T_h[:3, 3] - p_dock))
     c = float(np.clip(-(g_T_h[:3, 2] @ g_T_m[:3, 2]), -1.0, 1.0))
     return pos, math.acos(c)
+
+
+def catch_horizon_s(cfg: StrategyConfig, dist_m: float) -> float:
+    """How far ahead the catch aims: ``dist / v_max_catch + 1 / K_p_catch + arm_lag_s``.
+
+    The distance term intercepts; ``1 / K_p`` removes the P path generator's steady-state lag
+    on a target moving at constant velocity; ``arm_lag_s`` removes the lag of the measured
+    flange behind the command (the KRC's Cartesian impedance is a spring-damper).
+    """
+    return dist_m / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch + cfg.arm_lag_s
 
 
 class CatchPlanner:
@@ -90,7 +105,7 @@ class CatchPlanner:
         cfg = self.cfg
         g_T_m_now = self.marker_at(now_ns)
         dist = float(np.linalg.norm(g_T_h_now[:3, 3] - g_T_m_now[:3, 3]))
-        tau = min(dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch, cfg.catch_max_horizon_s)
+        tau = min(catch_horizon_s(cfg, dist), cfg.catch_max_horizon_s)
         g_T_m_aim = predict_marker(g_T_m_now, self.saved.v_g, tau)
         return dock_pose(g_T_m_aim, cfg.dock_standoff_m), g_T_m_now
 

@@ -71,7 +71,12 @@ class StrategyConfig(BaseModel):
 
     # --- strategies the user allows (thesis: "(dis)allow any state"); idle is always allowed
     allowed_strategies: tuple[Strategy, ...] = tuple(Strategy)
+    #: where the machine goes after a successful catch (and after the last failed attempt)
     after_catch: Literal["idle", "spot"] = "idle"
+    #: after a failed catch the arm retreats, then: "prey" tries again (Prey -> Catch, at
+    #: most max_catch_attempts consecutive attempts), "idle"/"spot" give up at once
+    after_failed_catch: Literal["prey", "idle", "spot"] = "prey"
+    max_catch_attempts: int = Field(5, ge=1, le=100)
 
     # --- follow distances (thesis 2.2.2) and the frame each strategy follows in
     d_stalk_m: float = Field(0.6, gt=0.05, le=3.0)
@@ -144,13 +149,20 @@ class StrategyConfig(BaseModel):
     path_base: Literal["commanded", "measured"] = "commanded"
     resync_pos_m: float = Field(0.05, gt=0.0, le=1.0)
     resync_ang_rad: float = Field(0.2, gt=0.0, le=math.pi)
+    #: lag of the measured flange behind the command: the KRC's Cartesian impedance is a
+    #: spring-damper, lagging a ramp by 2 zeta / omega_n (2000 N/m, zeta 0.7, ~4 kg effective
+    #: mass: 1.4 / 22.4 rad/s = 0.063 s).  The catch aims this much further ahead, and the
+    #: "commanded" base tolerates a gap of resync_pos_m + arm_lag_s |v| while moving at |v|
+    arm_lag_s: float = Field(0.063, ge=0.0, le=0.5)
     dt_max_s: float = Field(0.05, gt=0.0, le=1.0)
     arm_state_max_age_s: float = Field(0.2, gt=0.0, le=5.0)
     #: brake to zero under the acceleration limit when holding (False: stop at once)
     hold_brake: bool = True
 
     # --- catch (thesis 2.2.1 "Catch"), beyond the thesis: aims at the predicted pose
-    k_p_catch: float = Field(8.0, gt=0.0, le=100.0)
+    #: high gain: the last centimetres converge in ~1/k_p_catch instead of a long
+    #: exponential tail (the braking curve and the limits still bound the motion)
+    k_p_catch: float = Field(20.0, gt=0.0, le=100.0)
     v_max_catch_mps: float = Field(0.8, gt=0.0, le=2.0)
     w_max_catch_radps: float = Field(1.5, gt=0.0, le=5.0)
     a_max_catch_mps2: float = Field(4.0, gt=0.0, le=20.0)
@@ -159,9 +171,13 @@ class StrategyConfig(BaseModel):
     #: velocity; "tracked": also re-seed from new reliable estimates within catch_gate_m
     catch_aim: Literal["saved", "tracked"] = "tracked"
     catch_gate_m: float = Field(0.05, gt=0.0, le=1.0)
-    #: vision is unreliable closer than this (thesis: 20 cm): in "tracked" mode an estimate
+    #: thesis: vision is unreliable closer than 20 cm.  If > 0, in "tracked" mode an estimate
     #: whose last vision measurement is from after the camera came this close is ignored
-    catch_min_vision_dist_m: float = Field(0.20, ge=0.0, le=2.0)
+    #: (and the aim drifts on the constant-velocity prediction).  Default 0: the fused
+    #: estimate of now is IMU-propagated when vision fails and the fusion gates vision
+    #: outliers (chi2), so it stays within ~1 mm over the final 0.5 s of a catch; dropping
+    #: close-range vision belongs to the fusion/vision side (see docs/strategy.md)
+    catch_min_vision_dist_m: float = Field(0.0, ge=0.0, le=2.0)
     catch_max_horizon_s: float = Field(1.5, gt=0.0, le=10.0)
     #: the grab is triggered within grab_trigger_m of the predicted dock point and judged a
     #: success within grab_tol_m of the reference (thesis magnetic grabber: 1 cm)

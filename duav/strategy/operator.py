@@ -24,7 +24,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from duav.geometry import inv, is_transform, log_so3
-from duav.strategy.catch import CatchPlanner, catch_error
+from duav.strategy.catch import CatchPlanner, catch_error, catch_horizon_s
 from duav.strategy.config import CHAIN, Strategy, StrategyConfig
 from duav.strategy.path import PathLimits, PathStep, brake_step, path_step
 from duav.strategy.setpoint import FollowTarget, SetpointGenerator, predict_marker
@@ -81,6 +81,7 @@ class StrategyOperator:
         self._n = {f.name: 0 for f in fields(StrategyCounters)}
         self._acc_ref: tuple[int, np.ndarray] | None = None
         self._acc_g: np.ndarray | None = None
+        self._catch_failures = 0  # consecutive failed catch attempts (reset by success, start)
 
     # ================================================================== configuration
     def _set_config(self, cfg: StrategyConfig) -> None:
@@ -148,6 +149,7 @@ class StrategyOperator:
                 return False, f"not idle (strategy is {self.strategy.value})"
             if not self.cfg.is_allowed(Strategy.SPOT):
                 return False, "spot is disallowed"
+            self._catch_failures = 0
             self._go(Strategy.SPOT, stamp, "user start")
             return True, "started: spot"
         if name == "idle":
@@ -368,12 +370,11 @@ class StrategyOperator:
             if speed > cfg.catch_max_marker_speed_mps:
                 return False, f"marker speed {speed:.3f} m/s > {cfg.catch_max_marker_speed_mps}"
             dist = float(np.linalg.norm(self._arm_T[:3, 3] - g_T_m_now[:3, 3]))
-            tau = dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch
+            tau = catch_horizon_s(cfg, dist)
             if self._acc_g is None:
                 return False, "no acceleration estimate yet"
             blind = tau if cfg.catch_aim == "saved" else (
-                min(cfg.catch_min_vision_dist_m, dist) / cfg.v_max_catch_mps
-                + 1.0 / cfg.k_p_catch)
+                catch_horizon_s(cfg, min(cfg.catch_min_vision_dist_m, dist)))
             drift = 0.5 * float(np.linalg.norm(self._acc_g)) * blind**2
             if drift > cfg.catch_max_pred_error_m:
                 return False, (f"marker too unpredictable: expected drift {drift:.4f} m "
@@ -459,6 +460,7 @@ class StrategyOperator:
             success, reason, int(now_ns), (now_ns - c.start_ns) * 1e-9, pos, ang, ref,
             frozen_array(g_T_h), frozen_array(g_T_m_ref))
         self._n["catches_success" if success else "catches_failure"] += 1
+        self._catch_failures = 0 if success else self._catch_failures + 1
         c.phase = "retreat"
         c.success = success
         c.retreat_start_ns = now_ns
@@ -630,20 +632,37 @@ class StrategyOperator:
                              f"catch aim left the reachable space (margin {margin:+.3f} m)",
                              g_T_h, g_T_m_ref, ref, pos, ang)
         # retreat
-        done_to = Strategy.SPOT if (cfg.after_catch == "spot"
-                                    and cfg.is_allowed(Strategy.SPOT)) else Strategy.IDLE
+        done_to, then = self._after_catch(c.success)
         res = "success" if c.success else "failure"
         if c.retreat_target is None:
-            self._go(done_to, now_ns, f"catch {res}; no retreat pose")
+            self._go(done_to, now_ns, f"catch {res}; no retreat pose{then}")
             return None, "", "idle", self._lim_follow
         dp = float(np.linalg.norm(g_T_h[:3, 3] - c.retreat_target[:3, 3]))
         if dp <= cfg.retreat_tol_m or (now_ns - c.retreat_start_ns) * 1e-9 > cfg.retreat_timeout_s:
             how = "retreat complete" if dp <= cfg.retreat_tol_m else "retreat timed out"
-            self._go(done_to, now_ns, f"catch {res}; {how}")
+            self._go(done_to, now_ns, f"catch {res}; {how}{then}")
             if done_to is Strategy.SPOT:
                 return self.cfg.g_T_spot(), "spot", "", self._lim_follow
-            return None, "", "idle", self._lim_follow
+            # Idle, or Prey (its follow target is computed from the next step on)
+            return None, "", done_to.value, self._lim_follow
         return c.retreat_target, "retreat", "", self._lim_follow
+
+    def _after_catch(self, success: bool) -> tuple[Strategy, str]:
+        """Strategy after the retreat of a catch attempt, and a note for the reason."""
+        cfg = self.cfg
+        spot = Strategy.SPOT if cfg.is_allowed(Strategy.SPOT) else Strategy.IDLE
+        done = spot if cfg.after_catch == "spot" else Strategy.IDLE
+        if success:
+            return done, ""
+        if cfg.after_failed_catch == "prey":
+            n = self._catch_failures
+            if n >= cfg.max_catch_attempts:
+                return done, f"; {n} failed attempts, giving up"
+            if cfg.is_allowed(Strategy.PREY):
+                return Strategy.PREY, (f"; attempt {n} of {cfg.max_catch_attempts} failed, "
+                                       "prey again")
+            return done, "; prey disallowed, no new attempt"
+        return (spot if cfg.after_failed_catch == "spot" else Strategy.IDLE), ""
 
     # ================================================================== output
     def _output(self, now_ns: int, target: np.ndarray | None, lim: PathLimits | None,
@@ -706,7 +725,12 @@ class StrategyOperator:
         assert self._arm_T is not None
         if self.cfg.path_base == "commanded" and self._g_T_cmd is not None:
             dp, da = _pose_error(self._g_T_cmd, self._arm_T)
-            if dp <= self.cfg.resync_pos_m and da <= self.cfg.resync_ang_rad:
+            # the measured flange lags a moving command by ~arm_lag_s |v| (impedance): that
+            # gap is expected, re-anchoring on it would throw the progress away
+            v_cmd = float(np.linalg.norm(self._xi_prev[3:]))
+            w_cmd = float(np.linalg.norm(self._xi_prev[:3]))
+            if (dp <= self.cfg.resync_pos_m + self.cfg.arm_lag_s * v_cmd
+                    and da <= self.cfg.resync_ang_rad + self.cfg.arm_lag_s * w_cmd):
                 return self._g_T_cmd
         return self._arm_T
 

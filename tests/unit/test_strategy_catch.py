@@ -67,12 +67,16 @@ def _imu_after_vision_loss(bias_mps2: float, min_dist_m: float, h_T_c: np.ndarra
 GUST = gusting_hover([0.70, 0.0, 0.50], [0.01, 0.02, 0.015], [0.3, 0.4, 0.25], [0.0, 1.0, 2.0])
 
 
+@pytest.mark.parametrize("min_vision_dist_m", [0.0, 0.20])
 @pytest.mark.parametrize("arm_tau_s", [0.0, 0.05])
-def test_catch_gusting_hover_tracked_with_imu_only_close_in(arm_tau_s: float) -> None:
-    cfg = StrategyConfig(catch_aim="tracked")
+def test_catch_gusting_hover_tracked_with_imu_only_close_in(arm_tau_s: float,
+                                                            min_vision_dist_m: float) -> None:
+    # vision fails below 20 cm (thesis) whatever the strategy's own rule says; the operator
+    # knows its arm's lag (a first-order lag of tau lags a ramp by tau)
+    cfg = StrategyConfig(catch_aim="tracked", catch_min_vision_dist_m=min_vision_dist_m,
+                         arm_lag_s=arm_tau_s)
     _, log = _run(GUST, cfg, arm_tau_s, duration_s=30.0,
-                  estimate_fn=_imu_after_vision_loss(0.05, cfg.catch_min_vision_dist_m,
-                                                     cfg.h_T_c()))
+                  estimate_fn=_imu_after_vision_loss(0.05, 0.20, cfg.h_T_c()))
     assert len(log.outcomes) == 1, log.events()
     assert log.outcomes[0].success, log.outcomes[0].reason
     pos, ang = log.true_errors[0]
@@ -134,7 +138,7 @@ def _drive_to_catch(cfg: StrategyConfig, p: np.ndarray):
 
 
 def test_catch_timeout_is_a_failure_then_retreat_then_idle() -> None:
-    cfg = StrategyConfig(catch_timeout_s=1.0, retreat_timeout_s=0.5)
+    cfg = StrategyConfig(catch_timeout_s=1.0, retreat_timeout_s=0.5, after_failed_catch="idle")
     p = np.array([0.7, 0.0, 0.5])
     op, g_T_h, now = _drive_to_catch(cfg, p)
     outcome = None
@@ -186,6 +190,52 @@ def test_predicted_aim_leads_a_moving_marker() -> None:
     object.__setattr__(c.saved, "v_g", v)
     aim, g_T_m_now = c.aim(now, g_T_h)
     dist = np.linalg.norm(g_T_h[:3, 3] - g_T_m_now[:3, 3])
-    tau = dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch
+    tau = dist / cfg.v_max_catch_mps + 1.0 / cfg.k_p_catch + cfg.arm_lag_s
+    assert cfg.arm_lag_s > 0.0
     np.testing.assert_allclose(aim[:3, 3] - g_T_m_now[:3, 3], v * tau, atol=1e-9)
     assert math.isclose(catch_error(aim, g_T_m_now)[1], 0.0, abs_tol=1e-6)
+
+
+def _stuck_arm_attempts(cfg: StrategyConfig, max_steps: int):
+    """Drive to Catch, then keep the arm stuck so every attempt times out."""
+    p = np.array([0.7, 0.0, 0.5])
+    op, g_T_h, now = _drive_to_catch(cfg, p)
+    outcomes, events = [], []
+    for _ in range(max_steps):
+        now += 10_000_000
+        op.on_arm_state(now, g_T_h)
+        op.on_estimate(now, marker_pose(p), np.zeros(3), COV, True, 0.05)
+        out = op.step(now)
+        events += out.events
+        if out.catch_outcome is not None:
+            outcomes.append(out.catch_outcome)
+        if out.g_T_s is not None and op.strategy is not Strategy.CATCH:
+            g_T_h = np.array(out.g_T_s)  # the arm follows outside Catch (Prey re-settles)
+        if out.strategy is Strategy.IDLE:
+            break
+    return op, outcomes, [(e.from_strategy.value, e.to_strategy.value, e.reason)
+                          for e in events]
+
+
+def test_failed_catch_retreats_then_prey_then_catches_again() -> None:
+    cfg = StrategyConfig(catch_timeout_s=0.5, retreat_timeout_s=0.3, max_catch_attempts=3)
+    op, outcomes, events = _stuck_arm_attempts(cfg, 3000)
+    # three timed-out attempts, each followed by a retreat and a new Prey -> Catch
+    assert len(outcomes) == 3 and not any(o.success for o in outcomes)
+    assert all(o.reason.startswith("timeout") for o in outcomes)
+    assert [e[:2] for e in events] == [("catch", "prey"), ("prey", "catch"),
+                                       ("catch", "prey"), ("prey", "catch"),
+                                       ("catch", "idle")], events
+    assert "attempt 1 of 3 failed, prey again" in events[0][2]
+    assert "attempt 2 of 3 failed, prey again" in events[2][2]
+    assert "3 failed attempts, giving up" in events[4][2]
+    assert op.counters.catches_failure == 3 and op.counters.catches_success == 0
+    # a user start resets the count of failed attempts
+    assert op.request({"cmd": "start"})[0] and op._catch_failures == 0
+
+
+def test_failed_catch_then_spot_is_configurable() -> None:
+    cfg = StrategyConfig(catch_timeout_s=0.5, retreat_timeout_s=0.3, after_failed_catch="spot")
+    _, outcomes, events = _stuck_arm_attempts(cfg, 200)
+    assert len(outcomes) == 1 and not outcomes[0].success
+    assert events[0][:2] == ("catch", "spot")
