@@ -6,7 +6,10 @@ Two parts, each beside its baseline in the same run:
 * **catch** (in-process mission on a simulated clock, :mod:`duav.sim.mission`): ``--runs``
   seeded missions with a hovering, gusting drone; ours (the catch aims at the *predicted*
   pose, re-seeded from fresh estimates) beside the thesis's rule (save the last reliable pose
-  and approach it).  Success = the grabber within 1 cm of the marker **against truth**.
+  and approach it).  Success = the grabber within 1 cm of the marker **against truth**;
+  ``time_to_catch_s`` from the mission start (the drone arrives after ~9 s), ``catch_s`` from
+  entering Catch to the grab, ``attempts_mean`` catch attempts per mission (a failed one is
+  retreated from and retried).
 * **graph** (``--graph-runs`` runs of ``graph.yaml`` through the launcher, real processes on
   Zenoh): per-stage latency from the messages' traces (exposure → image → detection →
   estimate → setpoint → FRI command; the goal is image arrival → setpoint < 15 ms p99),
@@ -68,12 +71,21 @@ def catch_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str
             print(f"  {label} seed {seed}: success {r['success']} "
                   f"t {r['time_to_catch_s']:.1f} s", file=sys.stderr, flush=True)
         ok = [r for r in results if r["success"]]
-        errs = [c["truth_pos_err_m"] * 1e3 for r in ok for c in r["catches"] if c["success"]]
+        # the grab each successful mission ended with (the operator stops after a grab it
+        # believes in; earlier attempts of the same mission failed and were retried)
+        good = [next(c for c in r["catches"] if c["success"] and c["truth_pos_err_m"] <= 0.01)
+                for r in ok]
+        errs = [c["truth_pos_err_m"] * 1e3 for r in results for c in r["catches"]
+                if c["success"]]
         rows.append({
             "part": "catch", "variant": label, "runs": n,
             "success_%": 100.0 * len(ok) / n,
             "time_to_catch_s_p50": float(np.median([r["time_to_catch_s"] for r in ok]))
             if ok else float("nan"),
+            "catch_s_p50": float(np.median([c["duration_s"] for c in good]))
+            if good else float("nan"),
+            "attempts_mean": float(np.mean([len(r["catches"]) for r in results])),
+            # truth error of every grab the operator declared (successful missions or not)
             "grab_err_mm_p50": float(np.median(errs)) if errs else float("nan"),
             "grab_err_mm_max": float(np.max(errs)) if errs else float("nan"),
             "wall_s": time.perf_counter() - t0,

@@ -173,9 +173,15 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 c = out.catch_outcome
                 tr = drone.truth(c.stamp_ns)
                 pe, ae = catch_error(c.g_T_h, tr.g_T_m)
+                # where the error comes from: the reference marker pose (the estimate of
+                # now at the grab) against truth
+                ref_err = (float(np.linalg.norm(c.g_T_m_ref[:3, 3] - tr.g_T_m[:3, 3]))
+                           if c.g_T_m_ref is not None else math.nan)
                 res.catches.append({"t_s": (c.stamp_ns - T0_NS) / 1e9, "success": c.success,
-                                    "reason": c.reason, "est_pos_err_m": float(c.pos_err_m),
-                                    "truth_pos_err_m": float(pe), "truth_ang_err_rad": float(ae)})
+                                    "reason": c.reason, "duration_s": float(c.duration_s),
+                                    "est_pos_err_m": float(c.pos_err_m),
+                                    "truth_pos_err_m": float(pe), "truth_ang_err_rad": float(ae),
+                                    "ref_vs_truth_m": ref_err})
             if out.g_T_s is not None:
                 sp.valid = True
                 sp.stamp_ns = t
@@ -184,7 +190,10 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 sp.mode = 20
                 sp.g_T_h[:] = out.g_T_s[:3].ravel().tolist()
             next_step += 10_000_000
-            if cfg.stop_after_catch and res.catches and str(out.strategy) != "catch":
+            # stop once the machine is done with catching: after a grab it believes in, or
+            # when it gave up (a failed attempt is followed by Prey -> Catch again)
+            if (cfg.stop_after_catch and res.catches and str(out.strategy) != "catch"
+                    and (res.catches[-1]["success"] or str(out.strategy) in ("idle", "spot"))):
                 break
         t += dt_ns
     st = krc.stats()

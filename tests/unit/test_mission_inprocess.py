@@ -19,6 +19,10 @@ def test_default_mission_docks_a_gusting_drone() -> None:
     assert res.success, res.catches
     first = res.catches[0]
     assert first["truth_pos_err_m"] <= 0.01 and first["truth_ang_err_rad"] < 0.15
+    # the aim is the estimate of now (IMU-propagated after vision is lost), not a stale
+    # constant-velocity extrapolation: at the grab it is within a few mm of truth
+    assert first["ref_vs_truth_m"] < 0.003
+    assert first["duration_s"] < 1.5  # a short lunge from Prey, no long exponential tail
     assert 8.0 < res.time_to_catch_s < 25.0  # the drone only arrives after 12 s of approach
     assert float(np.median(res.tracking_err_mm)) < 2.0  # estimate of now vs truth, tracking
     assert res.fri["trips"] == 0 and res.fri["missed"] == 0  # the KRC never disengaged
