@@ -136,9 +136,166 @@ class KrcStats:
 
 _CTRL_OF = {10: C.FriCtrl.POSITION, 20: C.FriCtrl.CART_IMP, 30: C.FriCtrl.JNT_IMP}
 
+_CMD = C.FriState.CMD
+_MON = C.FriState.MON
+_CART = C.ControlMode.CART_IMPEDANCE
+_JIMP = C.ControlMode.JOINT_IMPEDANCE
+_Q_MAX = tuple(float(x) for x in lwr4.Q_MAX)
+_Q_MIN = tuple(float(x) for x in lwr4.Q_MIN)
+_FRI_ROWS = (3, 4, 5, 2, 1, 0)  # (omega, v) rows -> FRI (X, Y, Z, RZ, RY, RX)
+_S_MSR_JNT, _S_MSR_CART = C.MSR_S_MSR_JNT, C.MSR_S_MSR_CART
+_S_CMD_JNT, _S_CMD_CART = C.MSR_S_CMD_JNT, C.MSR_S_CMD_CART
+_S_JAC = C.MSR_S_JACOBIAN
+_CART_GAIN_FLAGS = int(C.CmdFlags.CARTSTIFF | C.CmdFlags.CARTDAMP)
+
+Rot9 = tuple[float, float, float, float, float, float, float, float, float]
+"""Rotation matrix as a row-major 9-tuple of floats."""
+
+
+def _rot_abt(a: Rot9, b: Rot9) -> Rot9:
+    """``a @ b.T`` of two row-major 9-tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
+            a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
+            a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8)
+
+
+def _log_rot(r: Rot9) -> tuple[float, float, float]:
+    """Rotation vector of a row-major 9-tuple: :func:`duav.geometry.log_so3` on floats.
+
+    Same formula and branches; the rare near-pi branch calls ``log_so3`` itself.
+    """
+    wx, wy, wz = r[7] - r[5], r[2] - r[6], r[3] - r[1]
+    cos_t = 0.5 * (r[0] + r[4] + r[8] - 1.0)
+    sin_t = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    theta = math.atan2(sin_t, cos_t)
+    if theta < 1e-6:
+        return 0.5 * wx, 0.5 * wy, 0.5 * wz
+    if math.pi - theta < 1e-3:
+        w = log_so3(np.array(r).reshape(3, 3))
+        return float(w[0]), float(w[1]), float(w[2])
+    s = theta / (2.0 * math.sin(theta))
+    return s * wx, s * wy, s * wz
+
+
+def _is_rotation(r: Rot9) -> bool:
+    """``|det R - 1| <= 1e-3`` and ``R R^T == I`` within ``np.allclose(atol=1e-3)``."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+    det = r0 * (r4 * r8 - r5 * r7) - r1 * (r3 * r8 - r5 * r6) + r2 * (r3 * r7 - r4 * r6)
+    if not abs(det - 1.0) <= 1e-3:
+        return False
+    tol_d = 1e-3 + 1e-5  # allclose: atol + rtol * |1|
+    return (abs(r0 * r0 + r1 * r1 + r2 * r2 - 1.0) <= tol_d
+            and abs(r3 * r3 + r4 * r4 + r5 * r5 - 1.0) <= tol_d
+            and abs(r6 * r6 + r7 * r7 + r8 * r8 - 1.0) <= tol_d
+            and abs(r0 * r3 + r1 * r4 + r2 * r5) <= 1e-3
+            and abs(r0 * r6 + r1 * r7 + r2 * r8) <= 1e-3
+            and abs(r3 * r6 + r4 * r7 + r5 * r8) <= 1e-3)
+
+
+# The 6x6 kernels of the damped least squares below are unrolled straight-line code (the
+# interpreter overhead of loops and of small numpy arrays dominates at this size).
+_sqrt = math.sqrt
+
+
+def _dls_gram6(J: list[tuple[float, ...]], lam2: float) -> tuple[float, ...]:
+    """``J J^T + lam2 I`` (lower triangle, 21 entries row by row) of the 7 columns ``J``."""
+    c0, c1, c2, c3, c4, c5, c6 = J
+    j00, j10, j20, j30, j40, j50 = c0
+    j01, j11, j21, j31, j41, j51 = c1
+    j02, j12, j22, j32, j42, j52 = c2
+    j03, j13, j23, j33, j43, j53 = c3
+    j04, j14, j24, j34, j44, j54 = c4
+    j05, j15, j25, j35, j45, j55 = c5
+    j06, j16, j26, j36, j46, j56 = c6
+    return (
+        j00 * j00 + j01 * j01 + j02 * j02 + j03 * j03 + j04 * j04 + j05 * j05 + j06 * j06 + lam2,
+        j10 * j00 + j11 * j01 + j12 * j02 + j13 * j03 + j14 * j04 + j15 * j05 + j16 * j06,
+        j10 * j10 + j11 * j11 + j12 * j12 + j13 * j13 + j14 * j14 + j15 * j15 + j16 * j16 + lam2,
+        j20 * j00 + j21 * j01 + j22 * j02 + j23 * j03 + j24 * j04 + j25 * j05 + j26 * j06,
+        j20 * j10 + j21 * j11 + j22 * j12 + j23 * j13 + j24 * j14 + j25 * j15 + j26 * j16,
+        j20 * j20 + j21 * j21 + j22 * j22 + j23 * j23 + j24 * j24 + j25 * j25 + j26 * j26 + lam2,
+        j30 * j00 + j31 * j01 + j32 * j02 + j33 * j03 + j34 * j04 + j35 * j05 + j36 * j06,
+        j30 * j10 + j31 * j11 + j32 * j12 + j33 * j13 + j34 * j14 + j35 * j15 + j36 * j16,
+        j30 * j20 + j31 * j21 + j32 * j22 + j33 * j23 + j34 * j24 + j35 * j25 + j36 * j26,
+        j30 * j30 + j31 * j31 + j32 * j32 + j33 * j33 + j34 * j34 + j35 * j35 + j36 * j36 + lam2,
+        j40 * j00 + j41 * j01 + j42 * j02 + j43 * j03 + j44 * j04 + j45 * j05 + j46 * j06,
+        j40 * j10 + j41 * j11 + j42 * j12 + j43 * j13 + j44 * j14 + j45 * j15 + j46 * j16,
+        j40 * j20 + j41 * j21 + j42 * j22 + j43 * j23 + j44 * j24 + j45 * j25 + j46 * j26,
+        j40 * j30 + j41 * j31 + j42 * j32 + j43 * j33 + j44 * j34 + j45 * j35 + j46 * j36,
+        j40 * j40 + j41 * j41 + j42 * j42 + j43 * j43 + j44 * j44 + j45 * j45 + j46 * j46 + lam2,
+        j50 * j00 + j51 * j01 + j52 * j02 + j53 * j03 + j54 * j04 + j55 * j05 + j56 * j06,
+        j50 * j10 + j51 * j11 + j52 * j12 + j53 * j13 + j54 * j14 + j55 * j15 + j56 * j16,
+        j50 * j20 + j51 * j21 + j52 * j22 + j53 * j23 + j54 * j24 + j55 * j25 + j56 * j26,
+        j50 * j30 + j51 * j31 + j52 * j32 + j53 * j33 + j54 * j34 + j55 * j35 + j56 * j36,
+        j50 * j40 + j51 * j41 + j52 * j42 + j53 * j43 + j54 * j44 + j55 * j45 + j56 * j46,
+        j50 * j50 + j51 * j51 + j52 * j52 + j53 * j53 + j54 * j54 + j55 * j55 + j56 * j56 + lam2,
+    )
+
+
+def _cholesky6(a: tuple[float, ...]) -> tuple[float, ...]:
+    """Lower Cholesky factor of a symmetric positive definite 6x6 (unrolled).
+
+    ``a`` and the result hold the 21 lower-triangle entries row by row (a00, a10, a11, ...).
+    """
+    (a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, a40, a41, a42, a43, a44, a50, a51, a52, a53,
+     a54, a55) = a
+    l00 = _sqrt(a00)
+    l10 = a10 / l00
+    l11 = _sqrt(a11 - l10 * l10)
+    l20 = a20 / l00
+    l21 = (a21 - l20 * l10) / l11
+    l22 = _sqrt(a22 - l20 * l20 - l21 * l21)
+    l30 = a30 / l00
+    l31 = (a31 - l30 * l10) / l11
+    l32 = (a32 - l30 * l20 - l31 * l21) / l22
+    l33 = _sqrt(a33 - l30 * l30 - l31 * l31 - l32 * l32)
+    l40 = a40 / l00
+    l41 = (a41 - l40 * l10) / l11
+    l42 = (a42 - l40 * l20 - l41 * l21) / l22
+    l43 = (a43 - l40 * l30 - l41 * l31 - l42 * l32) / l33
+    l44 = _sqrt(a44 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43)
+    l50 = a50 / l00
+    l51 = (a51 - l50 * l10) / l11
+    l52 = (a52 - l50 * l20 - l51 * l21) / l22
+    l53 = (a53 - l50 * l30 - l51 * l31 - l52 * l32) / l33
+    l54 = (a54 - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / l44
+    l55 = _sqrt(a55 - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54)
+    return (l00, l10, l11, l20, l21, l22, l30, l31, l32, l33, l40, l41, l42, l43, l44, l50, l51,
+            l52, l53, l54, l55)
+
+
+def _chol_solve6(L: tuple[float, ...], b0: float, b1: float, b2: float, b3: float, b4: float,
+                 b5: float) -> tuple[float, float, float, float, float, float]:
+    """Solve ``L L^T x = b`` with the factor of :func:`_cholesky6` (unrolled)."""
+    (l00, l10, l11, l20, l21, l22, l30, l31, l32, l33, l40, l41, l42, l43, l44, l50, l51, l52, l53,
+     l54, l55) = L
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    y4 = (b4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
+    y5 = (b5 - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
+    x5 = y5 / l55
+    x4 = (y4 - l54 * x5) / l44
+    x3 = (y3 - l43 * x4 - l53 * x5) / l33
+    x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) / l00
+    return x0, x1, x2, x3, x4, x5
+
 
 class KrcSim:
-    """The KRC + LWR4+ as a pure step object (see module docstring)."""
+    """The KRC + LWR4+ as a pure step object (see module docstring).
+
+    The per-cycle path runs on plain Python floats (no small numpy arrays): the arm state is
+    kept as lists / tuples and exposed as numpy snapshots by the properties :attr:`q`,
+    :attr:`qd`, :attr:`T`, :attr:`J`, :attr:`cmd_T`, :attr:`cmd_q`, :attr:`hold_q`,
+    :attr:`last_wrench` and the gains (fresh arrays: writing into them changes nothing).
+    Quantities derived from ``cfg`` and from the commanded gains (damping coefficients
+    ``2 zeta sqrt(K m)``) are computed once, when they change: ``cfg`` is read at construction.
+    """
 
     def __init__(self, cfg: KrcConfig | None = None) -> None:
         self.cfg = cfg = cfg or KrcConfig()
@@ -152,17 +309,31 @@ class KrcSim:
             if not r.converged:
                 raise ValueError("start pose not reachable by IK")
             q0 = r.q
-        self.q = q0.copy()
-        self.qd = np.zeros(7)
-        self.T = lwr4.fk(self.q)
-        self.J = lwr4.jacobian(self.q)
-        self.cmd_T = self.T.copy()  # commanded flange pose (command mode)
-        self.cmd_q = self.q.copy()
-        self.hold_q = self.q.copy()
-        self.cart_stiffness = np.array([2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0])
-        self.cart_damping = np.full(6, 0.7)
-        self.jnt_stiffness = np.full(7, 1000.0)
-        self.jnt_damping = np.full(7, 0.7)
+        q0 = lwr4._check_q(q0)  # noqa: SLF001  (shape (7,), finite)
+        # constants of the dynamics (cfg read once)
+        self._dt_ns = int(cfg.sample_time_s * 1e9)
+        self._m = cfg.ee_mass_kg
+        self._inertia = cfg.ee_inertia_kgm2
+        self._fmax = cfg.max_force_n
+        self._tmax = cfg.max_torque_nm
+        self._vmax = cfg.max_jnt_vel_rad_s
+        self._lam2 = cfg.dls_damping ** 2
+        self._null_rate = cfg.null_damping_1_s
+        self._jm = cfg.jnt_inertia_kgm2
+        self._taumax = cfg.max_jnt_torque_nm
+        # arm state (floats)
+        self._q: list[float] = [float(x) for x in q0]
+        self._qd: list[float] = [0.0] * 7
+        self._R, self._p, self._J = lwr4.fk_and_jacobian_flat(self._q)
+        self._wrench: tuple[float, ...] = (0.0,) * 6
+        self._cmd_measured()
+        self._hq = list(self._q)
+        self._ks = [2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0]
+        self._kd = [0.7] * 6
+        self._jk = [1000.0] * 7
+        self._jd = [0.7] * 7
+        self._cart_gains()
+        self._jnt_gains()
         self.strategy = int(cfg.initial_strategy)
         self.fri_state = C.FriState.MON
         self.krl_state = C.KrlState.MONITOR
@@ -172,6 +343,12 @@ class KrcSim:
         self.closed = False
         self._closing = 0
         self.writer = C.MsrWriter()
+        v = self.writer.values  # fields that never change: written once
+        v[C.MSR_S_CMD_CART_OFS] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        v[C.MSR_S_TEMPERATURE] = [30.0] * 7
+        v[C.MSR_I_MSR_T] = cfg.sample_time_s
+        v[C.MSR_I_CMD_T] = cfg.sample_time_s
+        v[C.I_REFL_SEQ] = 0
         self._pending: tuple[float | int, ...] | None = None
         self._fill_msr_data()
         self._t0_ns: int | None = None
@@ -203,6 +380,26 @@ class KrcSim:
         self.answer_rate = self.latency_s = self.jitter_s = 0.0
         self.miss_rate = 1.0
 
+    def _cmd_measured(self) -> None:
+        """Commanded pose and joints := measured."""
+        self._cR, self._cp = self._R, self._p
+        R, p = self._R, self._p
+        self._cmd_cart12 = [R[0], R[1], R[2], p[0], R[3], R[4], R[5], p[1],
+                            R[6], R[7], R[8], p[2]]
+        self._cq = list(self._q)
+
+    def _cart_gains(self) -> None:
+        """Damping coefficients ``2 zeta sqrt(K m)`` of the Cartesian impedance."""
+        m, inertia, k, kd = self._m, self._inertia, self._ks, self._kd
+        self._ks_t, self._kd_t = tuple(k), tuple(kd)  # the accepted (checked) values
+        self._c_lin = [2.0 * kd[i] * math.sqrt(k[i] * m) for i in range(3)]
+        self._c_rot = [2.0 * kd[i] * math.sqrt(k[i] * inertia) for i in range(3, 6)]
+
+    def _jnt_gains(self) -> None:
+        m, k, d = self._jm, self._jk, self._jd
+        self._jk_t, self._jd_t = tuple(k), tuple(d)
+        self._c_jnt = [2.0 * d[i] * math.sqrt(k[i] * m) for i in range(7)]
+
     # ------------------------------------------------------------------ operator
 
     def restart_program(self) -> None:
@@ -214,9 +411,8 @@ class KrcSim:
         self.krl_state = C.KrlState.MONITOR
         self.closed = False
         self._closing = 0
-        self.hold_q = self.q.copy()
-        self.cmd_T = self.T.copy()
-        self.cmd_q = self.q.copy()
+        self._hq = list(self._q)
+        self._cmd_measured()
 
     def _trip(self, err: KrcError) -> None:
         self.tripped = True
@@ -225,8 +421,8 @@ class KrcSim:
         self.power = 0
         self.fri_state = C.FriState.MON
         self.krl_state = C.KrlState.MONITOR
-        self.qd[:] = 0.0  # brakes
-        self.hold_q = self.q.copy()
+        self._qd = [0.0] * 7  # brakes
+        self._hq = list(self._q)
 
     # ------------------------------------------------------------------ quality
 
@@ -284,7 +480,7 @@ class KrcSim:
         Returns the reused MSR buffer view, or None once FRI is closed (nothing to send).
         """
         cfg = self.cfg
-        if apply_pending:
+        if apply_pending and self._pending is not None:
             self.apply_pending()
         if self._t0_ns is None:
             self._t0_ns = now_ns
@@ -294,7 +490,7 @@ class KrcSim:
             if cfg.record_latencies:
                 self.latencies_ns.append(-1)
         self._update_quality()
-        if self.fri_state == C.FriState.CMD and self.quality <= cfg.trip_quality:
+        if self.fri_state == _CMD and self.quality <= cfg.trip_quality:
             self._trip(KrcError.QUALITY)
         self._krl_program()
         if self.closed:
@@ -305,8 +501,7 @@ class KrcSim:
         self._fill_msr(now_ns)
         self._out_seq = self._seq
         self._out_sent_ns = now_ns
-        self._out_deadline_ns = (now_ns + int(cfg.sample_time_s * 1e9)
-                                 if deadline_ns is None else deadline_ns)
+        self._out_deadline_ns = now_ns + self._dt_ns if deadline_ns is None else deadline_ns
         self._out_answered = False
         self.sent += 1
         view = self.writer.pack()
@@ -318,19 +513,18 @@ class KrcSim:
         req = self._last_request
         if self.closed:
             return
-        if self.fri_state == C.FriState.MON:
+        if self.fri_state == _MON:
             if req == C.KrlRequest.CLOSE:
                 self.closed = True
                 self.krl_state = C.KrlState.CLOSED
                 self._closing = self.cfg.closed_linger_cycles
             elif req == C.KrlRequest.COMMAND and self._have_cmd:
                 self._fri_start()
-        elif self.fri_state == C.FriState.CMD and req in (C.KrlRequest.MONITOR,
-                                                          C.KrlRequest.CLOSE,
-                                                          C.KrlRequest.NONE):
+        elif self.fri_state == _CMD and req in (C.KrlRequest.MONITOR, C.KrlRequest.CLOSE,
+                                                C.KrlRequest.NONE):
             self.fri_state = C.FriState.MON  # friStop
             self.krl_state = C.KrlState.MONITOR
-            self.hold_q = self.q.copy()
+            self._hq = list(self._q)
 
     def _fri_start(self) -> None:
         cfg = self.cfg
@@ -338,16 +532,16 @@ class KrcSim:
         need = C.FLAGS_FOR_MODE[C.ControlMode(self.strategy)]
         ok = (not self.tripped and self.power != 0 and self.quality >= cfg.command_quality
               and flags == need)
-        if ok and self.strategy == C.ControlMode.CART_IMPEDANCE:
+        if ok and self.strategy == _CART:
             c = self._last_cmd_cart
-            T = self.T
-            dp = math.sqrt((c[3] - T[0, 3]) ** 2 + (c[7] - T[1, 3]) ** 2
-                           + (c[11] - T[2, 3]) ** 2)
-            R = np.array([c[0:3], c[4:7], c[8:11]])
-            dr = float(np.linalg.norm(log_so3(R @ T[:3, :3].T)))
+            p = self._p
+            dp = math.sqrt((c[3] - p[0]) ** 2 + (c[7] - p[1]) ** 2 + (c[11] - p[2]) ** 2)
+            rc = (c[0], c[1], c[2], c[4], c[5], c[6], c[8], c[9], c[10])
+            wx, wy, wz = _log_rot(_rot_abt(rc, self._R))
+            dr = math.sqrt(wx * wx + wy * wy + wz * wz)
             ok = dp <= cfg.start_tol_m and dr <= cfg.start_tol_rad
         elif ok:
-            dq = max(abs(self._last_cmd_jnt[i] - self.q[i]) for i in range(7))
+            dq = max(abs(self._last_cmd_jnt[i] - self._q[i]) for i in range(7))
             ok = dq <= cfg.start_tol_rad
         if not ok:
             self.refused_starts += 1
@@ -355,21 +549,16 @@ class KrcSim:
         self.fri_state = C.FriState.CMD
         self.krl_state = C.KrlState.COMMAND
         self._cmd_flags_start = flags
-        self.cmd_T = self.T.copy()
-        self.cmd_q = self.q.copy()
-        self.qd[:] = 0.0
+        self._cmd_measured()
+        self._qd = [0.0] * 7
 
     def _fill_msr(self, now_ns: int) -> None:
         v = self.writer.values
-        cfg = self.cfg
         v[C.I_SEND_SEQ] = self._seq
-        v[C.I_REFL_SEQ] = 0
         v[C.I_KRL_INT0 + C.KRL_INT_STATE] = int(self.krl_state)
         v[C.MSR_I_TIMESTAMP] = (now_ns - (self._t0_ns or now_ns)) * 1e-9
         v[C.MSR_I_STATE] = int(self.fri_state)
         v[C.MSR_I_QUALITY] = int(self.quality)
-        v[C.MSR_I_MSR_T] = cfg.sample_time_s
-        v[C.MSR_I_CMD_T] = cfg.sample_time_s
         v[C.MSR_I_ANSWER_RATE] = self.answer_rate
         v[C.MSR_I_LATENCY] = self.latency_s
         v[C.MSR_I_JITTER] = self.jitter_s
@@ -378,22 +567,21 @@ class KrcSim:
         v[C.MSR_I_POWER] = self.power
         v[C.MSR_I_CONTROL] = int(_CTRL_OF.get(self.strategy, C.FriCtrl.OTHER))
         v[C.MSR_I_ERROR] = int(self.error)
-        commanding = self.fri_state == C.FriState.CMD
-        if commanding:
-            v[C.MSR_S_CMD_JNT] = self.cmd_q.tolist()
-            v[C.MSR_S_CMD_CART] = self.cmd_T[:3, :].ravel().tolist()
+        if self.fri_state == _CMD:
+            v[_S_CMD_JNT] = self._cq
+            v[_S_CMD_CART] = self._cmd_cart12
         else:
-            v[C.MSR_S_CMD_JNT] = v[C.MSR_S_MSR_JNT]
-            v[C.MSR_S_CMD_CART] = v[C.MSR_S_MSR_CART]
+            v[_S_CMD_JNT] = v[_S_MSR_JNT]
+            v[_S_CMD_CART] = v[_S_MSR_CART]
 
     def _fill_msr_data(self) -> None:
         """The measured-state part of the MSR (after each dynamics step, off the send path)."""
         v = self.writer.values
-        v[C.MSR_S_MSR_JNT] = self.q.tolist()
-        v[C.MSR_S_MSR_CART] = self.T[:3, :].ravel().tolist()
-        v[C.MSR_S_CMD_CART_OFS] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-        v[C.MSR_S_JACOBIAN] = lwr4.fri_jacobian(self.J).ravel().tolist()
-        v[C.MSR_S_TEMPERATURE] = [30.0] * 7
+        R, p = self._R, self._p
+        v[_S_MSR_JNT] = self._q
+        v[_S_MSR_CART] = [R[0], R[1], R[2], p[0], R[3], R[4], R[5], p[1], R[6], R[7], R[8], p[2]]
+        J = self._J
+        v[_S_JAC] = [c[r] for r in _FRI_ROWS for c in J]
 
     def on_cmd(self, data: bytes | bytearray | memoryview, addr: tuple[str, int],
                recv_ns: int) -> bool:
@@ -436,8 +624,9 @@ class KrcSim:
         self._last_request = int(v[C.I_KRL_INT0 + C.KRL_INT_REQUEST])
         cart = v[C.CMD_S_CART]
         jnt = v[C.CMD_S_JNT]
-        finite = all(math.isfinite(x) for x in cart) and all(math.isfinite(x) for x in jnt)
-        if self.fri_state != C.FriState.CMD:
+        isfinite = math.isfinite
+        finite = all(map(isfinite, cart)) and all(map(isfinite, jnt))
+        if self.fri_state != _CMD:
             self._last_flags = flags
             strat = int(v[C.I_KRL_INT0 + C.KRL_INT_STRATEGY])
             if strat in _CTRL_OF:
@@ -454,114 +643,223 @@ class KrcSim:
         if not finite:
             self._trip(KrcError.BAD_COMMAND)
             return
-        if self.strategy == C.ControlMode.CART_IMPEDANCE:
-            R = np.array([cart[0:3], cart[4:7], cart[8:11]], dtype=float)
-            if abs(np.linalg.det(R) - 1.0) > 1e-3 or not np.allclose(R @ R.T, np.eye(3),
-                                                                      atol=1e-3):
+        if self.strategy == _CART:
+            c = cart
+            r = (c[0], c[1], c[2], c[4], c[5], c[6], c[8], c[9], c[10])
+            if not _is_rotation(r):
                 self._trip(KrcError.BAD_COMMAND)
                 return
-            p = np.array([cart[3], cart[7], cart[11]])
-            dp = float(np.linalg.norm(p - self.cmd_T[:3, 3]))
-            dr = float(np.linalg.norm(log_so3(R @ self.cmd_T[:3, :3].T)))
+            cp = self._cp
+            dx, dy, dz = c[3] - cp[0], c[7] - cp[1], c[11] - cp[2]
+            dp = math.sqrt(dx * dx + dy * dy + dz * dz)
+            wx, wy, wz = _log_rot(_rot_abt(r, self._cR))
+            dr = math.sqrt(wx * wx + wy * wy + wz * wz)
             if dp > cfg.max_step_m or dr > cfg.max_step_rad:
                 self._trip(KrcError.STEP_TOO_LARGE)
                 return
-            ks = np.array(v[C.CMD_S_CART_STIFF], dtype=float)
-            kd = np.array(v[C.CMD_S_CART_DAMP], dtype=float)
-            if (flags & C.CmdFlags.CARTSTIFF and flags & C.CmdFlags.CARTDAMP):
-                if (not np.all(np.isfinite(ks)) or np.any(ks < 0) or np.any(ks[:3] > 5000)
-                        or np.any(ks[3:] > 300) or np.any(kd < 0) or np.any(kd > 1.0)):
-                    self._trip(KrcError.BAD_COMMAND)
-                    return
-                self.cart_stiffness[:] = ks
-                self.cart_damping[:] = kd
-            self.cmd_T[:3, :3] = R
-            self.cmd_T[:3, 3] = p
+            if flags & _CART_GAIN_FLAGS == _CART_GAIN_FLAGS:
+                ks = v[C.CMD_S_CART_STIFF]
+                kd = v[C.CMD_S_CART_DAMP]
+                if ks != self._ks_t or kd != self._kd_t:  # checked once per new value
+                    if not (all(map(isfinite, ks)) and all(0.0 <= x <= 5000.0 for x in ks[:3])
+                            and all(0.0 <= x <= 300.0 for x in ks[3:])
+                            and all(0.0 <= x <= 1.0 for x in kd)):
+                        self._trip(KrcError.BAD_COMMAND)
+                        return
+                    self._ks[:] = ks
+                    self._kd[:] = kd
+                    self._cart_gains()
+            self._cR = r
+            self._cp = (c[3], c[7], c[11])
+            self._cmd_cart12[:] = c
         else:
-            q = np.array(jnt, dtype=float)
-            if float(np.max(np.abs(q - self.cmd_q))) > cfg.max_jnt_step_rad:
+            cq = self._cq
+            if max(abs(jnt[i] - cq[i]) for i in range(7)) > cfg.max_jnt_step_rad:
                 self._trip(KrcError.STEP_TOO_LARGE)
                 return
-            if self.strategy == C.ControlMode.JOINT_IMPEDANCE:
-                ks = np.array(v[C.CMD_S_JNT_STIFF], dtype=float)
-                kd = np.array(v[C.CMD_S_JNT_DAMP], dtype=float)
-                if (not np.all(np.isfinite(ks)) or np.any(ks < 0) or np.any(ks > 5000)
-                        or np.any(kd < 0) or np.any(kd > 1.0)):
-                    self._trip(KrcError.BAD_COMMAND)
-                    return
-                self.jnt_stiffness[:] = ks
-                self.jnt_damping[:] = kd
-            self.cmd_q[:] = q
+            if self.strategy == _JIMP:
+                ks = v[C.CMD_S_JNT_STIFF]
+                kd = v[C.CMD_S_JNT_DAMP]
+                if ks != self._jk_t or kd != self._jd_t:  # checked once per new value
+                    if not (all(map(isfinite, ks)) and all(0.0 <= x <= 5000.0 for x in ks)
+                            and all(0.0 <= x <= 1.0 for x in kd)):
+                        self._trip(KrcError.BAD_COMMAND)
+                        return
+                    self._jk[:] = ks
+                    self._jd[:] = kd
+                    self._jnt_gains()
+            cq[:] = jnt
 
     # ------------------------------------------------------------------ dynamics
 
     def step_dynamics(self, dt_s: float) -> None:
         """Apply the pending command, advance the arm by ``dt_s`` (semi-implicit Euler)."""
-        cfg = self.cfg
-        self.apply_pending()
+        if self._pending is not None:
+            self.apply_pending()
         if self.power == 0:
-            self.qd[:] = 0.0  # brakes engaged
+            self._qd = [0.0] * 7  # brakes engaged
             return
-        commanding = self.fri_state == C.FriState.CMD
-        if commanding and self.strategy == C.ControlMode.CART_IMPEDANCE:
+        commanding = self.fri_state == _CMD
+        q, qd = self._q, self._qd
+        if commanding and self.strategy == _CART:
             self._cart_impedance(dt_s)
-        elif commanding and self.strategy == C.ControlMode.JOINT_IMPEDANCE:
-            k, d = self.jnt_stiffness, self.jnt_damping
-            m = cfg.jnt_inertia_kgm2
-            tau = k * (self.cmd_q - self.q) - 2.0 * d * np.sqrt(k * m) * self.qd
-            tau = np.clip(tau, -cfg.max_jnt_torque_nm, cfg.max_jnt_torque_nm)
-            self._integrate_joints(self.qd + tau / m * dt_s, dt_s)
+        elif commanding and self.strategy == _JIMP:
+            k, c, m, tmax = self._jk, self._c_jnt, self._jm, self._taumax
+            cq = self._cq
+            new = []
+            for i in range(7):
+                tau = k[i] * (cq[i] - q[i]) - c[i] * qd[i]
+                if tau > tmax:
+                    tau = tmax
+                elif tau < -tmax:
+                    tau = -tmax
+                new.append(qd[i] + tau / m * dt_s)
+            self._integrate_joints(new, dt_s)
         else:
-            target = self.cmd_q if commanding else self.hold_q
-            w = cfg.jnt_pos_bandwidth_rad_s
-            acc = w * w * (target - self.q) - 2.0 * w * self.qd
-            self._integrate_joints(self.qd + acc * dt_s, dt_s)
+            target = self._cq if commanding else self._hq
+            w = self.cfg.jnt_pos_bandwidth_rad_s
+            w2, w_2 = w * w, 2.0 * w
+            self._integrate_joints([qd[i] + (w2 * (target[i] - q[i]) - w_2 * qd[i]) * dt_s
+                                    for i in range(7)], dt_s)
 
-    def _integrate_joints(self, qd: np.ndarray, dt_s: float) -> None:
-        qd = np.clip(qd, -self.cfg.max_jnt_vel_rad_s, self.cfg.max_jnt_vel_rad_s)
-        q = self.q + qd * dt_s
-        hit = (q > lwr4.Q_MAX) | (q < lwr4.Q_MIN)
-        if np.any(hit):
-            q = lwr4.clamp_to_limits(q)
-            qd[hit] = 0.0
-        self.q = q
-        self.qd = qd
-        self.T, self.J = lwr4.fk_and_jacobian(q)
+    def _integrate_joints(self, qd: list[float], dt_s: float) -> None:
+        vmax = self._vmax
+        q = self._q
+        new_q = []
+        for i in range(7):
+            v = qd[i]
+            if v > vmax:
+                v = qd[i] = vmax
+            elif v < -vmax:
+                v = qd[i] = -vmax
+            x = q[i] + v * dt_s
+            if x > _Q_MAX[i]:
+                x = _Q_MAX[i]
+                qd[i] = 0.0
+            elif x < _Q_MIN[i]:
+                x = _Q_MIN[i]
+                qd[i] = 0.0
+            new_q.append(x)
+        self._q = new_q
+        self._qd = qd
+        self._R, self._p, self._J = lwr4.fk_and_jacobian_flat(new_q)
         self._fill_msr_data()
 
     def _cart_impedance(self, dt_s: float) -> None:
-        cfg = self.cfg
-        J = self.J
-        twist = J @ self.qd  # (omega, v) in g
-        e = lwr4.pose_error(self.cmd_T, self.T)
-        k = self.cart_stiffness  # x y z A B C: translation first; rotation gains isotropic-ish
-        kd = self.cart_damping
-        m, inertia = cfg.ee_mass_kg, cfg.ee_inertia_kgm2
-        k_lin, k_rot = k[:3], k[3:]
-        force = k_lin * e[3:] - 2.0 * kd[:3] * np.sqrt(k_lin * m) * twist[3:]
-        torque = k_rot * e[:3] - 2.0 * kd[3:] * np.sqrt(k_rot * inertia) * twist[:3]
-        fn = float(np.linalg.norm(force))
-        if fn > cfg.max_force_n:
-            force *= cfg.max_force_n / fn
-        tn = float(np.linalg.norm(torque))
-        if tn > cfg.max_torque_nm:
-            torque *= cfg.max_torque_nm / tn
-        self.last_wrench = np.concatenate([torque, force])
-        dtwist = np.concatenate([torque / inertia, force / m]) * dt_s
+        J = self._J
+        c0, c1, c2, c3, c4, c5, c6 = J
+        v0, v1, v2, v3, v4, v5, v6 = self._qd
+        # twist (omega, v) in g
+        tw = [c0[r] * v0 + c1[r] * v1 + c2[r] * v2 + c3[r] * v3 + c4[r] * v4 + c5[r] * v5
+              + c6[r] * v6 for r in range(6)]
+        ex, ey, ez = _log_rot(_rot_abt(self._cR, self._R))
+        cp, p = self._cp, self._p
+        k, cl, cr = self._ks, self._c_lin, self._c_rot
+        m, inertia = self._m, self._inertia
+        fx = k[0] * (cp[0] - p[0]) - cl[0] * tw[3]
+        fy = k[1] * (cp[1] - p[1]) - cl[1] * tw[4]
+        fz = k[2] * (cp[2] - p[2]) - cl[2] * tw[5]
+        tx = k[3] * ex - cr[0] * tw[0]
+        ty = k[4] * ey - cr[1] * tw[1]
+        tz = k[5] * ez - cr[2] * tw[2]
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if fn > self._fmax:
+            s = self._fmax / fn
+            fx, fy, fz = fx * s, fy * s, fz * s
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if tn > self._tmax:
+            s = self._tmax / tn
+            tx, ty, tz = tx * s, ty * s, tz * s
+        self._wrench = (tx, ty, tz, fx, fy, fz)
+        dtw = (tx / inertia * dt_s, ty / inertia * dt_s, tz / inertia * dt_s,
+               fx / m * dt_s, fy / m * dt_s, fz / m * dt_s)
         # Only the velocity change goes through the damped pseudo-inverse (so DLS damping does
         # not drag the motion); the null-space (self-motion) velocity is damped separately.
-        A = J @ J.T + cfg.dls_damping ** 2 * np.eye(6)
-        qd = self.qd + J.T @ np.linalg.solve(A, dtwist)
-        qd_task = J.T @ np.linalg.solve(A, J @ qd)
-        qd -= min(1.0, cfg.null_damping_1_s * dt_s) * (qd - qd_task)
-        self._integrate_joints(qd, dt_s)
+        # A = J J^T + lambda^2 I, factorised once (Cholesky) for both solves.
+        L = _cholesky6(_dls_gram6(J, self._lam2))
+        x0, x1, x2, x3, x4, x5 = _chol_solve6(L, *dtw)
+        qd = [v + (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4 + c[5] * x5)
+              for v, c in zip(self._qd, J, strict=True)]
+        v0, v1, v2, v3, v4, v5, v6 = qd
+        y0, y1, y2, y3, y4, y5 = _chol_solve6(L, *[
+            c0[r] * v0 + c1[r] * v1 + c2[r] * v2 + c3[r] * v3 + c4[r] * v4 + c5[r] * v5
+            + c6[r] * v6 for r in range(6)])
+        a = min(1.0, self._null_rate * dt_s)
+        new = []
+        for i in range(7):
+            c = J[i]
+            qi = qd[i]
+            qt = c[0] * y0 + c[1] * y1 + c[2] * y2 + c[3] * y3 + c[4] * y4 + c[5] * y5
+            new.append(qi - a * (qi - qt))
+        self._integrate_joints(new, dt_s)
 
     # ------------------------------------------------------------------ accessors
+    # numpy snapshots of the float state (fresh arrays; not on the 1 kHz path)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Measured joints (7,) [rad]."""
+        return np.array(self._q)
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Joint velocities (7,) [rad/s]."""
+        return np.array(self._qd)
+
+    @property
+    def T(self) -> np.ndarray:  # noqa: N802
+        """Measured flange pose ``g_T_h`` (4, 4)."""
+        return _make_T(self._R, self._p)
+
+    @property
+    def J(self) -> np.ndarray:  # noqa: N802
+        """Geometric Jacobian (6, 7), rows (omega, v) in g, at the measured joints."""
+        return np.array(self._J).T
+
+    @property
+    def cmd_T(self) -> np.ndarray:  # noqa: N802
+        """Commanded flange pose (4, 4) (command mode; the measured pose at friStart)."""
+        return _make_T(self._cR, self._cp)
+
+    @property
+    def cmd_q(self) -> np.ndarray:
+        """Commanded joints (7,) [rad]."""
+        return np.array(self._cq)
+
+    @property
+    def hold_q(self) -> np.ndarray:
+        """Joints held in monitor mode (7,) [rad]."""
+        return np.array(self._hq)
+
+    @property
+    def last_wrench(self) -> np.ndarray:
+        """Last Cartesian impedance wrench (6,) (torque [Nm], force [N]) in g, saturated."""
+        return np.array(self._wrench)
+
+    @property
+    def cart_stiffness(self) -> np.ndarray:
+        """(6,) x y z [N/m], A B C [Nm/rad]."""
+        return np.array(self._ks)
+
+    @property
+    def cart_damping(self) -> np.ndarray:
+        """(6,) normalised damping."""
+        return np.array(self._kd)
+
+    @property
+    def jnt_stiffness(self) -> np.ndarray:
+        """(7,) [Nm/rad]."""
+        return np.array(self._jk)
+
+    @property
+    def jnt_damping(self) -> np.ndarray:
+        """(7,) normalised damping."""
+        return np.array(self._jd)
 
     @property
     def g_T_h(self) -> np.ndarray:
         """Measured flange pose (4, 4) (simulation truth)."""
-        return self.T.copy()
+        return _make_T(self._R, self._p)
 
     def stats(self) -> KrcStats:
         return KrcStats(
@@ -572,6 +870,11 @@ class KrcSim:
             refused_starts=self.refused_starts, trips=self.trips, malformed=self.malformed,
             foreign=self.foreign,
         )
+
+
+def _make_T(R: Rot9, p: tuple[float, float, float]) -> np.ndarray:  # noqa: N802
+    return np.array([[R[0], R[1], R[2], p[0]], [R[3], R[4], R[5], p[1]],
+                     [R[6], R[7], R[8], p[2]], [0.0, 0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------- UDP driver

@@ -96,6 +96,59 @@ def fk(q: np.ndarray) -> np.ndarray:
     return T
 
 
+FlatPoseJacobian = tuple[tuple[float, ...], tuple[float, float, float],
+                         list[tuple[float, float, float, float, float, float]]]
+
+# The LWR4+ twists are +-90 deg (joints 1-6) and 0 (joint 7): the fast chain below uses
+# A_i's zeros and ones symbolically (multiplications by 0 / +-1 are exact, so it computes the
+# same numbers as the generic chain, up to the sign of exact zeros).
+assert _CA == (0.0,) * 6 + (1.0,) and _SA == (1.0, -1.0, -1.0, 1.0, 1.0, -1.0, 0.0)
+
+
+def fk_and_jacobian_flat(q: list[float] | tuple[float, ...]) -> FlatPoseJacobian:
+    """FK and Jacobian on plain floats (the simulator's 1 kHz path; no checks, no numpy).
+
+    Parameters
+    ----------
+    q : 7 finite joint angles [rad] (the caller guarantees length and finiteness).
+
+    Returns
+    -------
+    ``(R, p, cols)``: ``g_R_h`` as a row-major 9-tuple, the flange origin ``p`` (3-tuple) in
+    g, and the 7 Jacobian columns as 6-tuples ``(omega, v)``: the numbers of
+    :func:`fk_and_jacobian` (equal up to the sign of exact zeros).
+    """
+    cos, sin = math.cos, math.sin
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    frames = []
+    for i in range(N_JOINTS):
+        frames.append((r2, r5, r8, px, py, pz))  # joint i+1 axis z_i and origin p_i
+        d = D[i]
+        if d:
+            px, py, pz = px + r2 * d, py + r5 * d, pz + r8 * d
+        qi = q[i]
+        ct, st = cos(qi), sin(qi)
+        sa = _SA[i]
+        if sa > 0.0:  # alpha = +90 deg
+            r0, r1, r2 = r0 * ct + r1 * st, r2, r0 * st - r1 * ct
+            r3, r4, r5 = r3 * ct + r4 * st, r5, r3 * st - r4 * ct
+            r6, r7, r8 = r6 * ct + r7 * st, r8, r6 * st - r7 * ct
+        elif sa < 0.0:  # alpha = -90 deg
+            r0, r1, r2 = r0 * ct + r1 * st, -r2, r1 * ct - r0 * st
+            r3, r4, r5 = r3 * ct + r4 * st, -r5, r4 * ct - r3 * st
+            r6, r7, r8 = r6 * ct + r7 * st, -r8, r7 * ct - r6 * st
+        else:  # alpha = 0
+            r0, r1 = r0 * ct + r1 * st, r1 * ct - r0 * st
+            r3, r4 = r3 * ct + r4 * st, r4 * ct - r3 * st
+            r6, r7 = r6 * ct + r7 * st, r7 * ct - r6 * st
+    cols = []
+    for zx, zy, zz, ox, oy, oz in frames:
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        cols.append((zx, zy, zz, zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx))
+    return (r0, r1, r2, r3, r4, r5, r6, r7, r8), (px, py, pz), cols
+
+
 def fk_and_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(g_T_h (4, 4), J (6, 7))`` in one pass (see :func:`fk`, :func:`jacobian`)."""
     q = _check_q(q)

@@ -105,3 +105,15 @@ def test_limits() -> None:
     assert not lwr4.within_limits(q)
     assert lwr4.within_limits(lwr4.clamp_to_limits(q))
     _ = exp_so3  # geometry import used for symmetry with other tests
+
+
+def test_flat_fk_and_jacobian_equals_numpy_version() -> None:
+    """The simulator's float path computes the same numbers as fk_and_jacobian (seeded)."""
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        q = rng.uniform(lwr4.Q_MIN, lwr4.Q_MAX)
+        T, J = lwr4.fk_and_jacobian(q)
+        R, p, cols = lwr4.fk_and_jacobian_flat([float(x) for x in q])
+        np.testing.assert_array_equal(np.array(R).reshape(3, 3), T[:3, :3])
+        np.testing.assert_array_equal(np.array(p), T[:3, 3])
+        np.testing.assert_array_equal(np.array(cols).T, J)
