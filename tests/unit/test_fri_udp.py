@@ -172,11 +172,19 @@ def test_krc_silence_times_out_and_resyncs() -> None:
         kc = krc_cfg(port)
         with KrcThread(kc) as k:
             assert k.reached.wait(20), k.sim.stats()
-        # KRC silent (driver stopped, sim state kept in command mode)
+        # KRC silent (driver stopped and joined, sim state kept in command mode).  Count from
+        # here: under load a GIL/scheduler stall longer than recv_timeout while the KRC still
+        # ran is a (real) earlier timeout from which the remote resynchronised to CMD, so
+        # "the first timeout" is not necessarily this outage's.  No datagram can arrive after
+        # the join, so the remote must reach INIT with exactly one more timeout and stay there.
+        assert not k.th.is_alive(), "KRC driver thread did not stop"
+        n0 = remote.timeouts
         t_end = time.monotonic() + 5
-        while remote.timeouts == 0 and time.monotonic() < t_end:
+        while (remote.timeouts == n0 or remote.state != RemoteState.INIT) and (
+                time.monotonic() < t_end):
             time.sleep(0.01)
-        assert remote.timeouts == 1 and remote.state == RemoteState.INIT
+        assert remote.timeouts == n0 + 1 and remote.state == RemoteState.INIT, (
+            n0, remote.timeouts, remote.state)
         k.sim.fri_state = C.FriState.MON  # the real KRC drops to monitor on missed packets
         k.sim.krl_state = C.KrlState.MONITOR
         # resume with the same sim object
