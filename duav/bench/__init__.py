@@ -13,4 +13,4 @@ Every benchmark is a module ``duav.bench.<name>`` exposing
 ``docs/benchmarks.md`` can be traced to a run.
 """
 
-BENCHMARKS = ("transport", "vision", "fusion", "fri", "camera", "docking", "occlusion")
+BENCHMARKS = ("transport", "vision", "fusion", "fri", "camera", "docking", "occlusion", "krc")
