@@ -11,9 +11,11 @@ recording:
   enabled: true
   dir: runs
 nodes:
+  # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
+  # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.
   - id: drone_sim
     run: drone_sim
-    cpu: [0]
+    cpu: [1]
     outputs: {imu: imu, truth: sim/drone}
     params:
       drone:
@@ -25,9 +27,8 @@ nodes:
         gust_bandwidth_hz: 0.5
       imu: {profile: mti-28, rate_hz: 200, seed: 1}
 
-  # The simulated KRC stands in for the robot's own controller (another computer): it gets
-  # core 1 beside the FRI loop, below the loop's priority, so the graph's load on core 0
-  # cannot distort the KRC's clock and the loop always preempts it.
+  # The KRC is another computer: its simulator runs below the loop's priority, so the loop
+  # always preempts it and the graph's load on core 0 cannot distort the KRC's clock.
   - id: krc_sim
     run: krc_sim
     cpu: [1]
@@ -35,8 +36,6 @@ nodes:
     outputs: {truth: sim/arm}
     params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938, truth_rate_hz: 100}
 
-  # The camera simulator also stands in for a device, not for robot-PC work: it shares core 1
-  # under the normal scheduler, so the FRI loop (SCHED_FIFO 80) preempts it at once.
   - id: camera_sim
     run: camera_sim
     cpu: [1]

@@ -13,7 +13,7 @@ recording: {enabled: true, dir: runs}
 nodes:
 - id: drone_sim
   run: drone_sim
-  cpu: [0]
+  cpu: [1]
   outputs: {imu: imu, truth: sim/drone}
   params:
     drone:
