@@ -49,7 +49,9 @@ nodes:
     cpu: [0]
     inputs: {image: camera/image}
     outputs: {marker: vision/marker}
-    params: {method: dots}
+    # The thesis found vision unreliable below 20 cm: closer poses are refused (out_of_range),
+    # so fusion coasts on the IMU for the last centimetres of a catch.
+    params: {method: dots, min_range_m: 0.20}
 
   - id: fusion
     run: fusion

@@ -46,7 +46,7 @@ nodes:
   cpu: [0]
   inputs: {image: camera/image}
   outputs: {marker: vision/marker}
-  params: {method: dots}
+  params: {method: dots, min_range_m: 0.2}
 - id: fusion
   run: fusion
   cpu: [0]

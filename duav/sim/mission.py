@@ -54,7 +54,8 @@ class MissionConfig(BaseModel):
     strategy: StrategyConfig = Field(
         default_factory=lambda: StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
                                                spot_position_m=(0.28, 0.0, 0.50)))
-    vision: VisionConfig = Field(default_factory=VisionConfig)
+    vision: VisionConfig = Field(
+        default_factory=lambda: VisionConfig(min_range_m=0.20))  # thesis: unreliable < 20 cm
     render: RenderConfig = Field(default_factory=RenderConfig)
     fri_sample_s: float = Field(default=0.002, ge=0.001, le=0.01)
     fps: float = 30.0
