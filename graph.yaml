@@ -86,4 +86,4 @@ nodes:
     run: recorder
     cpu: [0]
     params:
-      decimate: {camera/image: 10}   # 3 Hz of frames keeps a 10-minute run near 5 GB
+      decimate: {camera/image: 30}   # 1 frame a second: a 10-minute run stays near 1.7 GB

@@ -79,4 +79,4 @@ nodes:
   run: recorder
   cpu: [0]
   params:
-    decimate: {camera/image: 10}
+    decimate: {camera/image: 30}
