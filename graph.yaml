@@ -82,8 +82,9 @@ nodes:
     restart: {policy: never}
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
+  # The recorder is not on the control path: it takes core 1's spare time, below the loop.
   - id: recorder
     run: recorder
-    cpu: [0]
+    cpu: [1]
     params:
       decimate: {camera/image: 30}   # 1 frame a second: a 10-minute run stays near 1.7 GB

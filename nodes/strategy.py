@@ -72,10 +72,13 @@ class StrategyNode(Node):
     def on_estimate(self, m: Estimate, rx: Rx) -> None:
         ok, _why = self.op.on_estimate(m.stamp_ns, m.g_T_m, m.v_g, m.cov, m.reliable,
                                        m.vision_age_s)
-        if ok:
-            self.last_est_trace = {**m.trace, "estimate_rx": rx.recv_ns}
-        else:
+        if not ok:
             self.count("estimates_refused")
+            return
+        fresh_vision = m.trace.get("detection") != self.last_est_trace.get("detection")
+        self.last_est_trace = {**m.trace, "estimate_rx": rx.recv_ns}
+        if fresh_vision and "detection" in m.trace:
+            self.on_step()  # a new camera frame is in the estimate: act on it now
 
     def on_arm(self, m: ArmState, rx: Rx) -> None:
         self.op.on_arm_state(m.stamp_ns, m.g_T_h)

@@ -107,10 +107,9 @@ def analyse_graph_run(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"recording": str(path), "duration_s": run.duration_s}
     lat = stage_latencies(run.traces.get(next((k for k in run.traces if
                                                k.endswith("arm/setpoint")), ""), []))
-    for k in ("image_rx -> detection", "detection -> fusion_rx", "fusion_rx -> estimate",
-              "estimate -> setpoint", "exposure -> image", "image -> image_rx"):
-        if k in lat:
-            out[k] = percentiles(lat[k], (50, 99))
+    # Every consecutive stage pair on the setpoints' traces (exposure -> image -> image_rx ->
+    # detection -> fusion_rx -> estimate -> estimate_rx -> setpoint).
+    out["stages_ms"] = {k: percentiles(v, (50, 99)) for k, v in lat.items()}
     # Image arrival -> the setpoint that uses it: sum along each setpoint's trace.
     sp_key = next((k for k in run.traces if k.endswith("arm/setpoint")), None)
     if sp_key:

@@ -276,8 +276,9 @@ class Launcher:
             log("second signal: killing now")
             for p in self.procs:
                 self._signal(p, signal.SIGKILL)
+        # Only a flag here: Event.set() takes a lock that the interrupted main thread may be
+        # holding (wake.wait/clear). The supervisor polls the flag at least every 0.25 s.
         self.stop_requested = signal.Signals(signum).name
-        self.wake.set()
 
     def _start_all(self) -> bool:
         for p in self.procs:

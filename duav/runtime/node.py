@@ -135,7 +135,9 @@ class Node:
         self._outputs: dict[str, _Output] = {}
         self._timers: list[tuple[int, int, _Timer]] = []
         self._timer_ids = itertools.count()
-        self._stop = threading.Event()
+        # A plain flag plus a queue wake-up: both are safe inside a signal handler (an
+        # Event is not: its lock is not reentrant, and a signal can arrive while it is held).
+        self._stopped = False
         self._stopping_reason = ""
         self._token: Any = None
         self._t0 = time.monotonic()
@@ -259,12 +261,12 @@ class Node:
 
     def request_stop(self, reason: str = "") -> None:
         self._stopping_reason = reason
-        self._stop.set()
+        self._stopped = True
         self._q.put(("wake",))
 
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stopped
 
     # -- the event loop --------------------------------------------------------------------
 
@@ -325,7 +327,7 @@ class Node:
             self.key("started"), lambda _s: (started.set(), self._q.put(("wake",))),
             history=True)
         try:
-            while not started.is_set() and not self._stop.is_set():
+            while not started.is_set() and not self._stopped:
                 started.wait(self.PRESTART_PERIOD_S)
                 if not started.is_set():
                     self.prestart()
@@ -340,7 +342,7 @@ class Node:
 
     def _loop(self) -> None:
         q = self._q
-        while not self._stop.is_set():
+        while not self._stopped:
             timeout = None
             if self._timers:
                 now = time.monotonic_ns()
@@ -355,7 +357,7 @@ class Node:
                     if t.next_ns <= now:  # fell behind: skip missed ticks, never burst
                         t.next_ns = now + t.period_ns
                     heapq.heappush(self._timers, (t.next_ns, next(self._timer_ids), t))
-                    if self._stop.is_set():
+                    if self._stopped:
                         return
                 if self._timers:
                     timeout = max(0.0, (self._timers[0][0] - time.monotonic_ns()) / 1e9)

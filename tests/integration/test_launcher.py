@@ -169,3 +169,20 @@ def test_bad_messages_are_dropped_and_counted(tmp_path: Path, port: int,
         sub.undeclare()
         s.close()
     assert lp.stop() == 0, lp.output  # still alive and stops cleanly
+
+
+def test_a_storm_of_signals_still_stops_a_node(tmp_path: Path, port: int,
+                                               launcher_proc: list[LauncherProc]) -> None:
+    # Regression: a signal handler that called threading.Event.set() could deadlock when a
+    # second signal arrived while the first handler held the Event's lock.
+    lp = LauncherProc(str(write_graph(tmp_path / "g.yaml", [A], port)))
+    launcher_proc.append(lp)
+    lp.wait_for("ready", timeout=30)
+    pid = _pids(lp.output)["a"]
+    for _ in range(200):
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            break
+    wait_until(lambda: not _alive(pid), 10, "node a to stop after 200 SIGTERMs")
+    lp.stop()
