@@ -19,7 +19,7 @@ nodes:
     drone:
       motion: y_move
       seed: 1
-      center_g: [0.8, -0.125, 0.5]
+      center_g: [0.8, 0.0, 0.5]   # A = -12.5 cm, B = +12.5 cm: the occluder band is between
       y_move_distance_m: 0.25
       y_move_duration_s: 2.0
       y_move_hold_s: 4.0

@@ -280,6 +280,16 @@ class CompareRow:
     note: str
 
 
+def _follow_start(run: Run) -> float | None:
+    """Time the strategy first entered Stalk (following at the stalk distance), if it did."""
+    if run.strategy is None:
+        return None
+    for t, st in zip(run.strategy.t, run.strategy.strategy, strict=False):
+        if st == "stalk":
+            return float(t) + 1.0  # one second to settle on the stalk pose
+    return None
+
+
 def _onset(run: Run) -> float:
     if run.truth is not None and len(run.truth.t) >= 5:
         t0 = an.motion_onset(np.asarray(run.truth.t), positions(run.truth.g_T_m))
@@ -338,7 +348,19 @@ def build_compare(recordings: list[str | Path], labels: list[str], out_dir: str 
         fig44.append(entry)
         tm = np.asarray(run.truth.t) if run.truth is not None else None
         pm = positions(run.truth.g_T_m) if run.truth is not None else None
-        m = an.motion_metrics(t, p, tm, pm, o.rate_hz, o.smooth_s)
+        # Table 4.1 is about following the moving marker: measure from the first entry into
+        # Stalk on (the move to Spot and the approach before it are not the experiment).
+        t_follow = _follow_start(run)
+        if t_follow is not None:
+            notes.append(f"maxima from Stalk at {t_follow:.1f} s")
+            keep = t >= t_follow
+            tw, pw = t[keep], p[keep]
+            if tm is not None and pm is not None:
+                km = tm >= t_follow
+                tm, pm = tm[km], pm[km]
+        else:
+            tw, pw = t, p
+        m = an.motion_metrics(tw, pw, tm, pm, o.rate_hz, o.smooth_s)
         k = an.kinematics(t, p, o.rate_hz, o.smooth_s)
         rel = (an.relative_kinematics(t, p, tm, pm, o.rate_hz, o.smooth_s)
                if tm is not None and pm is not None else None)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from duav.geometry import is_transform
 from duav.runtime.recording import RecordingStats, iter_recording
 from schemas import DecodeError, decode
 from schemas.codec import decode_header
@@ -181,6 +182,9 @@ def _add(run: Run, key: str, tname: str, m: Any) -> None:
             setattr(run, attr, a)
         if a.key != key:
             return
+        a.counters = dict(m.counters)
+        if not is_transform(m.g_T_h, tol=1e-3):
+            return  # before the first MSR datagram the measured pose is all zeros
         a.t.append(t)
         a.g_T_h.append(np.array(m.g_T_h))
         a.quality.append(int(m.quality))
