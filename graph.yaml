@@ -10,6 +10,7 @@ zenoh:
 recording:
   enabled: true
   dir: runs
+stop_after_catch: true   # the quick start ends with the summary once the drone is docked
 nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.

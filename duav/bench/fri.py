@@ -180,7 +180,8 @@ class Load:
                 self.note = f"SKIPPED graph load: {graph} or {launcher} missing"
                 print(self.note, file=sys.stderr)
             else:
-                self.procs.append(subprocess.Popen([py, str(launcher), str(graph)], cwd=REPO,
+                self.procs.append(subprocess.Popen([py, str(launcher), str(graph), "--keep-running",
+                                                    "--no-record"], cwd=REPO,
                                                    stdout=subprocess.DEVNULL,
                                                    stderr=subprocess.DEVNULL,
                                                    start_new_session=True))

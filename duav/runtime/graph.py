@@ -117,6 +117,8 @@ class Graph(_Strict):
     zenoh: ZenohSpec = Field(default_factory=ZenohSpec)
     recording: RecordingSpec = Field(default_factory=RecordingSpec)
     nodes: list[NodeSpec]
+    stop_after_catch: bool = Field(
+        default=False, description="stop the graph once a catch succeeded and the arm is back")
     # Where this graph came from (set by load_graph; not a YAML field).
     source: str = Field(default="<memory>", exclude=True)
 

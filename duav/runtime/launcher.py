@@ -107,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-period", type=float, default=2.0, metavar="S",
                    help="seconds between status lines (0: none)")
     p.add_argument("--quiet", action="store_true", help="do not echo node output")
+    p.add_argument("--keep-running", action="store_true",
+                   help="ignore the graph's stop_after_catch (e.g. to use the graph as load)")
     p.add_argument("--check", action="store_true",
                    help="validate the graph and every node's params, then exit")
     p.add_argument("--stop-timeout", type=float, default=5.0, metavar="S",
@@ -335,6 +337,10 @@ class Launcher:
                 return
             if self.progress is not None:
                 self.progress.tick()
+                if (self.graph.stop_after_catch and not self.args.keep_running
+                        and self.progress.mission_complete):
+                    log("mission complete: caught and retreated (stop_after_catch)")
+                    return
             if now >= next_status:
                 self._status()
                 next_status = now + self.args.status_period
@@ -446,6 +452,10 @@ class Launcher:
         if self.progress is not None:
             for line in self.progress.summary():
                 log(line)
+        for p in self.procs:
+            path = (p.health.extra.get("path") if p.health is not None else None)
+            if path:
+                log(f"recording: {path}  (report: python -m duav.report {path})")
         if self.failed:
             log(f"FAILED: {', '.join(self.failed)}")
 

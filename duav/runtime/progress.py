@@ -41,6 +41,7 @@ class Progress:
             session.declare_subscriber(f"{prefix}/sim/arm", self._on_sim_arm),
         ]
         self._est_n = 0
+        self.mission_complete = False
 
     def close(self) -> None:
         for s in self._subs:
@@ -54,6 +55,9 @@ class Progress:
         with self._lock:
             if m.strategy != self.strategy:
                 self.transitions.append((time.monotonic() - self._t0, m.strategy, m.reason))
+                if (m.strategy in ("idle", "spot") and self.strategy == "catch"
+                        and "success" in m.reason):
+                    self.mission_complete = True
             self.strategy, self.reason = m.strategy, m.reason
             if m.catch and not any(c.get("stamp_ns") == m.catch.get("stamp_ns")
                                    for c in self.catches):
