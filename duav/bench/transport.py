@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from duav.bench._transport_proc import PREFIX
 from duav.bench.common import percentiles
+from duav.runtime.transport_probe import PREFIX
 from duav.runtime.zsession import open_session
 
 REPO = Path(__file__).resolve().parents[2]
@@ -66,7 +66,7 @@ def _spawn(role: str, opt: dict[str, Any]) -> subprocess.Popen[str]:
     env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                      else "")
     return subprocess.Popen(
-        [sys.executable, "-m", "duav.bench._transport_proc", role, json.dumps(opt)],
+        [sys.executable, "-m", "duav.runtime.transport_probe", role, json.dumps(opt)],
         cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=True)
 

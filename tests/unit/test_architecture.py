@@ -42,7 +42,7 @@ def test_only_runtime_imports_zenoh() -> None:
               *(REPO / "schemas").glob("*.py")]:
         if "zenoh" in _imports(f):
             rel = f.relative_to(REPO).as_posix()
-            assert rel.startswith(("duav/runtime/", "duav/bench/")), rel
+            assert rel.startswith("duav/runtime/"), rel
 
 
 def test_node_shells_are_thin() -> None:

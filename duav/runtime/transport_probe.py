@@ -1,6 +1,6 @@
 """One side of a transport benchmark, run as its own OS process by :mod:`duav.bench.transport`.
 
-``python -m duav.bench._transport_proc ROLE '<json options>'`` -- the roles:
+``python -m duav.runtime.transport_probe ROLE '<json options>'`` -- the roles:
 
 =================  ====================================================================
 ``raw-pong``       zenoh-python subscriber whose callback puts the payload back
