@@ -214,9 +214,6 @@ class Node:
         out.count += 1
         out.window_count += 1
 
-    def publish_raw(self, key_rel: str, payload: bytes) -> None:
-        self.session.put(self.key(key_rel), payload)
-
     def queryable(self, key_rel: str, handler: Callable[[bytes], bytes]) -> None:
         """Answer queries on ``<prefix>/<key_rel>``: ``handler(payload) -> reply`` runs on the
         event loop (so it may touch node state without locks)."""

@@ -53,6 +53,3 @@ def open_session(mode: Mode, listen: Sequence[str] = (),
         raise ZenohStartError(f"cannot open Zenoh {mode} (listen={list(listen)}, "
                               f"connect={list(connect)}){hint}: {text.split(' at ')[0]}") from None
 
-
-def payload_bytes(sample: zenoh.Sample) -> bytes:
-    return sample.payload.to_bytes()
