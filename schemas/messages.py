@@ -194,5 +194,17 @@ class Event(Message):
     data: dict[str, Any] = Field(default_factory=dict)
 
 
+class ConfigReply(BaseModel):
+    """Reply of a node's parameter queryable ``<prefix>/config/<node>`` (JSON, for people and
+    laptops).  A query's payload -- the *config update* -- is a JSON object of parameter
+    changes, validated against that node's own config model; an empty payload reads."""
+
+    model_config = ConfigDict(extra="forbid")
+    SCHEMA_VERSION: ClassVar[int] = 1
+    ok: bool
+    reason: str = ""
+    params: dict[str, Any]
+
+
 ALL_MESSAGES = (Image, ImuSample, MarkerDetection, ArmState, Estimate, Setpoint, StrategyState,
                 Health, SimDrone, SimArm, Event)

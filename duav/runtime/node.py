@@ -51,6 +51,7 @@ from pydantic import BaseModel, ValidationError
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
 from schemas import DecodeError, Event, Health, decode_with_pub_ns, encode
+from schemas.messages import ConfigReply
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -400,12 +401,12 @@ class Node:
             item[1](item[2])
 
     def _answer_config(self, query: Any) -> None:
-        reply: dict[str, Any]
+        reply: ConfigReply
         try:
             raw = query.payload.to_bytes() if query.payload is not None else b""
             current = self.config.model_dump(mode="json")
             if not raw:
-                reply = {"ok": True, "params": current}
+                reply = ConfigReply(ok=True, params=current)
             else:
                 try:
                     update = json.loads(raw)
@@ -414,17 +415,16 @@ class Node:
                     new = type(self.config).model_validate({**current, **update})
                     self.on_config(new)
                     self.config = new
-                    reply = {"ok": True, "params": new.model_dump(mode="json")}
+                    reply = ConfigReply(ok=True, params=new.model_dump(mode="json"))
                     self.event(f"params changed: {update}")
                 except ValidationError as exc:
                     reasons = [f"{'.'.join(map(str, e['loc']))}={e.get('input')!r}: {e['msg']}"
                                for e in exc.errors()]
-                    reply = {"ok": False, "reason": "; ".join(reasons), "params": current}
+                    reply = ConfigReply(ok=False, reason="; ".join(reasons), params=current)
                 except (ValueError, ConfigRejectedError) as exc:
-                    reply = {"ok": False, "reason": str(exc), "params": current}
+                    reply = ConfigReply(ok=False, reason=str(exc), params=current)
             # Reply on our own key, so a wildcard get (config/*) tells the nodes apart.
-            query.reply(self.key(f"config/{self.id}"),
-                        json.dumps(reply, default=_json_default).encode())
+            query.reply(self.key(f"config/{self.id}"), reply.model_dump_json().encode())
         finally:
             query.drop()
 
