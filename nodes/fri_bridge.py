@@ -50,6 +50,7 @@ class FriBridge(Node):
         self.ring: ArmRing | None = None
         self.loop_token = None
         self.last_sp: Setpoint | None = None
+        self.last_trace: dict[str, int] = {}
         self.sp_seq = 0
         self.t_start = time.monotonic()
         self.advertise("state")
@@ -109,7 +110,7 @@ class FriBridge(Node):
         if rec is None or not self.ring.new_since_publish:
             return
         self.ring.new_since_publish = False
-        trace = dict(getattr(self, "last_trace", {}))
+        trace = dict(self.last_trace)
         self.publish("state", ArmState(stamp_ns=rec.stamp_ns, trace=trace,
                                        **arm_state_fields(rec, self.ring)))
         self.extra_health.update(self.ring.health())

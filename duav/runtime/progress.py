@@ -42,6 +42,7 @@ class Progress:
         ]
         self._est_n = 0
         self.mission_complete = False
+        self._n_printed = 0
 
     def close(self) -> None:
         for s in self._subs:
@@ -132,12 +133,9 @@ class Progress:
 
     def tick(self) -> None:
         with self._lock:
-            while self.transitions and len(self.transitions) > len(getattr(self, "_printed", [])):
-                printed = getattr(self, "_printed", [])
-                t, s, r = self.transitions[len(printed)]
+            for t, s, r in self.transitions[self._n_printed:]:
                 print(f"[mission] t={t:6.1f}s  -> {s:<6} ({r})", flush=True)
-                printed.append((t, s, r))
-                self._printed = printed
+            self._n_printed = len(self.transitions)
 
     def line(self) -> str:
         with self._lock:
