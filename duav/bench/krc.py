@@ -1,7 +1,7 @@
 """KRC simulator cost: us per 1 kHz cycle (on_cycle + on_cmd + step_dynamics), vs the seed.
 
-The optimised ``duav.sim.krc.KrcSim`` and the seed implementation (``ReferenceKrcSim``, the
-verbatim copy kept in ``tests/unit/test_krc_reference.py``) run the same scenario in the same
+The optimised ``duav.sim.krc.KrcSim`` and the seed implementation
+(``duav.sim.krc_reference.ReferenceKrcSim``) run the same scenario in the same
 process, interleaved in blocks so machine load hits both alike: a ``FriRemote`` (as in
 ``duav.sim.mission``) answers every MSR, in Cartesian impedance command mode tracking a 3 cm
 sine setpoint through the shared-memory setpoint, and in monitor mode (no command).  Only the
@@ -11,10 +11,8 @@ simulator's own calls are timed (``time.perf_counter_ns``), not the remote's.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,10 +21,10 @@ from duav.bench.common import percentiles
 from duav.fri.remote import FriConfig, FriRemote, RemoteState
 from duav.fri.shm import Setpoint
 from duav.sim.krc import KrcConfig, KrcSim
+from duav.sim.krc_reference import ReferenceKrcSim
 
 KRC_ADDR = ("127.0.0.1", 49939)
 REMOTE_ADDR = ("127.0.0.1", 49938)
-REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "unit" / "test_krc_reference.py"
 T_NS = 1_000_000
 
 
@@ -35,17 +33,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="timed cycles per implementation and mode (default 20000 = 20 s)")
     parser.add_argument("--block", type=int, default=500,
                         help="cycles per interleaved block (default 500)")
-
-
-def load_reference() -> type | None:
-    """The seed ``KrcSim`` copy from the test file, or None if the tests are not present."""
-    if not REFERENCE.exists():
-        return None
-    spec = importlib.util.spec_from_file_location("_krc_reference", REFERENCE)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.ReferenceKrcSim
 
 
 class Rig:
@@ -109,10 +96,7 @@ class Rig:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     cycles = 1000 if args.smoke else args.cycles
     block = min(args.block, cycles)
-    ref_cls = load_reference()
-    impls: list[tuple[str, type]] = [("optimised", KrcSim)]
-    if ref_cls is not None:
-        impls.append(("reference (seed)", ref_cls))
+    impls: list[tuple[str, type]] = [("optimised", KrcSim), ("reference (seed)", ReferenceKrcSim)]
     rows: list[dict[str, Any]] = []
     detail: dict[str, Any] = {}
     for mode, command in (("cart impedance, command", True), ("monitor", False)):
@@ -134,10 +118,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             row["trips"] = rig.k.trips
             rows.append(row)
             detail[f"{mode} / {name}"] = {"total_us": tot, "stats": vars(rig.k.stats())}
-        if ref_cls is not None:
-            opt, ref = res["optimised"], res["reference (seed)"]
-            for row in rows[-2:]:
-                row["speedup_p50"] = ref["p50"] / opt["p50"]
+        opt, ref = res["optimised"], res["reference (seed)"]
+        for row in rows[-2:]:
+            row["speedup_p50"] = ref["p50"] / opt["p50"]
     return {"rows": rows, "cycles": cycles, "block": block, "detail": detail,
-            "reference": str(REFERENCE) if ref_cls is not None else None,
+            "reference": "duav.sim.krc_reference.ReferenceKrcSim",
             "goal": ">= 3x faster than the seed, <= 100 us median per cycle"}
