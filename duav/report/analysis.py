@@ -325,24 +325,31 @@ def stage_latencies(traces: Sequence[Mapping[str, int]],
                     order: Sequence[str] = STAGES) -> dict[str, np.ndarray]:
     """Differences between consecutive stages present in each trace [ms].
 
-    Stages are sorted by ``order`` (known ones) then by time (unknown ones after); each
-    trace contributes one sample to every consecutive pair it has, and one to
-    ``"first -> last"`` (end to end) when it has more than two stages.  Keys are
-    ``"a -> b"``.
+    Stages are sorted by ``order`` (known ones) then by time (unknown ones after).  Keys are
+    ``"a -> b"``, plus ``"first -> last"`` (end to end) for traces of more than two stages.
+
+    Each upstream result is counted **once per pair**: downstream messages that reuse the same
+    result (estimates coasting on the IMU between frames carry the last frame's trace, setpoints
+    reuse the latest estimate) repeat stage ``a`` with the same time, and only the first
+    message that carried it -- the smallest ``b`` time -- is the latency of that result.
+    Counting every repeat would report the age of an old frame as a pipeline latency.
     """
     rank = {s: i for i, s in enumerate(order)}
-    acc: dict[str, list[float]] = {}
+    first: dict[str, dict[tuple[str, int], int]] = {}  # pair -> (a, t_a) -> earliest t_b
     for tr in traces:
         items = [(k, int(v)) for k, v in tr.items() if isinstance(v, int | float)]
         if len(items) < 2:
             continue
         items.sort(key=lambda kv: (rank.get(kv[0], len(rank)), kv[1]))
-        for (a, ta), (b, tb) in zip(items, items[1:], strict=False):
-            acc.setdefault(f"{a} -> {b}", []).append((tb - ta) / 1e6)
+        pairs = list(zip(items, items[1:], strict=False))
         if len(items) > 2:
-            acc.setdefault(f"{items[0][0]} -> {items[-1][0]}", []).append(
-                (items[-1][1] - items[0][1]) / 1e6)
-    return {k: np.asarray(v) for k, v in acc.items()}
+            pairs.append((items[0], items[-1]))
+        for (a, ta), (b, tb) in pairs:
+            seen = first.setdefault(f"{a} -> {b}", {})
+            if tb < seen.get((a, ta), tb + 1):
+                seen[(a, ta)] = tb
+    return {pair: np.asarray([(tb - ta) / 1e6 for (_a, ta), tb in seen.items()])
+            for pair, seen in first.items()}
 
 
 @dataclass(frozen=True)

@@ -151,17 +151,34 @@ def test_stage_latencies_ordered_and_end_to_end() -> None:
     base = 10**18
     ms = 1_000_000
     traces = [{"estimate": base + 150 * ms, "exposure": base, "image": base + 10 * ms,
-               "detection": base + 30 * ms} for _ in range(4)]
-    traces.append({"exposure": base, "image": base + 12 * ms})
+               "detection": base + 30 * ms}]
+    traces.append({"exposure": base + 33 * ms, "image": base + 45 * ms})
     traces.append({"exposure": base})  # nothing to difference
     lat = an.stage_latencies(traces)
     assert set(lat) == {"exposure -> image", "image -> detection", "detection -> estimate",
                         "exposure -> estimate"}
-    np.testing.assert_allclose(lat["exposure -> image"], [10, 10, 10, 10, 12])
-    np.testing.assert_allclose(lat["detection -> estimate"], [120] * 4)
-    np.testing.assert_allclose(lat["exposure -> estimate"], [150] * 4)
+    np.testing.assert_allclose(lat["exposure -> image"], [10, 12])
+    np.testing.assert_allclose(lat["detection -> estimate"], [120])
+    np.testing.assert_allclose(lat["exposure -> estimate"], [150])
     odd = an.stage_latencies([{"exposure": base, "zz_custom": base + 5 * ms}])
     assert list(odd) == ["exposure -> zz_custom"]
+
+
+def test_stage_latencies_count_each_result_once() -> None:
+    """Estimates coasting on one old frame count that frame once, at its first estimate."""
+    ms = 1_000_000
+    rng = np.random.default_rng(7)
+    traces, truth = [], []
+    for f in range(20):  # a frame every 33 ms, detected 5 ms later, 40 estimates per frame
+        t_det = f * 33 * ms + 5 * ms
+        first_est = t_det + int(rng.integers(1, 4)) * ms
+        truth.append((first_est - t_det) / ms)
+        for j in range(40):  # the coasting ones grow older and older
+            traces.append({"detection": t_det, "estimate": first_est + j * 5 * ms})
+    rng.shuffle(traces)  # arrival order must not matter
+    lat = an.stage_latencies(traces)
+    np.testing.assert_allclose(np.sort(lat["detection -> estimate"]), np.sort(truth))
+    assert lat["detection -> estimate"].max() < 4  # not the 200 ms age of a coasting estimate
 
 
 def test_summary_histogram_memory() -> None:
