@@ -19,6 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from duav.geometry import R_from_rpy, make_T
+from duav.strategy.reachable import ReachableSpace
 
 Vec3 = tuple[float, float, float]
 
@@ -205,9 +206,6 @@ class StrategyConfig(BaseModel):
             raise ValueError("grab_trigger_m must be <= grab_tol_m")
         if not self.reach_spheres:
             raise ValueError("reach_spheres must hold at least one sphere")
-        # Import here: reachable imports this module for Sphere.
-        from duav.strategy.reachable import ReachableSpace
-
         space = ReachableSpace.from_config(self)
         if not space.contains(np.asarray(self.spot_position_m)):
             raise ValueError(

@@ -8,10 +8,12 @@ As in the thesis it bounds the flange *position* only, not its orientation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from duav.strategy.config import StrategyConfig
+if TYPE_CHECKING:  # the config builds a ReachableSpace to check spot_position_m
+    from duav.strategy.config import StrategyConfig
 
 _EPS_M = 1e-6
 
