@@ -11,8 +11,8 @@ import time
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from duav.fusion.history import PoseHistory
 from duav.geometry import inv
+from duav.geometry.history import PoseHistory
 from duav.runtime.node import Node, Rx, run_node
 from duav.sim.camera import ImageRect, RenderConfig, Renderer
 from duav.vision import CameraModel, load_marker

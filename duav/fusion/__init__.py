@@ -7,7 +7,7 @@ the :class:`Estimate` for now), ``on_vision``, ``update`` and ``counters`` -- se
 """
 
 from duav.fusion.core import COUNTER_NAMES, Estimate, EstimatorBase, FusionConfig
-from duav.fusion.history import PoseHistory
+from duav.geometry.history import PoseHistory
 
 
 def make_estimator(config: FusionConfig | None = None) -> EstimatorBase:

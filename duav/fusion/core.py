@@ -25,8 +25,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from duav.fusion.history import PoseHistory
 from duav.geometry import adjoint, inv, is_transform, skew
+from duav.geometry.history import PoseHistory
 from duav.sim.drone import DEFAULT_I_T_M, GRAVITY_MPS2
 from duav.sim.imu import PROFILES
 

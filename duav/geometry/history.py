@@ -1,4 +1,4 @@
-"""Stamped pose history of the arm flange, interpolated at any recent time.
+"""Stamped pose history (e.g. of the arm flange), interpolated at any recent time.
 
 The camera's frames are exposed ~150 ms before they reach fusion; lifting a marker pose
 into g must use the flange pose *at the exposure time* (thesis 3.1.1 "Perception"), so the

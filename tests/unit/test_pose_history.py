@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from duav.fusion.history import PoseHistory
 from duav.geometry import exp_se3, interpolate
+from duav.geometry.history import PoseHistory
 
 T0 = 10**12
 
