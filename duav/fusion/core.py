@@ -45,6 +45,7 @@ COUNTER_NAMES = (
     "vision_out_of_order", "vision_too_old", "vision_no_imu", "arm_history_missing",
     "vision_gated", "vision_fused", "keyframes", "init", "reinit", "reinit_gating",
     "reinit_lost", "smoother_error", "lost",
+    "smoother_compactions",
 )
 
 
@@ -73,6 +74,9 @@ class FusionConfig(BaseModel):
     i_T_m: tuple[tuple[float, ...], ...] = DEFAULT_I_T_M
     # smoother
     smoother_lag_s: float = Field(1.0, gt=0.05, le=10.0)
+    compact_slots: int = Field(
+        1500, ge=100, description="rebuild the smoother from its live factors once iSAM2 "
+        "holds this many factor slots (it never frees the slot of a marginalised factor)")
     init_velocity_sigma_mps: float = Field(0.1, gt=0.0)
     use_ahrs_tilt_factor: bool = False
     ahrs_tilt_sigma_rad: float = Field(0.035, gt=0.0)

@@ -125,11 +125,14 @@ class GtsamFusion(EstimatorBase):
         self._reset_smoother()
 
     # -- smoother lifecycle ----------------------------------------------------------------
-    def _reset_smoother(self) -> None:
+    def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
-        self._smoother = gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, params)
+        return gtsam.IncrementalFixedLagSmoother(self.config.smoother_lag_s, params)
+
+    def _reset_smoother(self) -> None:
+        self._smoother = self._new_smoother()
         self._kf_t: list[int] = []
         self._kf_key: list[int] = []
         self._imu_factor_idx: dict[int, int] = {}
@@ -405,6 +408,34 @@ class GtsamFusion(EstimatorBase):
         while len(self._kf_t) > 2 and self._kf_t[0] < cutoff:
             self._kf_t.pop(0)
             self._imu_factor_idx.pop(self._kf_key.pop(0), None)
+        if self._smoother.getFactors().size() >= self.config.compact_slots:
+            self._compact()
+
+    def _compact(self) -> None:
+        """Carry the live factors over to a fresh smoother, so memory stays flat.
+
+        iSAM2 keeps a slot for every factor it ever held: marginalising a keyframe out of
+        the window nulls its factors' slots but never frees them (53 911 slots for 62 live
+        factors after 10 minutes, 0.37 MB/min).  The live factors -- the marginal
+        ``LinearContainerFactor`` of everything that left the window included -- carry all
+        the information, so a smoother rebuilt from them at the current estimate, with the
+        same key timestamps, is the same smoother minus the empty slots.
+        """
+        old = self._smoother.getFactors()
+        graph = gtsam.NonlinearFactorGraph()
+        live = [i for i in range(old.size()) if old.exists(i)]
+        for i in live:
+            graph.add(old.at(i))
+        values = self._smoother.calculateEstimate()
+        stamps = self._smoother.timestamps()
+        fresh = self._new_smoother()
+        fresh.update(graph, values, stamps)
+        new_idx = list(fresh.getISAM2Result().getNewFactorsIndices())
+        remap = dict(zip(live, new_idx, strict=True))
+        self._smoother = fresh
+        self._imu_factor_idx = {k: remap[i] for k, i in self._imu_factor_idx.items()
+                                if i in remap}
+        self.counters["smoother_compactions"] += 1
 
     def _try_init(self, m: LiftedVision, n: int) -> bool:
         c = self.config

@@ -198,3 +198,45 @@ def test_gtsam_beats_ekf_in_occlusion():
     e = occlusion_errors(run(make_estimator(FusionConfig(estimator="ekf")), sc), sc,
                          at_s=(2.0,))[2.0][0]
     assert g < 0.5 * e
+
+
+def _hold_back_every(nth: int):
+    """An ``inject`` that delivers every nth frame one frame late (out of order)."""
+    state = {"n": 0, "held": None}
+
+    def inject(kind, payload):
+        if kind != "vision":
+            return [(kind, payload)]
+        state["n"] += 1
+        out = [(kind, payload)]
+        if state["held"] is not None:
+            out.append(("vision", state["held"]))
+            state["held"] = None
+        elif state["n"] % nth == 0:
+            state["held"] = payload
+            return []
+        return out
+
+    return inject
+
+
+def test_smoother_compaction_keeps_memory_flat_and_the_estimate_unchanged():
+    """iSAM2 never frees a marginalised factor's slot; the rebuild from the live factors
+    bounds the slots, keeps late frames insertable mid-chain and changes the estimate by
+    far less than its own error."""
+    sc = _scenario("hover", seed=3, duration_s=8.0, arm_moving=True)
+    plain = GtsamFusion(FusionConfig(compact_slots=10**9))
+    compact = GtsamFusion(FusionConfig(compact_slots=150))
+    rec_p = run(plain, sc, inject=_hold_back_every(7))
+    rec_c = run(compact, sc, inject=_hold_back_every(7))
+    assert compact.counters["smoother_compactions"] >= 2
+    assert compact.counters["vision_out_of_order"] > 20
+    assert compact.counters["vision_fused"] == plain.counters["vision_fused"]
+    assert compact._smoother.getFactors().size() < 150 + 40
+    assert plain._smoother.getFactors().size() > 450
+    n = min(len(rec_p.t_s), len(rec_c.t_s))
+    assert np.array_equal(rec_p.t_s[:n], rec_c.t_s[:n])
+    m = tracking_mask(rec_c, sc)[:n]
+    diff = np.linalg.norm(rec_p.err_p[:n] - rec_c.err_p[:n], axis=1)[m]
+    assert float(np.max(diff)) < 5e-4
+    assert _rmse(rec_c, sc) < 2.5e-3
