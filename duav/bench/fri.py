@@ -1,8 +1,11 @@
 """FRI realtime loop: KRC-side missed cycles and reply latency at 1 kHz, beside the machine floor.
 
 Each configuration runs the simulated KRC (``duav.sim.krc.run_krc``, CPU 0, SCHED_FIFO 70,
-kernel receive time stamps) against one responder process for ``--duration`` seconds, under the
-same load, in this order:
+kernel receive time stamps) against one responder process, under the same load, by the method
+of :mod:`duav.bench.method`: after an unmeasured warm-up, ``--rounds`` rounds in each of which
+every configuration gets one slice of ``--slice`` seconds, in a seeded order shuffled per
+round; rows give the pooled figures and each configuration's per-round figures with their
+spread, and every slice records its load average and steal.  The configurations:
 
 * ``floor``      -- a minimal responder (recvfrom -> sendto of a fixed reply), pinned to CPU 1,
                     SCHED_FIFO 80, mlockall, GC off, cpu_dma_latency 0: what this machine allows;
@@ -180,8 +183,16 @@ class Load:
                 self.note = f"SKIPPED graph load: {graph} or {launcher} missing"
                 print(self.note, file=sys.stderr)
             else:
+                udp = _free_port()
+                tag = f"duav_fri_bench_{os.getpid()}"
                 self.procs.append(subprocess.Popen([py, str(launcher), str(graph), "--keep-running",
-                                                    "--no-record"], cwd=REPO,
+                                                    "--no-record", "--listen",
+                                                    f"tcp/127.0.0.1:{_free_port()}",
+                                                    "--set", f"fri.port={udp}",
+                                                    "--set", f"krc_sim.remote_port={udp}",
+                                                    "--set", f"fri.shm_name={tag}",
+                                                    "--set", f"fri_bridge.shm_name={tag}"],
+                                                   cwd=REPO,
                                                    stdout=subprocess.DEVNULL,
                                                    stderr=subprocess.DEVNULL,
                                                    start_new_session=True))
@@ -362,51 +373,77 @@ def run_cyclictest(duration: float) -> dict[str, Any] | None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--load", choices=("none", "synthetic", "graph"), default="synthetic")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="seconds for fri_rt (default 600, smoke 3)")
-    parser.add_argument("--baseline-duration", type=float, default=None,
-                        help="seconds for each baseline (default 120, smoke 2)")
+    parser.add_argument("--slice", type=float, default=None,
+                        help="seconds per configuration per round (default 30, smoke 2)")
     parser.add_argument("--rounds", type=int, default=None,
-                        help="interleaved slices per configuration (default 4, smoke 1)")
+                        help="rounds; each runs every configuration once (default 4, smoke 1)")
+    parser.add_argument("--warmup", type=float, default=None,
+                        help="unmeasured seconds after the load starts (default 10, smoke 0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the per-round order")
     parser.add_argument("--configs", nargs="*",
                         default=["floor", "fri_rt", "fri_plain", "fri_rt_500", "cyclictest"])
 
 
+SPECS = {"floor": ("floor", 0.001), "fri_rt": ("fri_rt", 0.001),
+         "fri_plain": ("fri_plain", 0.001), "fri_rt_500": ("fri_rt", 0.002)}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    d_main = args.duration or (3.0 if args.smoke else 600.0)
-    d_base = args.baseline_duration or (2.0 if args.smoke else 120.0)
+    from duav.bench.method import LoadProbe, plan, spread
+
+    slice_s = args.slice or (2.0 if args.smoke else 30.0)
     rounds = args.rounds or (1 if args.smoke else 4)
-    specs = {
-        "floor": ("floor", 0.001, d_base), "fri_rt": ("fri_rt", 0.001, d_main),
-        "fri_plain": ("fri_plain", 0.001, d_base), "fri_rt_500": ("fri_rt", 0.002, d_base),
-    }
+    warmup = args.warmup if args.warmup is not None else (0.0 if args.smoke else 10.0)
+    schedule = plan(args.configs, rounds, args.seed)
     raws: dict[str, list[dict[str, Any]]] = {c: [] for c in args.configs}
     cyc: list[dict[str, Any]] = []
-    load_avg = []
+    slices: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as td, Load(args.load) as load:
         tmp = Path(td)
-        time.sleep(1.0)  # let the load start
-        # interleaved slices: every configuration sees the same (shared-machine) background
-        for k in range(rounds):
-            for c in args.configs:
-                load_avg.append(os.getloadavg()[0])
+        if warmup > 0:  # the load starts, imports and caches warm: not measured
+            run_config("warmup", "floor", 0.001, warmup, tmp)
+        for slot in schedule:
+            c = slot.variant
+            with LoadProbe() as probe:
                 if c == "cyclictest":
-                    r = run_cyclictest(d_base / rounds)
+                    r = run_cyclictest(slice_s)
                     if r is not None:
                         cyc.append(r)
-                    continue
-                kind, T, d = specs[c]
-                raws[c].append(run_config(f"{c}_{k}", kind, T, d / rounds, tmp))
-                raws[c][-1]["config"] = c
-                print(f"round {k} {c}: sent {raws[c][-1].get('stats', {}).get('sent')} missed "
-                      f"{raws[c][-1].get('stats', {}).get('missed')}", file=sys.stderr,
-                      flush=True)
-    rows = [aggregate(raws[c]) for c in args.configs if c != "cyclictest" and raws[c]]
+                else:
+                    kind, T = SPECS[c]
+                    r = run_config(f"{c}_{slot.round}", kind, T, slice_s, tmp)
+                    r["config"] = c
+                    raws[c].append(r)
+            rec = {"round": slot.round, "position": slot.position, "config": c,
+                   **probe.result()}
+            if r is not None and "stats" in r:
+                one = aggregate([r])
+                rec.update({k: one[k] for k in ("missed_per_min", "lat_p99_us",
+                                                "lat_p99.9_us")})
+            slices.append(rec)
+            print(f"round {slot.round} {c}: {rec.get('missed_per_min', float('nan')):.0f} "
+                  f"misses/min, load {rec['loadavg_1min_end']:.1f}, steal "
+                  f"{rec['steal_pct']:.1f} %", file=sys.stderr, flush=True)
+    rows = []
+    for c in args.configs:
+        if c == "cyclictest" or not raws[c]:
+            continue
+        row = aggregate(raws[c])
+        per = [sl for sl in slices if sl["config"] == c and "missed_per_min" in sl]
+        for key in ("missed_per_min", "lat_p99_us"):
+            sp = spread([sl[key] for sl in per])
+            row[f"{key}_min"], row[f"{key}_max"] = sp["min"], sp["max"]
+            row[f"{key}_rounds"] = sp["rounds"]
+        rows.append(row)
     if cyc:
         rows.append(_merge_cyclictest(cyc))
+    la = [sl["loadavg_1min_end"] for sl in slices]
     return {"rows": rows, "load": load.note, "goals": _goals(rows), "rounds": rounds,
-            "loadavg_1min_during": load_avg,
-            "durations_s": {"fri_rt": d_main, "baselines": d_base}}
+            "slice_s": slice_s, "warmup_s": warmup, "seed": args.seed,
+            "order": [[s.variant for s in schedule if s.round == r] for r in range(rounds)],
+            "slices": slices,
+            "loadavg_1min": {"min": min(la, default=math.nan), "max": max(la, default=math.nan)},
+            "steal_pct_max": max((sl["steal_pct"] for sl in slices), default=math.nan)}
 
 
 def _merge_cyclictest(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -433,5 +470,6 @@ def _goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "misses_per_min_le_floor": r["missed_per_min"] <= f["missed_per_min"],
         "p99_lt_120us": r["lat_p99_us"] < 120.0,
+        "p99_le_1.1x_floor": r["lat_p99_us"] <= 1.1 * f["lat_p99_us"],
         "p999_le_1.2x_floor": r["lat_p99.9_us"] <= 1.2 * f["lat_p99.9_us"],
     }
