@@ -7,6 +7,7 @@ real camera driver publishes: ``Image`` with ``stamp_ns`` = exposure time.
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,6 +33,9 @@ class CameraSimConfig(BaseModel):
                                 description="render a frame this long after its exposure, "
                                 "when truth for the whole exposure has arrived")
     drop_prob: float = Field(default=0.0, ge=0, le=1, description="simulated frame drops")
+    encoding: Literal["bgr8", "jpeg", "png"] = Field(
+        default="bgr8", description="on the wire: raw, or compressed as a UVC MJPEG camera does")
+    jpeg_quality: int = Field(default=90, ge=1, le=100)
     h_T_c: list[list[float]] = Field(default_factory=lambda: [r[:] for r in H_T_C])
     render: RenderConfig = Field(default_factory=RenderConfig)
 
@@ -97,6 +101,8 @@ class CameraSim(Node):
             self.extra_health["render_ms_p50"] = float(np.median(self.render_ms))
             self.render_ms.clear()
         msg = Image(stamp_ns=exposure_ns, data=frame, trace={"exposure": exposure_ns})
+        if c.encoding != "bgr8":
+            msg = msg.compress(c.encoding, c.jpeg_quality)
         due = time.monotonic_ns() + max(0, exposure_ns + int(c.delay_s * 1e9) - time.time_ns())
         self.call_at(due, lambda: self._deliver(msg))
 

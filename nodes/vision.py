@@ -9,12 +9,14 @@ from pydantic import Field
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.vision import CameraModel, CameraModelError, MarkerPipeline, VisionConfig
 from duav.vision.camera import DEFAULT_CAMERA_PATH
-from schemas import Image, MarkerDetection
+from schemas import Image, ImageCodecError, MarkerDetection
 
 
 class VisionNodeConfig(VisionConfig):
     camera_file: str = Field(default=str(DEFAULT_CAMERA_PATH),
                              description="camera calibration, OpenCV/ROS YAML")
+    every_frame: bool = Field(default=False, description="process every frame in order "
+                              "(replay regression runs) instead of only the newest")
 
 
 class Vision(Node):
@@ -28,7 +30,7 @@ class Vision(Node):
         camera = CameraModel.load(self.config.camera_file)  # bad file: a clear error at start
         self.pipeline = MarkerPipeline(self.config, camera=camera)
         self.advertise("marker")
-        self.subscribe("image", Image, self.on_image, keep_last=True)
+        self.subscribe("image", Image, self.on_image, keep_last=not self.config.every_frame)
 
     def on_config(self, new: VisionNodeConfig) -> None:  # type: ignore[override]
         if new.camera_file != self.config.camera_file:
@@ -42,7 +44,14 @@ class Vision(Node):
 
     def on_image(self, msg: Image, rx: Rx) -> None:
         t0 = time.perf_counter()
-        res = self.pipeline.process(msg.data)
+        try:
+            pixels = msg.pixels()  # raw frames as they are; JPEG/PNG decoded here
+        except ImageCodecError as exc:
+            self.count("image_undecodable")
+            if self.counters["image_undecodable"] in (1, 10, 100):
+                self.event(f"dropped an undecodable {msg.encoding} frame: {exc}", "warning")
+            return
+        res = self.pipeline.process(pixels)
         done_ns = time.time_ns()
         trace = {**msg.trace, "image_rx": rx.recv_ns, "detection": done_ns}
         self.count(f"result.{res.reason}")

@@ -1,6 +1,7 @@
 """duav message schemas and their msgpack codec (the contract between nodes)."""
 
 from schemas.codec import DecodeError, decode, decode_with_pub_ns, encode, registry
+from schemas.image import ImageCodecError
 from schemas.messages import (
     ALL_MESSAGES,
     ArmState,
@@ -19,6 +20,6 @@ from schemas.messages import (
 
 __all__ = [
     "ALL_MESSAGES", "ArmState", "DecodeError", "Estimate", "Event", "Health", "Image",
-    "ImuSample", "MarkerDetection", "Message", "Setpoint", "SimArm", "SimDrone",
+    "ImageCodecError", "ImuSample", "MarkerDetection", "Message", "Setpoint", "SimArm", "SimDrone",
     "StrategyState", "decode", "decode_with_pub_ns", "encode", "registry",
 ]

@@ -16,9 +16,17 @@ from __future__ import annotations
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from schemas.codec import register
+from schemas.image import (
+    COMPRESSED_ENCODINGS,
+    ImageCodecError,
+    check_data,
+    decode_pixels,
+    encode_pixels,
+    with_huffman_tables,
+)
 
 
 def _array(dtype: Any, shape: tuple[int | None, ...]) -> Any:
@@ -55,13 +63,69 @@ class Message(BaseModel):
     trace: dict[str, int] = Field(default_factory=dict)
 
 
+def _bytes_or_pixels(v: Any) -> np.ndarray:
+    a = np.frombuffer(v, np.uint8) if isinstance(v, bytes | bytearray | memoryview) else \
+        np.asarray(v)
+    if a.dtype != np.uint8:
+        raise ValueError(f"array of dtype {a.dtype}, expected uint8")
+    return a
+
+
 @register
 class Image(Message):
-    """A camera frame; ``stamp_ns`` is the exposure time (mid-exposure)."""
+    """A camera frame; ``stamp_ns`` is the exposure time (mid-exposure).
 
-    encoding: Literal["bgr8", "mono8"] = "bgr8"
-    data: _array(np.uint8, (None, None, None))  # (H, W, C)
+    ``encoding`` says what ``data`` holds (see :mod:`schemas.image`): ``bgr8``/``mono8``
+    -- the (H, W, C) pixels; ``jpeg``/``png`` -- the (N,) bytes of the complete file.
+    Readers call :meth:`pixels` and get (H, W, C) BGR/mono pixels whatever arrived.
+    Version 1 is unchanged for raw frames (older recordings still read); a reader built
+    before the compressed encodings drops a ``jpeg`` frame as a validation error.
+    """
+
+    encoding: Literal["bgr8", "mono8", "jpeg", "png"] = "bgr8"
+    data: Annotated[np.ndarray, BeforeValidator(_bytes_or_pixels)]
     frame_id: str = "camera"
+
+    @model_validator(mode="after")
+    def _data_fits_encoding(self) -> Image:
+        check_data(self.encoding, self.data)
+        return self
+
+    @property
+    def compressed(self) -> bool:
+        return self.encoding in COMPRESSED_ENCODINGS
+
+    def pixels(self) -> np.ndarray:
+        """(H, W, C) uint8 pixels, decoded if compressed (raises ``ImageCodecError``)."""
+        return decode_pixels(self.data, self.encoding)
+
+    def compress(self, encoding: str = "jpeg", quality: int = 90) -> Image:
+        """This frame re-encoded (same stamp, seq, trace, frame_id); a frame already in
+        ``encoding`` is returned as is.  ``bgr8``/``mono8`` decodes."""
+        if encoding == self.encoding:
+            return self
+        if encoding in COMPRESSED_ENCODINGS:
+            data = encode_pixels(self.pixels(), encoding, quality)
+        else:
+            data = self.pixels()
+            want = 3 if encoding == "bgr8" else 1
+            if data.shape[2] != want:
+                raise ImageCodecError(f"cannot turn a {data.shape[2]}-channel image into "
+                                      f"{encoding}")
+        return Image(stamp_ns=self.stamp_ns, seq=self.seq, trace=self.trace,
+                     encoding=encoding, data=data, frame_id=self.frame_id)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_jpeg(cls, jpeg: bytes | bytearray | memoryview, stamp_ns: int,
+                  **fields: Any) -> Image:
+        """A JPEG frame straight from its bytes -- a UVC camera's MJPEG frame, no decode.
+
+        A Motion-JPEG frame without Huffman tables gets the standard ones (T.81 Annex K.3)
+        so that every decoder reads it; the pixels are never touched.  ``fields`` are the
+        other Image fields (``seq``, ``trace``, ``frame_id``).
+        """
+        return cls(stamp_ns=stamp_ns, encoding="jpeg",
+                   data=np.frombuffer(with_huffman_tables(jpeg), np.uint8), **fields)
 
 
 @register
