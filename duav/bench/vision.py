@@ -1,6 +1,17 @@
-"""vision: dot-marker pipeline (full frame, ROI) beside cv2.aruco tag36h11 + solvePnP.
+"""vision: dot-marker pipeline (full frame, ROI) beside AprilTag 3 and cv2.aruco tag36h11.
 
-All frames are renders with known truth (duav.sim.camera).
+All frames are renders with known truth (duav.sim.camera).  The baselines at their best:
+
+* ``apriltag3``: the AprilTag 3 library (pupil-apriltags) with its recommended settings
+  (tag36h11, quad_decimate 2, quad_sigma 0, refine_edges, decode_sharpening 0.25, one thread)
+  and solvePnP IPPE_SQUARE on its corners;
+* ``aruco``: cv2.aruco tag36h11 with ``CORNER_REFINE_APRILTAG``, solvePnP IPPE_SQUARE.
+
+Tag frames get the same sensor noise, blur and webcam pipeline as the marker's.  Experiment
+(f) runs webcam-like conditions (clutter beside the plate, 16 px blur, exposure gain 0.5,
+Bayer + JPEG, a partly covered dot, everything at once) and judges each pose by the absolute
+rule (wrong: > 1 cm or > 5 deg off yet reported ok) and by its NEES against the reported
+covariance (consistent: inside the two-sided 95 % chi-square band of 6 DoF).
 """
 
 from __future__ import annotations
@@ -14,7 +25,7 @@ import numpy as np
 
 from duav.bench.common import percentiles
 from duav.geometry import R_from_rpy, exp_se3, make_T
-from duav.sim.camera import ImageRect, RenderConfig, Renderer, tag_plane
+from duav.sim.camera import ImageRect, RenderConfig, Renderer, Webcam, tag_plane
 from duav.vision import pose as pnp
 from duav.vision.camera import CameraModel
 from duav.vision.detector import MarkerPipeline, VisionConfig
@@ -44,23 +55,55 @@ def _blur_end(T: np.ndarray, blur_px: float, fx: float, rng: np.random.Generator
     return exp_se3(np.array([0, 0, 0, dv * math.cos(a), dv * math.sin(a), 0])) @ T
 
 
+_S = TAG_M / 2
+#: IPPE_SQUARE's required object order: (-s, s), (s, s), (s, -s), (-s, -s)
+_TAG_OBJ = np.array([[-_S, _S, 0], [_S, _S, 0], [_S, -_S, 0], [-_S, -_S, 0]], np.float64)
+
+
 class _Tag:
-    """The baseline exactly as a user would write it: detectMarkers + solvePnP IPPE_SQUARE."""
+    """cv2.aruco tag36h11 with CORNER_REFINE_APRILTAG + solvePnP IPPE_SQUARE."""
+
+    name = "aruco"
 
     def __init__(self, cam: CameraModel) -> None:
         d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-        self.det = cv2.aruco.ArucoDetector(d, cv2.aruco.DetectorParameters())
-        s = TAG_M / 2
-        self.obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], np.float64)
+        prm = cv2.aruco.DetectorParameters()
+        prm.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+        self.det = cv2.aruco.ArucoDetector(d, prm)
         self.cam = cam
 
     def __call__(self, img: np.ndarray) -> np.ndarray | None:
         corners, ids, _ = self.det.detectMarkers(img)
         if ids is None or len(ids) == 0:
             return None
-        ok, rvec, tvec = cv2.solvePnP(self.obj, corners[0].reshape(4, 2).astype(np.float64),
-                                      self.cam.K, self.cam.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        return pnp.rvec_tvec_to_T(rvec, tvec) if ok else None
+        return _tag_pose(self.cam, corners[0].reshape(4, 2))
+
+
+class _AprilTag3:
+    """The AprilTag 3 library (pupil-apriltags) with its recommended settings, one thread."""
+
+    name = "apriltag3"
+
+    def __init__(self, cam: CameraModel) -> None:
+        import pupil_apriltags
+
+        self.det = pupil_apriltags.Detector(families="tag36h11", nthreads=1, quad_decimate=2.0,
+                                            quad_sigma=0.0, refine_edges=1,
+                                            decode_sharpening=0.25)
+        self.cam = cam
+
+    def __call__(self, img: np.ndarray) -> np.ndarray | None:
+        dets = self.det.detect(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+        if not dets:
+            return None
+        # the library's corners wrap the other way round: reorder to IPPE_SQUARE's order
+        return _tag_pose(self.cam, np.asarray(dets[0].corners)[[1, 0, 3, 2]])
+
+
+def _tag_pose(cam: CameraModel, corners_px: np.ndarray) -> np.ndarray | None:
+    ok, rvec, tvec = cv2.solvePnP(_TAG_OBJ, corners_px.astype(np.float64), cam.K, cam.dist,
+                                  flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    return pnp.rvec_tvec_to_T(rvec, tvec) if ok else None
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -69,7 +112,8 @@ def run(args: argparse.Namespace) -> dict:
     cam, m = CameraModel.load(), load_marker()
     rng = np.random.default_rng(2024)
     rows: list[dict] = []
-    tag = _Tag(cam)
+    tag = _AprilTag3(cam)
+    aruco = _Tag(cam)
     det = MarkerPipeline(VisionConfig(), cam, m)
     r = Renderer(RenderConfig(scene="office", seed=1), cam, m)
 
@@ -77,7 +121,7 @@ def run(args: argparse.Namespace) -> dict:
     # frame is measured in 3 rounds (full frame, ROI, tag); round 1 gives the p50/p99 figures,
     # the per-frame best of the 3 rounds a second, scheduler-noise-free figure for both.
     rounds = 3
-    t_full, t_roi, t_tag = [], [], []
+    t_full, t_roi, t_tag, t_aru = [], [], [], []
     b_full, b_roi, b_tag = [], [], []
     for _ in range(max(n // 3, 20)):
         T = _pose(rng, 0.4, 1.0, 35.0)
@@ -98,6 +142,9 @@ def run(args: argparse.Namespace) -> dict:
             t0 = time.perf_counter()
             tag(img)
             tt.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        aruco(img)
+        t_aru.append(time.perf_counter() - t0)
         t_full.append(tf[0])
         t_tag.append(tt[0])
         b_full.append(min(tf))
@@ -105,11 +152,11 @@ def run(args: argparse.Namespace) -> dict:
         if tr:
             t_roi.append(tr[0])
             b_roi.append(min(tr))
-    pf, pr, pt = (percentiles(np.array(x) * 1e3) for x in (t_full, t_roi, t_tag))
+    pf, pr, pt, pa = (percentiles(np.array(x) * 1e3) for x in (t_full, t_roi, t_tag, t_aru))
     bf, br, bt = (percentiles(np.array(x) * 1e3) for x in (b_full, b_roi, b_tag))
     rows.append({"exp": "a time", "case": "dots full frame", "p50_ms": pf["p50"],
                  "p99_ms": pf["p99"], "tag_p50_ms": pt["p50"],
-                 "ratio_to_tag": pf["p50"] / pt["p50"]})
+                 "ratio_to_tag": pf["p50"] / pt["p50"], "aruco_p50_ms": pa["p50"]})
     rows.append({"exp": "a time", "case": "dots ROI tracking", "p50_ms": pr["p50"],
                  "p99_ms": pr["p99"], "tag_p50_ms": pt["p50"],
                  "ratio_to_tag": pr["p50"] / pt["p50"]})
@@ -120,12 +167,29 @@ def run(args: argparse.Namespace) -> dict:
                  "p99_ms": br["p99"], "tag_p50_ms": bt["p50"],
                  "ratio_to_tag": br["p50"] / bt["p50"]})
 
+    # (a') marker-free cluttered frames: the cost of finding nothing
+    t_none, t_none_tag = [], []
+    rc = Renderer(RenderConfig(scene="distractors", seed=77, n_distractors=80), cam, m)
+    for _ in range(max(n // 5, 10)):
+        img = rc.render(None).copy()
+        det.reset_tracking()
+        t0 = time.perf_counter()
+        det.process(img)
+        t1 = time.perf_counter()
+        tag(img)
+        t_none.append(t1 - t0)
+        t_none_tag.append(time.perf_counter() - t1)
+    pn, pnt = (percentiles(np.array(x) * 1e3) for x in (t_none, t_none_tag))
+    rows.append({"exp": "a time", "case": "marker-free cluttered frame", "p50_ms": pn["p50"],
+                 "p99_ms": pn["p99"], "tag_p50_ms": pnt["p50"],
+                 "ratio_to_tag": pn["p50"] / pnt["p50"]})
+
     # (b) + (e) accuracy against distance, wrong poses
     bins = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5)]
     wrong_dots = wrong_tag = ok_total = tag_total = 0
     per_bin = max(n // len(bins), 10)
     for lo, hi in bins:
-        te, re, tt, rt, okd, okt = [], [], [], [], 0, 0
+        te, re, tt, rt, okd, okt, aru = [], [], [], [], 0, 0, []
         for _ in range(per_bin):
             T = _pose(rng, lo, hi)
             det.reset_tracking()
@@ -136,7 +200,11 @@ def run(args: argparse.Namespace) -> dict:
                 te.append(dt)
                 re.append(dr)
                 wrong_dots += pnp.is_wrong_pose(T, res.c_T_m)
-            Tg = tag(r.render(None, planes=[tag_plane(T, TAG_M)]))
+            tag_img = r.render(None, planes=[tag_plane(T, TAG_M)])
+            Ta = aruco(tag_img)
+            if Ta is not None:
+                aru.append(pnp.pose_errors(T, Ta)[0])
+            Tg = tag(tag_img)
             if Tg is not None:
                 okt += 1
                 dt, dr = pnp.pose_errors(T, Tg)
@@ -150,7 +218,8 @@ def run(args: argparse.Namespace) -> dict:
                      "t_med_mm": med(te) * 1e3, "t_p95_mm": float(np.percentile(te, 95)) * 1e3
                      if te else float("nan"), "r_med_deg": math.degrees(med(re)),
                      "tag_rate": okt / per_bin, "tag_t_med_mm": med(tt) * 1e3,
-                     "tag_r_med_deg": math.degrees(med(rt))})
+                     "tag_r_med_deg": math.degrees(med(rt)),
+                     "aruco_rate": len(aru) / per_bin, "aruco_t_med_mm": med(aru) * 1e3})
     rows.append({"exp": "e wrong poses", "case": ">5 deg or >10% dist", "frames": per_bin * 3,
                  "ok": ok_total, "wrong": wrong_dots, "tag_ok": tag_total, "tag_wrong": wrong_tag})
 
@@ -196,7 +265,10 @@ def run(args: argparse.Namespace) -> dict:
             frames_d += 1
     rows.append({"exp": "d false det", "case": "distractor scenes", "frames": frames_d,
                  "false": false_dots, "tag_false": false_tag})
+    rows += webcam_conditions(cam, m, det, tag, max(n // 5, 6), rng)
     return {"rows": rows, "threads": args.threads, "frames": n,
+            "baselines": {"tag": "AprilTag 3 (pupil-apriltags), recommended settings",
+                          "aruco": "cv2.aruco tag36h11, CORNER_REFINE_APRILTAG"},
             "loadavg_1min": _loadavg(),
             "goals": {"full_vs_tag": "<= 0.5", "roi_p50_ms": "< 1", "t_med_mm_0.5-1m": "< 1",
                       "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
@@ -222,4 +294,100 @@ def _render_tag_blur(r: Renderer, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
         img = r.render(None, planes=[tag_plane(interpolate(T0, T1, (i + 0.5) / k), TAG_M)],
                        noise=False).astype(np.float32)
         acc = img if acc is None else acc + img
-    return np.clip(acc / k, 0, 255).astype(np.uint8)
+    out = np.clip(acc / k, 0, 255).astype(np.uint8)
+    r._add_noise(out)  # the same sensor noise as the marker's frames
+    return out
+
+
+# ---------------------------------------------------------------------- (f) webcam conditions
+#: two-sided 95 % band of chi-square with 6 degrees of freedom
+NEES_BAND_6DOF = (1.2373442, 14.4493753)
+WEBCAM_BAYER_JPEG60 = Webcam(bayer=True, jpeg_quality=60)
+WEBCAM_ALL = Webcam(bayer=True, jpeg_quality=75, auto_exposure=True, wb_drift=0.08)
+
+
+def nees(c_T_m_true: np.ndarray, c_T_m_est: np.ndarray, cov: np.ndarray) -> float:
+    """Normalised estimation error squared of a pose against its right-perturbation covariance
+    (omega, v): xi = log(T_est^-1 T_true), NEES = xi^T cov^-1 xi."""
+    from duav.geometry import inv, log_se3
+
+    xi = log_se3(inv(c_T_m_est) @ c_T_m_true)
+    return float(xi @ np.linalg.pinv(cov) @ xi)
+
+
+def is_wrong_absolute(c_T_m_true: np.ndarray, c_T_m_est: np.ndarray) -> bool:
+    """The absolute rule: more than 1 cm or 5 degrees off."""
+    dt, dr = pnp.pose_errors(c_T_m_true, c_T_m_est)
+    return dt > 0.01 or math.degrees(dr) > 5.0
+
+
+def _graze_one_dot(r: Renderer, T: np.ndarray, rng: np.random.Generator) -> ImageRect:
+    """An occluder covering 20-60 % of one dot's diameter, coming from one side."""
+    uv = r.project_dots(T)
+    k = int(rng.integers(0, len(uv)))
+    rad = r.marker.dot_radius_m * r.camera.fx / T[2, 3]
+    f = rng.uniform(0.2, 0.6)
+    cx, cy = uv[k]
+    big = 6 * rad
+    side = int(rng.integers(0, 4))
+    edge = rad - 2 * rad * f  # the occluder's edge, from the dot centre toward its side
+    if side == 0:
+        return ImageRect(cx + edge, cy - big, cx + big, cy + big)
+    if side == 1:
+        return ImageRect(cx - big, cy - big, cx - edge, cy + big)
+    if side == 2:
+        return ImageRect(cx - big, cy + edge, cx + big, cy + big)
+    return ImageRect(cx - big, cy - big, cx + big, cy - edge)
+
+
+def webcam_conditions(cam: CameraModel, m, det: MarkerPipeline, tag, per: int,
+                      rng: np.random.Generator) -> list[dict]:
+    """(f): detection, wrong poses (absolute rule) and NEES per webcam-like condition."""
+    from duav.sim.camera import Lighting
+
+    conds = [  # name, render config, distance band, extra
+        ("clutter 0.3-0.5 m", RenderConfig(scene="distractors", seed=11, plate_clutter=6),
+         (0.3, 0.5), {}),
+        ("clutter 0.5-1.0 m", RenderConfig(scene="distractors", seed=12, plate_clutter=6),
+         (0.5, 1.0), {}),
+        ("clutter 1.0-1.2 m", RenderConfig(scene="distractors", seed=13, plate_clutter=6),
+         (1.0, 1.2), {}),
+        ("blur 16 px", RenderConfig(scene="office", seed=14), (0.4, 1.0), {"blur": 16}),
+        ("blur 4 px", RenderConfig(scene="office", seed=15), (0.4, 1.0), {"blur": 4}),
+        ("exposure gain 0.5", RenderConfig(scene="office", seed=16,
+                                           lighting=Lighting(gain=0.5)), (0.4, 1.0), {}),
+        ("bayer + jpeg q60", RenderConfig(scene="office", seed=17,
+                                          webcam=WEBCAM_BAYER_JPEG60), (0.4, 1.0), {}),
+        ("dot 20-60 % covered", RenderConfig(scene="office", seed=18), (0.4, 1.0),
+         {"graze": True}),
+        ("webcam: clutter, bayer, jpeg q75, AE, WB drift",
+         RenderConfig(scene="distractors", seed=19, plate_clutter=4, webcam=WEBCAM_ALL),
+         (0.3, 1.2), {}),
+    ]
+    rows = []
+    for name, rcfg, (lo, hi), extra in conds:
+        r = Renderer(rcfg, cam, m)
+        okd = wrong = okt = 0
+        nees_v: list[float] = []
+        for _ in range(per):
+            T = _pose(rng, lo, hi, 45.0)
+            T1 = _blur_end(T, extra["blur"], cam.fx, rng) if "blur" in extra else None
+            occ = [_graze_one_dot(r, T, rng)] if extra.get("graze") else []
+            det.reset_tracking()
+            res = det.process(r.render(T, T1, occluders=occ))
+            if res.ok:
+                okd += 1
+                wrong += is_wrong_absolute(T, res.c_T_m)
+                nees_v.append(nees(T, res.c_T_m, res.cov))
+            tag_img = (r.render(None, planes=[tag_plane(T, TAG_M)], occluders=occ) if T1 is None
+                       else _render_tag_blur(r, T, T1))
+            Tg = tag(tag_img)
+            okt += Tg is not None and not is_wrong_absolute(T, Tg)
+        nv = np.asarray(nees_v)
+        inside = ((nv >= NEES_BAND_6DOF[0]) & (nv <= NEES_BAND_6DOF[1])).mean() if nv.size \
+            else float("nan")
+        rows.append({"exp": "f webcam", "case": name, "frames": per, "rate": okd / per,
+                     "wrong_abs": wrong, "nees_p50": float(np.median(nv)) if nv.size
+                     else float("nan"), "nees_in_band": float(inside),
+                     "tag_rate_right": okt / per})
+    return rows

@@ -5,7 +5,10 @@ One frame = background scene (seeded, precomputed) + the marker drawn from
 as projected circles, every outline sampled and pushed through the lens distortion, so the
 marker in the image is exactly the model seen through :class:`~duav.vision.camera.CameraModel`)
 + optional AprilTag / checkerboard (exact per-pixel ray casting through the distortion)
-+ occluders + lighting/white balance (one LUT pass) + sensor noise (seeded noise bank).
++ occluders + lighting/white balance (one LUT pass) + sensor noise (seeded noise bank)
++ optionally what a webcam's own pipeline does (:class:`Webcam`): auto-exposure and
+white-balance drift, a Bayer mosaic and its demosaic, MJPEG/JPEG compression -- and clutter
+in the marker's colours beside and behind the plate (``plate_clutter``).
 
 Motion blur: the marker is drawn at ``N`` poses interpolated on SE(3) between the pose at
 exposure start and at exposure end (``N`` from the largest image displacement, about one
@@ -49,6 +52,29 @@ class Lighting(BaseModel):
     diffuse: float = Field(0.45, ge=0.0, le=1.0)
 
 
+class Webcam(BaseModel):
+    """The camera's own image pipeline, applied after lighting and sensor noise.
+
+    Order as in a UVC webcam: exposure and white balance (auto, drifting) -> Bayer mosaic (the
+    sensor samples one colour per pixel; the noise is already in) -> demosaic -> JPEG (MJPEG
+    transport).  All off by default.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    bayer: bool = Field(False, description="RGGB mosaic, then the camera's demosaic")
+    demosaic: Literal["bilinear", "edge_aware", "vng"] = "bilinear"
+    jpeg_quality: int = Field(0, ge=0, le=100, description="JPEG round trip; 0 = off")
+    auto_exposure: bool = Field(False, description="per-frame gain toward ae_target_dn")
+    ae_target_dn: float = Field(110.0, gt=10.0, lt=245.0, description="mean grey aimed at")
+    ae_rate: float = Field(0.25, gt=0.0, le=1.0, description="fraction of the log error "
+                           "corrected per frame")
+    ae_limits: tuple[float, float] = Field((0.25, 4.0), description="gain range of the AE")
+    wb_drift: float = Field(0.0, ge=0.0, le=0.5, description="relative amplitude of the "
+                            "slow per-channel white-balance drift")
+    wb_drift_period_frames: int = Field(300, ge=2)
+
+
 class RenderConfig(BaseModel):
     """Renderer settings (camera_sim node params)."""
 
@@ -66,6 +92,10 @@ class RenderConfig(BaseModel):
     dot_outline_points: int = Field(32, ge=8, le=256)
     edge_points: int = Field(6, ge=2, le=64, description="samples per plate edge")
     plate_back_bgr: tuple[int, int, int] = (120, 120, 120)
+    plate_clutter: int = Field(0, ge=0, le=200, description="marker-coloured shapes (yellow "
+                               "and olive dots, magenta patches) drawn beside and behind the "
+                               "plate in every frame, re-drawn at random each frame")
+    webcam: Webcam = Field(default_factory=Webcam)
 
 
 @dataclass(frozen=True)
@@ -171,6 +201,10 @@ class Renderer:
         self._dot_half = (m.plate_sv_m[:, 0] < 0).astype(int)  # 0: +x half, 1: -x half
         self.last_substeps = 1
         self.last_roi: tuple[int, int, int, int] | None = None
+        self.frame_index = 0
+        self.ae_gain = 1.0
+        phases = np.random.default_rng(config.seed + 17).uniform(0, 2 * math.pi, 3)
+        self._wb_phase = tuple(float(x) for x in phases)
 
     # ------------------------------------------------------------------ public API
     def set_background(self, image_bgr: np.ndarray) -> None:
@@ -197,19 +231,24 @@ class Renderer:
         lighting : overrides ``config.lighting`` for this frame.
         noise : add the sensor noise.
         """
-        light = lighting or self.config.lighting
+        light = self._webcam_light(lighting or self.config.lighting)
         frame = self._frame
         np.copyto(frame, self.background)
         for pl in planes:
             self._draw_plane(frame, pl, light)
         if c_T_m_start is not None:
-            self._draw_marker(frame, np.asarray(c_T_m_start, float),
+            T0 = np.asarray(c_T_m_start, float)
+            if self.config.plate_clutter:
+                self._draw_plate_clutter(frame, T0)
+            self._draw_marker(frame, T0,
                               None if c_T_m_end is None else np.asarray(c_T_m_end, float), light)
         for occ in occluders:
             self._draw_occluder(frame, occ)
         self._apply_lighting(frame, light)
         if noise and self.config.noise_sigma_dn > 0:
             self._add_noise(frame)
+        self._webcam_pipeline(frame)
+        self.frame_index += 1
         return frame
 
     def render_velocity(self, c_T_m: np.ndarray, xi_m: np.ndarray, exposure_s: float,
@@ -226,6 +265,85 @@ class Renderer:
         """Distorted pixel positions (N, 2) of the dot centres: the truth for the detector."""
         p_c = self.marker.dots_m @ c_T_m[:3, :3].T + c_T_m[:3, 3]
         return self.camera.project(p_c, distort=self.config.distort)
+
+    # ------------------------------------------------------------------ webcam
+    def _webcam_light(self, light: Lighting) -> Lighting:
+        """``light`` with the auto-exposure gain and the drifting white balance applied."""
+        w = self.config.webcam
+        if not w.auto_exposure and w.wb_drift == 0.0:
+            return light
+        wb = light.white_balance_bgr
+        if w.wb_drift > 0.0:
+            ph = 2 * math.pi * self.frame_index / w.wb_drift_period_frames
+            wb = tuple(c * (1.0 + w.wb_drift * math.sin(ph + p0))
+                       for c, p0 in zip(wb, self._wb_phase, strict=True))
+        gain = light.gain * (self.ae_gain if w.auto_exposure else 1.0)
+        # quantised so the lighting LUT is rebuilt only when the gains really change
+        return light.model_copy(update={"gain": round(min(max(gain, 0.05), 4.0), 3),
+                                        "white_balance_bgr": tuple(round(c, 3) for c in wb)})
+
+    def _webcam_pipeline(self, frame: np.ndarray) -> None:
+        """Auto-exposure update, Bayer mosaic + demosaic, JPEG round trip, in place."""
+        w = self.config.webcam
+        if w.auto_exposure:
+            mean = float(np.mean(cv2.mean(frame)[:3]))
+            err = math.log(w.ae_target_dn / max(mean, 1.0))
+            lo, hi = w.ae_limits
+            self.ae_gain = min(max(self.ae_gain * math.exp(w.ae_rate * err), lo), hi)
+        if w.bayer:
+            mosaic = bayer_mosaic_rggb(frame)
+            code = {"bilinear": cv2.COLOR_BayerBG2BGR, "edge_aware": cv2.COLOR_BayerBG2BGR_EA,
+                    "vng": cv2.COLOR_BayerBG2BGR_VNG}[w.demosaic]
+            cv2.cvtColor(mosaic, code, dst=frame)
+        if w.jpeg_quality > 0:
+            ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, w.jpeg_quality])
+            if not ok:
+                raise RuntimeError("cv2.imencode(.jpg) failed")
+            np.copyto(frame, cv2.imdecode(buf, cv2.IMREAD_COLOR))
+
+    def _draw_plate_clutter(self, frame: np.ndarray, c_T_m: np.ndarray) -> None:
+        """Marker-coloured shapes beside and behind the plate (drawn before the marker)."""
+        if c_T_m[2, 3] <= 0.01:
+            return
+        uv = self._project(self.marker.half_polygons_m.reshape(-1, 3), c_T_m)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        size = float(max(hi - lo))
+        if not np.all(np.isfinite(uv)) or size < 4:
+            return
+        rng = self.rng
+        dot_r = max(2.0, 0.06 * size)
+        for _ in range(self.config.plate_clutter):
+            # a point in a band around the plate's box: beside it, or under it (behind)
+            side = int(rng.integers(0, 4))
+            u = rng.uniform(-0.3, 1.3)
+            d = rng.uniform(-0.25, 0.35)
+            x, y = (lo[0] + u * (hi[0] - lo[0]), lo[1] - d * size if side == 0 else
+                    hi[1] + d * size) if side < 2 else \
+                (lo[0] - d * size if side == 2 else hi[0] + d * size, lo[1] + u * (hi[1] - lo[1]))
+            kind = int(rng.integers(0, 4))
+            c = (int(round(x)), int(round(y)))
+            if kind == 0:  # a yellow dot like the marker's
+                col = _rand_hsv_bgr(rng, rng.uniform(22, 32), rng.uniform(160, 255),
+                                    rng.uniform(170, 255))
+                cv2.circle(frame, c, int(round(dot_r * rng.uniform(0.6, 1.5))), col, -1,
+                           cv2.LINE_AA)
+            elif kind == 1:  # olive / ochre thing
+                col = _rand_hsv_bgr(rng, rng.uniform(15, 40), rng.uniform(80, 220),
+                                    rng.uniform(60, 200))
+                cv2.circle(frame, c, int(round(dot_r * rng.uniform(0.8, 2.5))), col, -1,
+                           cv2.LINE_AA)
+            elif kind == 2:  # a magenta patch, perhaps with a yellow dot on it
+                col = _rand_hsv_bgr(rng, rng.uniform(145, 170), rng.uniform(120, 240),
+                                    rng.uniform(120, 240))
+                a, b = (int(round(size * rng.uniform(0.08, 0.35))) for _ in range(2))
+                cv2.ellipse(frame, c, (a, b), float(rng.uniform(0, 180)), 0, 360, col, -1,
+                            cv2.LINE_AA)
+                if rng.random() < 0.5:
+                    cv2.circle(frame, c, int(round(dot_r)), (30, 220, 240), -1, cv2.LINE_AA)
+            else:  # a yellow stripe
+                q = (int(round(x + rng.uniform(-0.4, 0.4) * size)),
+                     int(round(y + rng.uniform(-0.4, 0.4) * size)))
+                cv2.line(frame, c, q, (40, 200, 230), int(round(dot_r)), cv2.LINE_AA)
 
     # ------------------------------------------------------------------ marker
     def _project(self, p_m: np.ndarray, c_T_m: np.ndarray) -> np.ndarray:
@@ -403,6 +521,18 @@ class Renderer:
         assert self._noise_neg is not None
         cv2.add(frame, self._noise_pos[oy:oy + self.H, ox:ox + self.W], dst=frame)
         cv2.subtract(frame, self._noise_neg[oy:oy + self.H, ox:ox + self.W], dst=frame)
+
+
+def bayer_mosaic_rggb(bgr: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 RGGB mosaic of a BGR image: R at (even, even), G at (even, odd) and
+    (odd, even), B at (odd, odd) -- OpenCV names this layout ``BayerBG``."""
+    h, w = bgr.shape[:2]
+    out = np.empty((h, w), np.uint8)
+    out[0::2, 0::2] = bgr[0::2, 0::2, 2]
+    out[0::2, 1::2] = bgr[0::2, 1::2, 1]
+    out[1::2, 0::2] = bgr[1::2, 0::2, 1]
+    out[1::2, 1::2] = bgr[1::2, 1::2, 0]
+    return out
 
 
 # ---------------------------------------------------------------------- backgrounds

@@ -122,3 +122,67 @@ def test_render_speed_budget(setup):
         r.render(T0, T1)
         ts.append(time.perf_counter() - t)
     assert np.median(ts) < 0.025  # goal 10 ms (see the camera bench); loose for CI machines
+
+
+# ---------------------------------------------------------------------- webcam pipeline
+def test_bayer_mosaic_keeps_one_colour_per_pixel_and_demosaics_back():
+    from duav.sim.camera import bayer_mosaic_rggb
+
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    m = bayer_mosaic_rggb(img)
+    assert m[0, 0] == img[0, 0, 2] and m[0, 1] == img[0, 1, 1]
+    assert m[1, 0] == img[1, 0, 1] and m[1, 1] == img[1, 1, 0]
+    import cv2
+
+    flat = np.full((8, 8, 3), (10, 50, 200), np.uint8)
+    out = cv2.cvtColor(bayer_mosaic_rggb(flat), cv2.COLOR_BayerBG2BGR)
+    np.testing.assert_array_equal(out[2:-2, 2:-2], flat[2:-2, 2:-2])  # colours stay put
+
+
+def test_webcam_pipeline_degrades_like_a_webcam_and_stays_seeded(setup):
+    from duav.sim.camera import Webcam
+
+    cam, m = setup
+    T = _pose(0.2, 0.1, 0.3, [0.02, 0.01, 0.5])
+    clean = Renderer(RenderConfig(seed=2, noise_sigma_dn=0.0), cam, m).render(T).copy()
+    web = RenderConfig(seed=2, noise_sigma_dn=0.0, webcam=Webcam(bayer=True, jpeg_quality=60))
+    a = Renderer(web, cam, m).render(T).copy()
+    b = Renderer(web, cam, m).render(T).copy()
+    np.testing.assert_array_equal(a, b)  # seeded, byte-identical
+    diff = np.abs(a.astype(int) - clean.astype(int))
+    assert 0.5 < diff.mean() < 20.0  # degraded, but the same scene
+    # demosaic + JPEG smear the dots' edges: the change is largest on the marker
+    r = Renderer(web, cam, m)
+    r.render(T)
+    x, y, w, h = r.last_roi
+    assert diff[y:y + h, x:x + w].mean() > diff.mean()
+
+
+def test_auto_exposure_brings_a_dark_scene_to_its_target(setup):
+    from duav.sim.camera import Webcam
+
+    cam, m = setup
+    T = _pose(0.0, 0.0, 0.0, [0.0, 0.0, 0.6])
+    cfg = RenderConfig(seed=3, lighting=Lighting(gain=0.4),
+                       webcam=Webcam(auto_exposure=True, ae_target_dn=110.0, ae_rate=0.3))
+    r = Renderer(cfg, cam, m)
+    first = float(r.render(T).mean())
+    for _ in range(40):
+        last = float(r.render(T).mean())
+    assert first < 80.0 and abs(last - 110.0) < 12.0 and r.ae_gain > 1.5
+
+
+def test_plate_clutter_is_drawn_beside_the_plate_only(setup):
+    cam, m = setup
+    T = _pose(0.1, 0.0, 0.2, [0.0, 0.0, 0.5])
+    plain = Renderer(RenderConfig(seed=4, noise_sigma_dn=0.0), cam, m)
+    clut = Renderer(RenderConfig(seed=4, noise_sigma_dn=0.0, plate_clutter=12), cam, m)
+    a, b = plain.render(T).copy(), clut.render(T).copy()
+    changed = np.any(a != b, axis=2)
+    x, y, w, h = plain.last_roi
+    far = changed.copy()
+    far[max(0, y - 2 * h):y + 3 * h, max(0, x - 2 * w):x + 3 * w] = False
+    assert changed.sum() > 200 and not far.any()
+    uv = plain.project_dots(T).round().astype(int)
+    np.testing.assert_array_equal(a[uv[:, 1], uv[:, 0]], b[uv[:, 1], uv[:, 0]])  # dots on top
