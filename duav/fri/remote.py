@@ -245,6 +245,10 @@ class FriRemote:
     ) -> int:
         """Process one received datagram; returns the number of bytes to send (0 = none).
 
+        Filter and decode the MSR (:meth:`_accept`), step the state machine on what the KRC
+        reports and what the setpoint asks (:meth:`_step`), then fill in and encode the CMD
+        (:meth:`_encode`).
+
         Parameters
         ----------
         buf, nbytes : the receive buffer and the datagram length (``recvfrom_into``)
@@ -253,34 +257,48 @@ class FriRemote:
         now_wall_ns : ``time.time_ns()`` now, compared with ``sp.stamp_ns`` for staleness
         sp : the setpoint read from shared memory this cycle (``sp.valid`` False if none)
         """
+        m = self._accept(buf, nbytes, addr)
+        if m is None:
+            return 0
+        st = self._step(m, sp, recv_ns)
+        if st is None:
+            return 0
+        return self._encode(m, sp, now_wall_ns, st)
+
+    def _accept(self, buf: bytearray | memoryview, nbytes: int, addr: tuple[str, int]
+                ) -> tuple[float | int, ...] | None:
+        """The decoded MSR, or None for a foreign, malformed or out-of-order datagram
+        (counted); sequence gaps are counted and the link is marked alive."""
         cfg = self.cfg
         if addr[0] != cfg.krc_host or (cfg.krc_port is not None and addr[1] != cfg.krc_port):
             self.foreign += 1
-            return 0
+            return None
         if C.validate_msr(buf, nbytes) != C.Reject.OK:
             self.malformed += 1
-            return 0
+            return None
         m = C.MSR_STRUCT.unpack_from(buf)
         seq = m[C.I_SEND_SEQ]
         if self._last_seq >= 0:
             d = C.seq_diff(seq, self._last_seq)
             if d <= 0:
                 self.out_of_order += 1
-                return 0
+                return None
             if d > 1:
                 self.seq_gaps += d - 1
         self._last_seq = seq
         self.rx += 1
         self.msr = m
         self.link_ok = True
+        return m
+
+    def _step(self, m: tuple[float | int, ...], sp: Setpoint, recv_ns: int
+              ) -> RemoteState | None:
+        """Advance the state machine; the new state, or None when IDLE stays silent."""
+        cfg = self.cfg
         fri_state = m[C.MSR_I_STATE]
         quality = m[C.MSR_I_QUALITY]
         power = m[C.MSR_I_POWER]
         krl = m[C.I_KRL_INT0 + C.KRL_INT_STATE]
-        dt = m[C.MSR_I_MSR_T]
-        if not (1e-4 <= dt <= 0.2):
-            dt = 1e-3
-
         request = sp.request if sp.valid else 0
         if cfg.auto_command and request == 0:
             request = int(C.KrlRequest.COMMAND)
@@ -292,15 +310,13 @@ class FriRemote:
         want_close = request == C.KrlRequest.CLOSE
         want_cmd = (request == C.KrlRequest.COMMAND and not self._shutdown and not want_close)
 
-        # ---------------------------------------------------------- state machine
         st = self.state
         S = RemoteState
         if st == S.IDLE:
-            if not want_close and not self._shutdown:
-                self._set_state(S.INIT, recv_ns)
-                st = S.INIT
-            else:
-                return 0
+            if want_close or self._shutdown:
+                return None
+            self._set_state(S.INIT, recv_ns)
+            st = S.INIT
         if st == S.INIT:
             self.mode = want_mode
             self.flags = C.FLAGS_FOR_MODE[self.mode]
@@ -354,11 +370,19 @@ class FriRemote:
             st = S.IDLE
         if self._shutdown and st in (S.INIT, S.MON, S.IDLE, S.KILL):
             self.finished = True
+        return st
 
-        # ---------------------------------------------------------- command values
+    def _encode(self, m: tuple[float | int, ...], sp: Setpoint, now_wall_ns: int,
+                st: RemoteState) -> int:
+        """Command values for state ``st`` (mirror, or the limited setpoint) into the CMD."""
+        S = RemoteState
+        fri_state = m[C.MSR_I_STATE]
+        dt = m[C.MSR_I_MSR_T]
+        if not (1e-4 <= dt <= 0.2):
+            dt = 1e-3
         v = self.writer.values
         commanding = (st == S.CMD or st == S.ENDCMD) and fri_state == C.FriState.CMD \
-            and power != 0
+            and m[C.MSR_I_POWER] != 0
         if not commanding:
             self._mirror(m)
             self.setpoint_status = SetpointStatus.NONE
@@ -378,7 +402,7 @@ class FriRemote:
         self.request = req
         self._tx_seq = (self._tx_seq + 1) & 0xFFFF
         v[C.I_SEND_SEQ] = self._tx_seq
-        v[C.I_REFL_SEQ] = seq
+        v[C.I_REFL_SEQ] = m[C.I_SEND_SEQ]
         v[C.I_KRL_INT0 + C.KRL_INT_REQUEST] = int(req)
         v[C.I_KRL_INT0 + C.KRL_INT_REMOTE_STATE] = int(st)
         C.CMD_STRUCT.pack_into(self.writer.buf, 0, *v)
