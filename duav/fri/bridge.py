@@ -14,15 +14,14 @@ import numpy as np
 
 from duav.fri import codec as C  # noqa: N812
 from duav.fri.remote import RemoteState
-from duav.fri.shm import ARM_INDEX, ArmState, FriShm
+from duav.fri.shm import ARM_INDEX, LINK_COUNTERS, ArmState, FriShm
 
 MODES = {"joint_position": int(C.ControlMode.JOINT_POSITION),
          "cart_impedance": int(C.ControlMode.CART_IMPEDANCE),
          "joint_impedance": int(C.ControlMode.JOINT_IMPEDANCE)}
 KRL_REQUEST = {"monitor": int(C.KrlRequest.MONITOR), "command": int(C.KrlRequest.COMMAND),
                "close": int(C.KrlRequest.CLOSE)}
-COUNTERS = ("rx", "tx", "malformed", "foreign", "out_of_order", "seq_gaps", "late", "timeouts",
-            "rejected_setpoints", "stale_cycles", "krc_miss_counter")
+COUNTERS = (*(name for name, _attr in LINK_COUNTERS), "krc_miss_counter")
 HIST_BIN_US = 10.0
 HIST_BINS = 500  # 0..5 ms, last bin = overflow
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import operator
 import signal
 import socket
 import sys
@@ -29,7 +30,7 @@ from typing import Any
 from duav.fri import codec as C  # noqa: N812
 from duav.fri.realtime import enter_realtime
 from duav.fri.remote import FriConfig, FriRemote
-from duav.fri.shm import ARM_INDEX, FriShm, Setpoint, new_arm_values
+from duav.fri.shm import ARM_INDEX, LINK_COUNTERS, FriShm, Setpoint, new_arm_values
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,11 @@ def _as_stop(stop: Any) -> Callable[[], bool]:
 
 
 _I = ARM_INDEX
+_COUNTER_NAMES = tuple(name for name, _attr in LINK_COUNTERS)
+#: the counters are contiguous in the ring record: one slice, one attrgetter per cycle
+_COUNTER_SLICE = slice(_I[_COUNTER_NAMES[0]], _I[_COUNTER_NAMES[-1]] + 1)
+assert _COUNTER_SLICE.stop - _COUNTER_SLICE.start == len(_COUNTER_NAMES)
+_counters_of = operator.attrgetter(*(attr for _name, attr in LINK_COUNTERS))
 
 
 def _fill_arm(a: list[Any], r: FriRemote, stamp_ns: int) -> None:
@@ -94,16 +100,7 @@ def _fill_arm(a: list[Any], r: FriRemote, stamp_ns: int) -> None:
         a[_I["krc_latency_s"]] = m[C.MSR_I_LATENCY]
     a[_I["cmd_g_T_h"]] = r.cart.cmd
     a[_I["cmd_q"]] = r.jnt.cmd
-    a[_I["rx"]] = r.rx
-    a[_I["tx"]] = r.tx_count
-    a[_I["malformed"]] = r.malformed
-    a[_I["foreign"]] = r.foreign
-    a[_I["out_of_order"]] = r.out_of_order
-    a[_I["seq_gaps"]] = r.seq_gaps
-    a[_I["late"]] = r.late
-    a[_I["timeouts"]] = r.timeouts
-    a[_I["rejected_setpoints"]] = r.rejected_setpoints
-    a[_I["stale_cycles"]] = r.stale_cycles
+    a[_COUNTER_SLICE] = _counters_of(r)
     a[_I["latency_us"]] = r.latency_us
     a[_I["latency_max_us"]] = r.latency_max_us
 
@@ -200,9 +197,7 @@ def run(
             signal.signal(signal.SIGTERM, old_handler)
     r = remote
     return LoopResult(
-        cycles=cycles, rx=r.rx, tx=r.tx_count, malformed=r.malformed, foreign=r.foreign,
-        out_of_order=r.out_of_order, seq_gaps=r.seq_gaps, late=r.late, timeouts=r.timeouts,
-        rejected_setpoints=r.rejected_setpoints, stale_cycles=r.stale_cycles,
+        cycles=cycles, **dict(zip(_COUNTER_NAMES, _counters_of(r), strict=True)),
         krc_aborts=r.krc_aborts, command_refused=r.command_refused, final_state=int(r.state),
         clean_exit=clean, latency_p50_us=r.latency_percentile_us(50),
         latency_p99_us=r.latency_percentile_us(99),

@@ -91,6 +91,16 @@ class Setpoint:
 
 # --------------------------------------------------------------------------- arm-state ring
 
+#: The remote's link counters, declared once: (name in the ring record, ArmState.counters,
+#: health and LoopResult; attribute of :class:`duav.fri.remote.FriRemote`).  They are
+#: contiguous in the ring record, so the loop copies them in one slice assignment.
+LINK_COUNTERS: tuple[tuple[str, str], ...] = (
+    ("rx", "rx"), ("tx", "tx_count"), ("malformed", "malformed"), ("foreign", "foreign"),
+    ("out_of_order", "out_of_order"), ("seq_gaps", "seq_gaps"), ("late", "late"),
+    ("timeouts", "timeouts"), ("rejected_setpoints", "rejected_setpoints"),
+    ("stale_cycles", "stale_cycles"),
+)
+
 ARM_FIELDS: list[tuple[str, str, int]] = [
     ("index", "Q", 1),  # ring index of this record (= cycle count of the loop)
     ("stamp_ns", "q", 1),  # time.time_ns() when the MSR datagram was received
@@ -109,16 +119,7 @@ ARM_FIELDS: list[tuple[str, str, int]] = [
     ("cmd_g_T_h", "d", 12),
     ("cmd_q", "d", 7),
     ("ext_tcp_ft", "d", 6),
-    ("rx", "Q", 1),
-    ("tx", "Q", 1),
-    ("malformed", "Q", 1),
-    ("foreign", "Q", 1),
-    ("out_of_order", "Q", 1),
-    ("seq_gaps", "Q", 1),
-    ("late", "Q", 1),
-    ("timeouts", "Q", 1),
-    ("rejected_setpoints", "Q", 1),
-    ("stale_cycles", "Q", 1),
+    *[(name, "Q", 1) for name, _attr in LINK_COUNTERS],
     ("krc_miss_counter", "Q", 1),
     ("answer_rate", "d", 1),
     ("krc_latency_s", "d", 1),

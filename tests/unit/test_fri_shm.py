@@ -115,3 +115,28 @@ def test_read_cost_is_microseconds(seg) -> None:
         seg.read_setpoint(sp)
     per = (time.perf_counter() - t) / n
     assert per < 50e-6  # ~2-3 us measured on the 2-vCPU VM; generous for a loaded CI
+
+
+def test_link_counters_are_declared_once_for_ring_bridge_and_loop() -> None:
+    """The ring record, the bridge's counters and LoopResult all follow LINK_COUNTERS."""
+    import dataclasses
+
+    from duav.fri import bridge, loop
+    from duav.fri.remote import FriConfig, FriRemote
+    from duav.fri.shm import ARM_FIELDS, LINK_COUNTERS
+
+    names = [n for n, _a in LINK_COUNTERS]
+    ring = [f[0] for f in ARM_FIELDS]
+    i = ring.index(names[0])
+    assert ring[i:i + len(names)] == names  # contiguous: the loop copies one slice
+    assert list(bridge.COUNTERS[:len(names)]) == names
+    fields = {f.name for f in dataclasses.fields(loop.LoopResult)}
+    assert set(names) <= fields
+    r = FriRemote(FriConfig())
+    for k, (_n, attr) in enumerate(LINK_COUNTERS):
+        setattr(r, attr, 100 + k)
+    from duav.fri.shm import ARM_INDEX, new_arm_values
+
+    vals = new_arm_values()
+    loop._fill_arm(vals, r, 0)
+    assert [vals[ARM_INDEX[n]] for n in names] == [100 + k for k in range(len(names))]
