@@ -15,6 +15,7 @@ nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.
   - id: drone_sim
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: drone_sim
     cpu: [1]
     outputs: {imu: imu, truth: sim/drone}
@@ -31,6 +32,7 @@ nodes:
   # The KRC is another computer: its simulator runs below the loop's priority, so the loop
   # always preempts it and the graph's load on core 0 cannot distort the KRC's clock.
   - id: krc_sim
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: krc_sim
     cpu: [1]
     realtime: {policy: fifo, priority: 70}
@@ -38,6 +40,7 @@ nodes:
     params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938, truth_rate_hz: 100}
 
   - id: camera_sim
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: camera_sim
     cpu: [1]
     inputs: {drone: sim/drone, arm: sim/arm}
@@ -46,6 +49,7 @@ nodes:
              render: {seed: 1, scene: office, blur_px_per_substep: 2.0, blur_max_substeps: 8}}
 
   - id: vision
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: vision
     cpu: [0]
     inputs: {image: camera/image}
@@ -55,6 +59,7 @@ nodes:
     params: {method: dots, min_range_m: 0.20}
 
   - id: fusion
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: fusion
     cpu: [0]
     inputs: {imu: imu, marker: vision/marker, arm: arm/state}
@@ -62,14 +67,20 @@ nodes:
     params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker}
 
   - id: strategy
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: strategy
     cpu: [0]
     inputs: {estimate: fusion/estimate, arm: arm/state}
     outputs: {setpoint: arm/setpoint, state: strategy/state}
-    # Spot: back and low enough to see both the far drone and its docking hover point.
-    params: {d_stalk_m: 0.40, d_prey_m: 0.25, spot_position_m: [0.28, 0.0, 0.50]}
+    # Spot: a pose the LWR4+ reaches (IK within its joint limits; 0.28/0.50 was not: joint 4
+    # ends on its limit and the arm stops 15 cm too high, the hovering marker cut off), high
+    # and tilted 20 deg down so the whole marker is in view both far away and at the docking
+    # hover point -- a lost track falls back here (tests/unit/test_graph_spot.py).
+    params: {d_stalk_m: 0.40, d_prey_m: 0.25, spot_position_m: [0.38, 0.0, 0.70],
+             spot_rpy_rad: [-1.9208, 0.0, -1.5708]}
 
   - id: fri_bridge
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: fri_bridge
     cpu: [0]
     inputs: {setpoint: arm/setpoint}
@@ -85,6 +96,7 @@ nodes:
 
   # The recorder is not on the control path: it takes core 1's spare time, below the loop.
   - id: recorder
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
     cpu: [1]
     params:

@@ -12,6 +12,7 @@ zenoh:
 recording: {enabled: true, dir: runs}
 nodes:
 - id: drone_sim
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: drone_sim
   cpu: [1]
   outputs: {imu: imu, truth: sim/drone}
@@ -27,12 +28,14 @@ nodes:
     imu: {profile: mti-28, rate_hz: 200, seed: 1}
     occlude_y_band_m: [-0.07, 0.07]
 - id: krc_sim
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: krc_sim
   cpu: [1]
   realtime: {policy: fifo, priority: 70}
   outputs: {truth: sim/arm}
   params: {sample_time_s: 0.001, remote_host: 127.0.0.1, remote_port: 49938, truth_rate_hz: 100}
 - id: camera_sim
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: camera_sim
   cpu: [1]
   inputs: {drone: sim/drone, arm: sim/arm}
@@ -42,18 +45,21 @@ nodes:
     delay_s: 0.15
     render: {seed: 1, scene: office, blur_px_per_substep: 2.0, blur_max_substeps: 8}
 - id: vision
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: vision
   cpu: [0]
   inputs: {image: camera/image}
   outputs: {marker: vision/marker}
   params: {method: dots, min_range_m: 0.2}
 - id: fusion
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: fusion
   cpu: [0]
   inputs: {imu: imu, marker: vision/marker, arm: arm/state}
   outputs: {estimate: fusion/estimate}
   params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker}
 - id: strategy
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: strategy
   cpu: [0]
   inputs: {estimate: fusion/estimate, arm: arm/state}
@@ -64,6 +70,7 @@ nodes:
     allowed_strategies: [idle, spot, watch, stalk]
     spot_position_m: [0.28, 0.0, 0.5]
 - id: fri_bridge
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: fri_bridge
   cpu: [0]
   inputs: {setpoint: arm/setpoint}
@@ -76,6 +83,7 @@ nodes:
   restart: {policy: never}
   params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 - id: recorder
+  restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: recorder
   cpu: [0]
   params:

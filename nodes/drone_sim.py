@@ -26,6 +26,8 @@ class DroneSimConfig(BaseModel):
                              "(200 Hz IMU / 2 = 100 Hz truth, at the same instants)")
     occlusions_s: list[tuple[float, float]] = Field(
         default_factory=list, description="time windows [start, end] s after start, occluded")
+    imu_paused: bool = Field(default=False, description="publish no IMU sample while set (a "
+                             "fault to inject at run time: an IMU gap; truth goes on)")
     occlude_y_band_m: tuple[float, float] | None = Field(
         default=None, description="occluded while the marker's y in g is inside this band "
         "(the thesis experiment: an occluder between A and B)")
@@ -48,8 +50,12 @@ class DroneSimNode(Node):
         self.extra_health["yaw_offset_rad"] = self.imu.yaw_offset_rad
 
     def _sim(self, now_ns: int) -> DroneSim:
-        if self.sim is None:  # time zero of the motion is the first tick after graph start
-            self.sim = DroneSim(self.config.drone, t0_ns=now_ns)
+        if self.sim is None:
+            # Time zero of the motion is the first tick after graph start.  A restarted
+            # simulator resumes the same trajectory (the drone did not teleport because its
+            # simulator process died): time zero is then the graph's start.
+            t0 = self.spec.graph_started_ns if self.spec.restarts else None
+            self.sim = DroneSim(self.config.drone, t0_ns=t0 if t0 is not None else now_ns)
         return self.sim
 
     def on_tick(self) -> None:
@@ -58,8 +64,11 @@ class DroneSimNode(Node):
         sim = self._sim(now)
         tr = sim.truth(now)
         s = self.imu.sample(now, tr)
-        self.publish("imu", ImuSample(stamp_ns=now, accel_i=s.accel_i, gyro_i=s.gyro_i,
-                                      q_w_i=s.q_w_i))
+        if self.config.imu_paused:
+            self.count("imu_paused")
+        else:
+            self.publish("imu", ImuSample(stamp_ns=now, accel_i=s.accel_i, gyro_i=s.gyro_i,
+                                          q_w_i=s.q_w_i))
         self.n += 1
         if self.n % self.config.truth_every == 0:
             self.publish("truth", SimDrone(

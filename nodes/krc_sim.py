@@ -4,12 +4,19 @@ Runs alone against any FRI remote (``python launcher.py graph.yaml --only krc_si
 Publishes arm truth and its own statistics on ``truth`` (``sim/arm``).  Restart the
 KRL program after a safety trip with a query on ``<prefix>/sim/krc/command``:
 ``{"cmd": "restart"}``.
+
+The arm outlives its controller: the joints are saved to ``state_file`` at 10 Hz, and a
+krc_sim restarted by the launcher starts from them (a real KRC that reboots finds the
+arm where its brakes held it), not from the configured start pose.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 import time
+from pathlib import Path
 
 from pydantic import Field
 
@@ -20,6 +27,13 @@ from schemas import SimArm
 
 class KrcSimNodeConfig(KrcConfig):
     truth_rate_hz: float = Field(default=250.0, gt=0, le=1000)
+    state_file: str = Field(default="", description="where the arm's joints are kept for a "
+                            "restart (default: <tmp>/duav-krc-<prefix>-<remote_port>.json)")
+    resume_max_age_s: float = Field(default=60.0, gt=0, le=3600,
+                                    description="a saved state older than this is ignored")
+
+
+_NODE_FIELDS = {"truth_rate_hz", "state_file", "resume_max_age_s"}
 
 
 class KrcSimNode(Node):
@@ -29,8 +43,16 @@ class KrcSimNode(Node):
     OUTPUTS = ("truth",)
 
     def setup(self) -> None:
-        self.sim = KrcSim(KrcConfig.model_validate(self.config.model_dump(
-            exclude={"truth_rate_hz"})))
+        c = self.config
+        self.state_path = Path(c.state_file or Path(tempfile.gettempdir()) /
+                               f"duav-krc-{self.prefix}-{c.remote_port}.json")
+        kcfg = KrcConfig.model_validate(c.model_dump(exclude=_NODE_FIELDS))
+        q = self._saved_joints() if self.spec.restarts else None
+        if q is not None:
+            kcfg = kcfg.model_copy(update={"start_q_rad": q})
+            self.event(f"restarted: the arm resumes from its saved joints ({self.state_path})")
+        self.sim = KrcSim(kcfg)
+        self._n_truth = 0
         self.advertise("truth")
         self.queryable("sim/krc/command", self.on_command)
         self.timer(1.0 / self.config.truth_rate_hz, self.publish_truth)
@@ -51,7 +73,29 @@ class KrcSimNode(Node):
             return json.dumps({"ok": True, "reason": "KRL program restarted"}).encode()
         return json.dumps({"ok": False, "reason": "allowed: {\"cmd\": \"restart\"}"}).encode()
 
+    def _saved_joints(self) -> tuple[float, ...] | None:
+        try:
+            doc = json.loads(self.state_path.read_text())
+            q = tuple(float(x) for x in doc["q_rad"])
+            age = (time.time_ns() - int(doc["stamp_ns"])) * 1e-9
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return q if len(q) == 7 and age <= self.config.resume_max_age_s else None
+
+    def _save_joints(self) -> None:
+        tmp = self.state_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"stamp_ns": time.time_ns(),
+                                   "q_rad": [float(x) for x in self.sim.q]}))
+        os.replace(tmp, self.state_path)  # atomic: a kill never leaves half a file
+
+    def on_stop(self) -> None:
+        # A clean stop ends the run: the next start is a fresh one from the start pose.
+        self.state_path.unlink(missing_ok=True)
+
     def publish_truth(self) -> None:
+        self._n_truth += 1
+        if self._n_truth % max(1, round(self.config.truth_rate_hz / 10)) == 0:
+            self._save_joints()
         st = self.sim.stats()
         counters = {k: int(v) for k, v in vars(st).items() if isinstance(v, int)}
         bin_us = self.sim.cfg.hist_bin_us

@@ -40,6 +40,9 @@ class Recorder(Node):
         else:
             stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
             path = Path(cfg.dir) / f"{self.spec.graph or 'graph'}-{stamp}.mcap"
+        if self.spec.restarts and path.exists():
+            # A restarted recorder keeps what its predecessor wrote: a new file beside it.
+            path = path.with_name(f"{path.stem}-{self.spec.restarts}{path.suffix}")
         self.rec = McapRecorder(path, cfg.chunk_size, cfg.compression,
                                 {"graph": self.spec.graph, "prefix": self.prefix})
         self._seen: dict[str, int] = {}

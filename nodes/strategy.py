@@ -44,7 +44,9 @@ class StrategyNode(Node):
         self.subscribe("arm", ArmState, self.on_arm)
         self.queryable("strategy/command", self.on_command)
         if self.config.auto_start:
-            ok, why = self.op.request({"cmd": "start"}, time.time_ns())
+            # A restarted operator resumes from the arm's measured pose (not the spot pose).
+            ok, why = (self.op.resume(time.time_ns()) if self.spec.restarts else
+                       self.op.request({"cmd": "start"}, time.time_ns()))
             self.last_reason = why if ok else f"auto start refused: {why}"
         self.timer(1.0 / self.config.rate_hz, self.on_step)
         self.timer(self.config.state_period_s, self.publish_state)

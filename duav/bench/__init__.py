@@ -13,4 +13,5 @@ Every benchmark is a module ``duav.bench.<name>`` exposing
 ``docs/benchmarks.md`` can be traced to a run.
 """
 
-BENCHMARKS = ("transport", "vision", "fusion", "fri", "camera", "docking", "occlusion", "krc")
+BENCHMARKS = ("transport", "vision", "fusion", "fri", "camera", "docking", "occlusion", "krc",
+              "resilience")

@@ -180,21 +180,23 @@ class Launcher:
         self.session: Any = None
         self.progress: Progress | None = None
         self._decls: list[Any] = []
+        self.started_ns: int | None = None  # when every node was ready (restarts get it)
 
     # -- process management ----------------------------------------------------------------
 
-    def _runtime_spec(self, spec: NodeSpec) -> NodeRuntimeSpec:
+    def _runtime_spec(self, spec: NodeSpec, restarts: int = 0) -> NodeRuntimeSpec:
         connect = [e.replace("0.0.0.0", "127.0.0.1") for e in self.listen]
         return NodeRuntimeSpec(
             id=spec.id, graph=self.graph.name, prefix=self.graph.prefix, connect=connect,
             listen=self.graph.zenoh.node_listen, params=spec.params, inputs=spec.inputs,
             outputs=spec.outputs, cpu=spec.cpu, rt_policy=spec.realtime.policy,
-            rt_priority=spec.realtime.priority)
+            rt_priority=spec.realtime.priority, restarts=restarts,
+            graph_started_ns=self.started_ns)
 
     def start(self, proc: Proc) -> None:
         env = dict(os.environ)
         env.update(proc.spec.env)
-        env[SPEC_ENV] = self._runtime_spec(proc.spec).model_dump_json()
+        env[SPEC_ENV] = self._runtime_spec(proc.spec, proc.restarts).model_dump_json()
         env["PYTHONUNBUFFERED"] = "1"
         env.setdefault("PYTHONPATH", str(REPO_ROOT))
         proc.ready = False
@@ -258,6 +260,7 @@ class Launcher:
         try:
             if not self._start_all():
                 return EXIT_FAILED
+            self.started_ns = time.time_ns()
             self._decls.append(self.session.liveliness().declare_token(f"{pfx}/started"))
             log(f"all {len(self.procs)} node(s) ready in {time.monotonic() - t_start:.1f} s"
                 + (f"; running for {self.args.duration:g} s" if self.args.duration else

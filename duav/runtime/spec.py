@@ -30,6 +30,11 @@ class NodeRuntimeSpec(BaseModel):
     cpu: list[int] | None = None
     rt_policy: str = "other"
     rt_priority: int = 0
+    restarts: int = Field(default=0, ge=0, description="0 at the first start; n at the n-th "
+                          "restart by the launcher (a node may resume instead of starting over)")
+    graph_started_ns: int | None = Field(
+        default=None, description="time.time_ns() when the launcher declared <prefix>/started "
+        "(None at the first start: the graph has not started yet)")
 
 
 def apply_scheduling(cpu: list[int] | None, policy: str, priority: int) -> list[str]:

@@ -132,6 +132,8 @@ class KrcStats:
     trips: int
     malformed: int
     foreign: int
+    max_cmd_step_um: int = 0  # largest commanded Cartesian step between two cycles in CMD
+    max_cmd_step_urad: int = 0
 
 
 _CTRL_OF = {10: C.FriCtrl.POSITION, 20: C.FriCtrl.CART_IMP, 30: C.FriCtrl.JNT_IMP}
@@ -374,6 +376,8 @@ class KrcSim:
         self.sent = self.replies = self.late = self.missed = 0
         self.refused_starts = self.trips = self.malformed = self.foreign = 0
         self.send_errors = 0
+        self.max_step_m = self.max_step_rad = 0.0  # per cycle, in command mode
+        self._applied_seq = 0
         self.hist = [0] * cfg.hist_bins
         self.latencies_ns = array("q")
         self.quality = C.FriQuality.UNACCEPTABLE
@@ -551,6 +555,7 @@ class KrcSim:
         self._cmd_flags_start = flags
         self._cmd_measured()
         self._qd = [0.0] * 7
+        self._applied_seq = self._out_seq
 
     def _fill_msr(self, now_ns: int) -> None:
         v = self.writer.values
@@ -654,6 +659,13 @@ class KrcSim:
             dp = math.sqrt(dx * dx + dy * dy + dz * dz)
             wx, wy, wz = _log_rot(_rot_abt(r, self._cR))
             dr = math.sqrt(wx * wx + wy * wy + wz * wz)
+            # per cycle: a missed reply leaves the next command two (or more) cycles ahead
+            n = max(1, (self._out_seq - self._applied_seq) & 0xFFFF)
+            self._applied_seq = self._out_seq
+            if dp / n > self.max_step_m:
+                self.max_step_m = dp / n
+            if dr / n > self.max_step_rad:
+                self.max_step_rad = dr / n
             if dp > cfg.max_step_m or dr > cfg.max_step_rad:
                 self._trip(KrcError.STEP_TOO_LARGE)
                 return
@@ -868,7 +880,8 @@ class KrcSim:
             miss_rate=self.miss_rate, quality=int(self.quality), fri_state=int(self.fri_state),
             krl_state=int(self.krl_state), power=self.power, error=int(self.error),
             refused_starts=self.refused_starts, trips=self.trips, malformed=self.malformed,
-            foreign=self.foreign,
+            foreign=self.foreign, max_cmd_step_um=int(self.max_step_m * 1e6),
+            max_cmd_step_urad=int(self.max_step_rad * 1e6),
         )
 
 

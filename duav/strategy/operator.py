@@ -82,6 +82,9 @@ class StrategyOperator:
         self._acc_ref: tuple[int, np.ndarray] | None = None
         self._acc_g: np.ndarray | None = None
         self._catch_failures = 0  # consecutive failed catch attempts (reset by success, start)
+        self._resume_at_arm = False  # Spot holds the measured pose (a restarted operator)
+        self._resume_T: np.ndarray | None = None
+        self._lost_silent = False  # the current loss began with a silent estimator
 
     # ================================================================== configuration
     def _set_config(self, cfg: StrategyConfig) -> None:
@@ -130,6 +133,29 @@ class StrategyOperator:
         ok, reason = self._request(cmd, now_ns)
         self._n["requests_ok" if ok else "requests_refused"] += 1
         return ok, reason
+
+    def resume(self, now_ns: int | None = None) -> tuple[bool, str]:
+        """Start as a restarted operator: Idle -> Spot, holding the arm's measured pose.
+
+        The arm is wherever the previous operator left it (often following the drone): Spot
+        then holds the first measured pose instead of driving to the spot pose, so the
+        camera keeps looking where the drone was and the chain resumes from there.  The
+        next Spot after leaving this one is the configured spot pose again.
+        """
+        ok, why = self.request({"cmd": "start"}, now_ns)
+        if ok:
+            self._resume_at_arm = True
+            self._resume_T = None
+            return True, "resumed: spot, holding the measured pose"
+        return ok, why
+
+    def _spot_target(self) -> np.ndarray | None:
+        """The Spot pose, or (resuming) the measured pose at the first arm state."""
+        if not self._resume_at_arm:
+            return self.cfg.g_T_spot()
+        if self._resume_T is None and self._arm_T is not None:
+            self._resume_T = self._arm_T.copy()
+        return self._resume_T
 
     def _request(self, cmd: Any, now_ns: int | None) -> tuple[bool, str]:
         if not isinstance(cmd, dict) or not isinstance(cmd.get("cmd"), str):
@@ -411,6 +437,8 @@ class StrategyOperator:
         self._demote_since_ns = None
         if to is not Strategy.CATCH:
             self._catch = None
+        if to is not Strategy.SPOT:
+            self._resume_at_arm = False
         if to in (Strategy.SPOT, Strategy.IDLE):
             self._lost_since_ns = None
 
@@ -517,22 +545,29 @@ class StrategyOperator:
         elif s in _FOLLOWING and est is None:
             if self._lost_since_ns is None:
                 self._lost_since_ns = now_ns
+                # An estimator that went silent (no estimate at all: it is restarting) has
+                # not lost the drone: hold the arm, still looking where the drone was, so
+                # that the restarted estimator initialises from the next frames; the
+                # episode gets silent_timeout_s (restart and initialisation) before Spot.
+                self._lost_silent = self._estimator_silent(now_ns)
             lost_s = (now_ns - self._lost_since_ns) * 1e-9
-            if lost_s >= self.cfg.lost_timeout_s:
+            silent = self._lost_silent
+            timeout = self.cfg.silent_timeout_s if silent else self.cfg.lost_timeout_s
+            if lost_s >= timeout:
                 self._go(self._fallback(), now_ns, f"pose lost for {lost_s:.2f} s: {why}")
                 if self.strategy is Strategy.SPOT:
-                    target, method = self.cfg.g_T_spot(), "spot"
+                    target, method = self._spot_target(), "spot"
                 else:
                     hold_reason = "idle"
             else:
-                hold_reason = f"pose lost: {why}"
+                hold_reason = f"{'estimator silent' if silent else 'pose lost'}: {why}"
         else:
             self._lost_since_ns = None
             if arm_ok:
                 self._transitions(now_ns, est, tg)
             s = self.strategy
             if s is Strategy.SPOT:
-                target, method = self.cfg.g_T_spot(), "spot"
+                target, method = self._spot_target(), "spot"
             elif s is Strategy.CATCH:
                 target, method, hold_reason, lim = self._step_catch(now_ns, arm_ok)
             elif s in _FOLLOWING and tg is not None:
@@ -546,6 +581,11 @@ class StrategyOperator:
             target = None
         return self._output(now_ns, target, lim, method, d_m, hold_reason, e_adv, s_adv,
                             hold=target is None, move=arm_ok, dt=dt)
+
+    def _estimator_silent(self, now_ns: int) -> bool:
+        """No estimate (usable or not) for longer than ``max_estimate_age_s``."""
+        est = self._est
+        return est is None or (now_ns - est.stamp_ns) * 1e-9 > self.cfg.max_estimate_age_s
 
     def _follow_target(self, s: Strategy, tg: dict[str, Any]) -> FollowTarget:
         """Target of a following strategy; an unreachable one falls back to the Watch search

@@ -1,9 +1,14 @@
 """The default graph end to end: real processes on Zenoh, FRI over UDP, recorded to MCAP.
 
-``python launcher.py graph.yaml`` must bring the arm from its start pose into the
-mission (Spot -> Watch -> Stalk ...), track the drone against simulation truth, command
-the (simulated) KRC in FRI command mode without tripping its safety, stop cleanly and
-leave a recording that the report reads.
+``python launcher.py graph.yaml`` must bring the arm from its start pose through the
+mission (Spot -> Watch -> Stalk -> Prey -> Catch), catch the drone -- judged against
+simulation truth in the recording, not on the strategy's word -- track it against truth,
+command the (simulated) KRC in FRI command mode without tripping its safety, stop by
+itself once docked (``stop_after_catch``) and leave a recording that the report reads.
+
+On a loaded machine the mission may need a second attempt (a failed grab retreats and
+preys again) or take longer: ``--duration`` is only an upper bound -- the launcher stops
+at the catch -- so the test waits for the catch instead of for a fixed time.
 """
 
 from __future__ import annotations
@@ -26,13 +31,15 @@ def test_default_graph_runs_the_mission(tmp_path: Path) -> None:
     rec = tmp_path / "mission.mcap"
     udp = free_port()
     r = run_launcher(
-        str(REPO / "graph.yaml"), "--duration", "45", "--record", str(rec),
+        str(REPO / "graph.yaml"), "--duration", "100", "--record", str(rec),
         "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5", "--quiet",
         "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
         "--set", f"fri.shm_name=duav_fri_test_{udp}",
-        "--set", f"fri_bridge.shm_name=duav_fri_test_{udp}", timeout=150)
+        "--set", f"fri_bridge.shm_name=duav_fri_test_{udp}", timeout=200)
     assert r.returncode == 0, r.stderr[-4000:]
     assert "all 9 node(s) ready" in r.stderr
+    # it ended by itself because the drone was docked, not at the duration bound
+    assert "mission complete: caught and retreated" in r.stderr, r.stderr[-4000:]
     timeline = re.search(r"strategy timeline: (.*)", r.stderr)
     assert timeline, r.stderr[-3000:]
     reached = re.findall(r"(\w+)@", timeline.group(1))
@@ -46,6 +53,15 @@ def test_default_graph_runs_the_mission(tmp_path: Path) -> None:
         assert f"duav/{k}" in keys, k
     run = analyse_graph_run(rec)
     assert run["strategies"][:4] == ["spot", "watch", "stalk", "prey"]
+    assert "catch" in run["strategies"]
+    # The catch against truth: the simulated flange on the simulated marker at the grab's
+    # time, within the grabber's tolerance (1 cm, 5 deg), and the strategy said SUCCESS.
+    grabs = [c for c in run["catches"] if c.get("success")]
+    assert len(grabs) == 1, run["catches"]  # the graph stops after the first success
+    g = grabs[0]
+    assert g["truth_pos_err_m"] <= 0.01, run["catches"]
+    assert np.degrees(g["truth_ang_err_rad"]) <= 5.0, run["catches"]
+    assert run["caught"]
     # The image-to-setpoint path and the memory budget are reported by bench docking;
     # here: the whole graph stays far below 2 GB.
     assert run["rss_total_max_mb"] < 2048

@@ -8,6 +8,7 @@ it beside the optimised simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -97,7 +98,9 @@ def lockstep(cfg: KrcConfig, script: Script, cycles: int) -> dict[str, float]:
                 assert ref.on_cmd(data, ADDR, now + lat) == new.on_cmd(data, ADDR, now + lat)
         ref.step_dynamics(T_NS * 1e-9)
         new.step_dynamics(T_NS * 1e-9)
-        assert new.stats() == ref.stats(), i
+        # the step statistics are the simulator's own (the reference has none)
+        assert dataclasses.replace(new.stats(), max_cmd_step_um=0, max_cmd_step_urad=0) \
+            == ref.stats(), i
         assert new.hist == ref.hist
         for key, a, b in (("q", ref.q, new.q), ("qd", ref.qd, new.qd),
                           ("p", ref.T[:3, 3], new.T[:3, 3]), ("R", ref.T[:3, :3], new.T[:3, :3]),
@@ -251,7 +254,9 @@ def lockstep_trips(cfg: KrcConfig, script: Trips, cycles: int) -> tuple[Referenc
             assert ref.on_cmd(data, ADDR, now + lat) == new.on_cmd(data, ADDR, now + lat)
         ref.step_dynamics(T_NS * 1e-9)
         new.step_dynamics(T_NS * 1e-9)
-        assert new.stats() == ref.stats(), i
+        # the step statistics are the simulator's own (the reference has none)
+        assert dataclasses.replace(new.stats(), max_cmd_step_um=0, max_cmd_step_urad=0) \
+            == ref.stats(), i
         np.testing.assert_allclose(new.q, ref.q, rtol=0, atol=TOL)
         np.testing.assert_allclose(new.qd, ref.qd, rtol=0, atol=TOL)
         np.testing.assert_allclose(new.cmd_T, ref.cmd_T, rtol=0, atol=TOL)

@@ -134,21 +134,70 @@ def test_demotions_prey_to_stalk_to_watch_when_targets_leave_the_space() -> None
 
 
 def test_lost_pose_holds_then_goes_to_spot_after_the_timeout() -> None:
+    """The estimator says the track is lost: hold for lost_timeout_s, then Spot."""
     d = Driver()
     d.start()
     d.run(8.0, Est(MID), until=at(Strategy.STALK))
     n0 = len(d.outs)
-    out = d.run(5.0, Est(MID, send=False), until=at(Strategy.SPOT))
+    out = d.run(5.0, Est(MID, reliable=False), until=at(Strategy.SPOT))
     assert d.transitions()[-1] == ("stalk", "spot")
     assert "pose lost" in d.reasons()[-1]
     lost_for = (len(d.outs) - n0) * 0.01
     cfg = d.op.cfg
-    assert cfg.lost_timeout_s + cfg.max_estimate_age_s - 0.02 <= lost_for
-    assert lost_for <= cfg.lost_timeout_s + cfg.max_estimate_age_s + 0.05
-    # while lost (after the estimate went stale) it held: no target, braking only
+    assert cfg.lost_timeout_s - 0.02 <= lost_for <= cfg.lost_timeout_s + 0.05
     held = [o for o in d.outs[n0:] if o.hold_reason.startswith("pose lost")]
     assert held and all(o.g_T_target is None for o in held)
+    assert out.counters.estimates_unreliable > 0
+
+
+def test_silent_estimator_holds_for_the_silent_timeout_then_spot() -> None:
+    """No estimate at all (the estimator restarting) is not a lost drone: the arm holds
+    where it is for silent_timeout_s (not lost_timeout_s), then goes to Spot."""
+    d = Driver(silent_timeout_s=3.0)
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    n0 = len(d.outs)
+    out = d.run(8.0, Est(MID, send=False), until=at(Strategy.SPOT))
+    assert d.transitions()[-1] == ("stalk", "spot")
+    assert "pose lost" in d.reasons()[-1]
+    lost_for = (len(d.outs) - n0) * 0.01
+    cfg = d.op.cfg
+    assert cfg.silent_timeout_s + cfg.max_estimate_age_s - 0.02 <= lost_for
+    assert lost_for <= cfg.silent_timeout_s + cfg.max_estimate_age_s + 0.05
+    held = [o for o in d.outs[n0:] if o.hold_reason.startswith("estimator silent")]
+    assert held and all(o.g_T_target is None for o in held)
     assert out.counters.estimates_stale_steps > 0
+
+
+def test_estimator_back_within_the_silent_timeout_resumes_the_chain() -> None:
+    """A restarted estimator that first reports unreliable (initialising) and then a
+    reliable track within silent_timeout_s: no Spot, the chain resumes from the hold."""
+    d = Driver(silent_timeout_s=5.0)
+    d.start()
+    d.run(8.0, Est(MID), until=at(Strategy.STALK))
+    d.run(2.0, Est(MID, send=False))
+    d.run(1.5, Est(MID, reliable=False))  # initialising: longer than lost_timeout_s
+    d.run(3.0, Est(MID))
+    assert "spot" not in [to for _frm, to in d.transitions()[-3:]]
+    assert d.op.strategy in (Strategy.STALK, Strategy.PREY, Strategy.CATCH)
+
+
+def test_resumed_operator_holds_the_measured_pose_in_spot() -> None:
+    """A restarted strategy node resumes: Spot holds the arm where it is (not the spot
+    pose), and a reliable estimate advances the chain from there."""
+    d = Driver()
+    d.g_T_h = d.op.cfg.g_T_spot()
+    d.g_T_h[:3, 3] += (0.10, 0.0, -0.05)  # where the previous operator left the arm
+    g_T_h0 = d.g_T_h.copy()
+    ok, why = d.op.resume(d.now)
+    assert ok and "resumed" in why
+    d.run(0.3, Est(MID, send=False))
+    assert d.op.strategy is Strategy.SPOT
+    spot = d.op.cfg.g_T_spot()
+    assert np.linalg.norm(d.g_T_h[:3, 3] - g_T_h0[:3, 3]) < 1e-3
+    assert np.linalg.norm(spot[:3, 3] - g_T_h0[:3, 3]) > 0.05  # a real difference
+    d.run(8.0, Est(MID), until=at(Strategy.WATCH))
+    assert d.op.strategy is Strategy.WATCH
 
 
 @pytest.mark.parametrize("bad", ["unreliable", "nan", "stale_vision"])

@@ -1,0 +1,74 @@
+"""A node killed mid-mission rejoins and the default graph still docks (real processes).
+
+``graph.yaml`` restarts every node but the FRI loop on failure.  Here a real SIGKILL hits a
+node while the strategy preys on the drone; the launcher restarts it and the mission must
+still end in a catch judged against simulation truth:
+
+* ``krc_sim`` -- the KRC: the arm outlives its controller (no jump in the arm's truth
+  across the restart), the FRI link re-synchronises (command mode again, no safety trip);
+* ``fusion`` -- the estimator: the strategy holds the arm while the estimator is silent,
+  the restarted estimator re-initialises from the next frames.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from duav.bench.docking import analyse_graph_run
+from duav.fri.codec import FriState
+from duav.runtime.recording import iter_recording
+from schemas import SimArm, decode
+from tests.conftest import REPO, LauncherProc, free_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+@pytest.mark.parametrize("node", ["krc_sim", "fusion"])
+def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
+        tmp_path: Path, launcher_proc: list[LauncherProc], node: str) -> None:
+    rec = tmp_path / "mission.mcap"
+    udp = free_port()
+    lp = LauncherProc(
+        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec),
+        "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5",
+        "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
+        "--set", f"fri.shm_name=duav_fri_rj_{udp}",
+        "--set", f"fri_bridge.shm_name=duav_fri_rj_{udp}")
+    launcher_proc.append(lp)
+    lp.wait_for("-> prey", timeout=120)
+    pid = next(int(m.group(1)) for m in (re.search(rf"started {node} \(pid (\d+)", ln)
+                                          for ln in lp.lines) if m)
+    os.kill(pid, signal.SIGKILL)
+    lp.wait_for(f"restarting '{node}'", timeout=30)
+    code = lp.wait(timeout=150)
+    out = lp.output
+    assert code == 0, out[-4000:]
+    assert "mission complete: caught and retreated" in out, out[-4000:]
+    assert re.search(rf"{node}\s+stopped\s+exit=-9,0\s+restarts=1", out), out[-3000:]
+
+    run = analyse_graph_run(rec)
+    grabs = [c for c in run["catches"] if c.get("success")]
+    assert len(grabs) == 1, run["catches"]
+    assert grabs[0]["truth_pos_err_m"] <= 0.01, run["catches"]
+    assert np.degrees(grabs[0]["truth_ang_err_rad"]) <= 5.0, run["catches"]
+
+    # The arm's truth never jumps (a restarted KRC starts where the brakes held the arm),
+    # and the KRC never tripped (re-synchronising made no commanded step).
+    arms = [decode(p, SimArm) for _k, _l, _p, p in iter_recording(rec, ["duav/sim/arm"])]
+    pos = np.array([a.g_T_h[:3, 3] for a in arms])
+    jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    assert jumps.max() < 0.01, (jumps.max(), int(jumps.argmax()))
+    trips = sum(max(0, b.counters["trips"] - a.counters["trips"])
+                for a, b in zip(arms, arms[1:], strict=False))
+    assert trips == 0
+    if node == "krc_sim":
+        # a new KRC (its datagram counter started again) went back to command mode
+        restart = next(i for i in range(1, len(arms))
+                       if arms[i].counters["sent"] < arms[i - 1].counters["sent"])
+        assert any(a.fri_state == int(FriState.CMD) for a in arms[restart:])
