@@ -14,9 +14,15 @@ stop_after_catch: true   # the quick start ends with the summary once the drone 
 nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.
+  # The control pipeline runs at realtime priorities (FRI loop 80 > KRC 70 > camera and
+  # drone 30 > operators 20, round robin; the recorder stays normal), so other work on the
+  # machine cannot starve it: measured at load average 17-20 on 2 cores, the mission docks
+  # in ~12 s as on an idle machine, while without them Spot -> Watch alone took 29 s and
+  # the drone was never caught (docs/reliability.md).
   - id: drone_sim
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: drone_sim
+    realtime: {policy: rr, priority: 30}
     cpu: [1]
     outputs: {imu: imu, truth: sim/drone}
     params:
@@ -42,6 +48,7 @@ nodes:
   - id: camera_sim
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: camera_sim
+    realtime: {policy: rr, priority: 30}
     cpu: [1]
     inputs: {drone: sim/drone, arm: sim/arm}
     outputs: {image: camera/image}
@@ -51,6 +58,7 @@ nodes:
   - id: vision
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: vision
+    realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {image: camera/image}
     outputs: {marker: vision/marker}
@@ -61,6 +69,7 @@ nodes:
   - id: fusion
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: fusion
+    realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {imu: imu, marker: vision/marker, arm: arm/state}
     outputs: {estimate: fusion/estimate}
@@ -69,6 +78,7 @@ nodes:
   - id: strategy
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: strategy
+    realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {estimate: fusion/estimate, arm: arm/state}
     outputs: {setpoint: arm/setpoint, state: strategy/state}
@@ -82,6 +92,7 @@ nodes:
   - id: fri_bridge
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: fri_bridge
+    realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {setpoint: arm/setpoint}
     outputs: {state: arm/state}

@@ -14,6 +14,7 @@ nodes:
 - id: drone_sim
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: drone_sim
+  realtime: {policy: rr, priority: 30}
   cpu: [1]
   outputs: {imu: imu, truth: sim/drone}
   params:
@@ -37,6 +38,7 @@ nodes:
 - id: camera_sim
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: camera_sim
+  realtime: {policy: rr, priority: 30}
   cpu: [1]
   inputs: {drone: sim/drone, arm: sim/arm}
   outputs: {image: camera/image}
@@ -47,6 +49,7 @@ nodes:
 - id: vision
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: vision
+  realtime: {policy: rr, priority: 20}
   cpu: [0]
   inputs: {image: camera/image}
   outputs: {marker: vision/marker}
@@ -54,6 +57,7 @@ nodes:
 - id: fusion
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: fusion
+  realtime: {policy: rr, priority: 20}
   cpu: [0]
   inputs: {imu: imu, marker: vision/marker, arm: arm/state}
   outputs: {estimate: fusion/estimate}
@@ -61,6 +65,7 @@ nodes:
 - id: strategy
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: strategy
+  realtime: {policy: rr, priority: 20}
   cpu: [0]
   inputs: {estimate: fusion/estimate, arm: arm/state}
   outputs: {setpoint: arm/setpoint, state: strategy/state}
@@ -72,6 +77,7 @@ nodes:
 - id: fri_bridge
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: fri_bridge
+  realtime: {policy: rr, priority: 20}
   cpu: [0]
   inputs: {setpoint: arm/setpoint}
   outputs: {state: arm/state}
