@@ -44,7 +44,7 @@ COUNTER_NAMES = (
     "vision_received", "vision_failed", "vision_invalid", "vision_duplicate",
     "vision_out_of_order", "vision_too_old", "vision_no_imu", "arm_history_missing",
     "vision_gated", "vision_fused", "keyframes", "init", "reinit", "reinit_gating",
-    "reinit_lost", "smoother_error", "lost",
+    "reinit_lost", "reinit_stale", "smoother_error", "lost",
     "smoother_compactions",
 )
 

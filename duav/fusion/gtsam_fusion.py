@@ -314,6 +314,16 @@ class GtsamFusion(EstimatorBase):
         pim1 = self._preintegrate(self._kf_t[k - 1], t, n, bias_a)
         if pim1 is None:
             self.counters["vision_no_imu"] += 1
+            lo = self._imu_start
+            if k == len(self._kf_t) and (n <= lo or self._imu_t[lo] > self._kf_t[-1]):
+                # The IMU that would bridge the newest keyframe to this frame has left the
+                # buffer (no usable vision or arm state for longer than imu_buffer_s, e.g. a
+                # restarted KRC or camera): the smoother can never be extended again.
+                # Re-initialise from this and the next consistent poses.
+                self.counters["reinit_stale"] += 1
+                self.counters["reinit"] += 1
+                self._reset_smoother()
+                return self._try_init(m, n)
             return False
         pred = pim1.predict(nav_a, bias_a)
         if not self._gate(m, pred, (t - self._kf_t[k - 1]) * 1e-9):

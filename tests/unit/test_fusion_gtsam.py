@@ -172,6 +172,30 @@ def test_long_imu_gap_reinitialises_cleanly():
     assert np.max(np.linalg.norm(rec.err_p[after], axis=1)) < 0.005
 
 
+def test_no_usable_frame_for_longer_than_the_imu_buffer_reinitialises():
+    """No usable frame for longer than the IMU buffer, though too few failures to be 'lost'
+    (a restarted camera or KRC: a few failed detections, then nothing; the arm moving): the
+    newest keyframe can no longer be bridged by the IMU, so the smoother re-initialises
+    from the next poses instead of refusing every frame for good ('vision_no_imu')."""
+    sc = _scenario("hover", duration_s=15.0)
+    t0 = sc.t0_ns
+    cfg = FusionConfig()
+    n = [0]
+
+    def outage(kind, payload):
+        if kind == "vision" and 5.0 <= (payload[0] - t0) * 1e-9 < 5.0 + cfg.imu_buffer_s + 1.5:
+            n[0] += 1  # one failed detection in three frames, the rest never arrive
+            return [] if n[0] % 3 else [(kind, (payload[0], False, None, None, "dot_count"))]
+        return [(kind, payload)]
+
+    rec = run(make_estimator(cfg), sc, inject=outage)
+    assert rec.counters["lost"] == 0 and rec.counters["reinit_stale"] == 1, rec.counters
+    t = rec.t_s
+    back = t > 5.0 + cfg.imu_buffer_s + 1.5 + 2.5
+    assert rec.reliable[back].all()
+    assert np.max(np.linalg.norm(rec.err_p[back], axis=1)) < 0.005
+
+
 def test_lost_after_long_failure_then_recovers():
     sc = _scenario("hover", duration_s=16.0, occlusions=[(5.0, 4.5)])
     rec = run(make_estimator(FusionConfig()), sc)
