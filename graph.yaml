@@ -11,6 +11,18 @@ recording:
   enabled: true
   dir: runs
 stop_after_catch: true   # the quick start ends with the summary once the drone is docked
+# Only those allowed reach the arm (docs/security.md): every session authenticates, the
+# router denies by default, the monitor role only watches, the operator role may change
+# parameters and command the strategy, and only the strategy publishes arm/setpoint.
+# Credentials live outside the repository (~/.config/duav), made on the first run or by
+# `python -m duav.security init`.  To reach the robot from a laptop, add a TLS listener:
+#   listen: ["tcp/127.0.0.1:7447", "tls/0.0.0.0:7448"]   (plain TCP stays on loopback)
+security:
+  enabled: true
+  roles:
+    monitor: {users: [monitor]}       # read-only: subscribe, liveliness, read parameters
+    operator: {users: [operator]}     # monitor + parameter changes + strategy commands
+    graph: {users: [duav-graph]}      # this graph's launcher on another machine
 nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.

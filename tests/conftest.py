@@ -109,10 +109,32 @@ def port() -> int:
     return free_port()
 
 
-def client_session(port: int) -> Any:
-    from duav.runtime.zsession import open_session
+@pytest.fixture(autouse=True, scope="session")
+def security_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Credentials of graphs with security on: a private directory per test session
+    (inherited by launchers started from tests), never the user's ~/.config/duav."""
+    from duav.security.credentials import ENV_DIR
 
-    return open_session("client", connect=[f"tcp/127.0.0.1:{port}"])
+    d = tmp_path_factory.mktemp("duav-security")
+    old = os.environ.get(ENV_DIR)
+    os.environ[ENV_DIR] = str(d)
+    yield d
+    if old is None:
+        os.environ.pop(ENV_DIR, None)
+    else:
+        os.environ[ENV_DIR] = old
+
+
+def client_session(port: int, user: str | None = None) -> Any:
+    """A client on loopback; ``user``: authenticate as that user of the test credentials
+    (graphs with security on, e.g. graph.yaml)."""
+    from duav.runtime.zsession import open_session
+    from duav.security.credentials import load_users, security_dir
+    from duav.security.launch import client_config
+
+    password = load_users(security_dir())[user] if user else None
+    return open_session("client", connect=[f"tcp/127.0.0.1:{port}"],
+                        extra=client_config(user, password) if user else None)
 
 
 def wait_until(pred: Any, timeout: float, what: str) -> None:

@@ -25,6 +25,8 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from duav.security.policy import SecuritySpec
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODES_DIR = REPO_ROOT / "nodes"
 _ID = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -116,6 +118,7 @@ class Graph(_Strict):
     prefix: str = "duav"
     zenoh: ZenohSpec = Field(default_factory=ZenohSpec)
     recording: RecordingSpec = Field(default_factory=RecordingSpec)
+    security: SecuritySpec = Field(default_factory=SecuritySpec)
     nodes: list[NodeSpec]
     stop_after_catch: bool = Field(
         default=False, description="stop the graph once a catch succeeded and the arm is back")

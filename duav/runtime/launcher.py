@@ -52,6 +52,10 @@ from duav.runtime.graph import (
 from duav.runtime.node import SPEC_ENV, NodeRuntimeSpec
 from duav.runtime.progress import Progress
 from duav.runtime.zsession import ZenohStartError, open_session
+from duav.security import SecurityError
+from duav.security.launch import SessionPlan
+from duav.security.launch import plan as plan_security
+from duav.security.policy import check_endpoints
 from schemas import DecodeError, Health, decode
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -137,6 +141,12 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
         me = this_host()
         chosen = [n for n in graph.nodes
                   if (n.host == args.host) or (args.host is None and n.host == me)]
+    if graph.security.enabled:
+        try:
+            check_endpoints(args.listen or graph.zenoh.listen,
+                            args.connect or graph.zenoh.connect, graph.source)
+        except SecurityError as exc:
+            raise GraphError(str(exc)) from None
     if not chosen:
         raise GraphError(f"{graph.source}: no node to run here (--host {args.host!r}, --only "
                          f"{args.only}); hosts in the graph: "
@@ -178,6 +188,7 @@ class Launcher:
         self.listen = args.listen or graph.zenoh.listen
         self.connect = args.connect or graph.zenoh.connect
         self.session: Any = None
+        self.security: SessionPlan | None = None
         self.progress: Progress | None = None
         self._decls: list[Any] = []
         self.started_ns: int | None = None  # when every node was ready (restarts get it)
@@ -191,7 +202,9 @@ class Launcher:
             listen=self.graph.zenoh.node_listen, params=spec.params, inputs=spec.inputs,
             outputs=spec.outputs, cpu=spec.cpu, rt_policy=spec.realtime.policy,
             rt_priority=spec.realtime.priority, restarts=restarts,
-            graph_started_ns=self.started_ns)
+            graph_started_ns=self.started_ns,
+            **({"mode": "client", "zenoh": self.security.nodes[spec.id]}
+               if self.security is not None else {}))
 
     def start(self, proc: Proc) -> None:
         env = dict(os.environ)
@@ -244,8 +257,29 @@ class Launcher:
 
     # -- the run ---------------------------------------------------------------------------
 
+    def _open_router(self) -> None:
+        """The embedded router; with security on, its access control and credentials."""
+        if not self.graph.security.enabled:
+            self.session = open_session("router", self.listen, self.connect)
+            return
+        here = {p.spec.id: sorted(set(p.spec.outputs.values())) for p in self.procs}
+        elsewhere = {n.id: sorted(set(n.outputs.values())) for n in self.graph.nodes
+                     if n.id not in here}
+        self.security = plan_security(self.graph.security, self.graph.prefix,
+                                      self.graph.source, here, elsewhere, self.listen,
+                                      self.connect)
+        for note in self.security.notes:
+            log(note)
+        try:
+            self.session = open_session("router", self.listen, self.connect,
+                                        self.security.router)
+        finally:
+            self.security.forget_dictionary()
+        log(f"security on: user/password + access control (default deny); credentials in "
+            f"{self.security.directory}")
+
     def run(self) -> int:
-        self.session = open_session("router", self.listen, self.connect)
+        self._open_router()
         pfx = self.graph.prefix
         self._decls.append(self.session.liveliness().declare_subscriber(
             f"{pfx}/alive/*", self._on_alive, history=True))
@@ -475,6 +509,6 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     try:
         return Launcher(graph, procs, args).run()
-    except ZenohStartError as exc:
+    except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

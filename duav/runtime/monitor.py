@@ -14,7 +14,17 @@ Views (see ``--help``):
 * ``--hz KEY``: rate, period jitter and bytes/s over a sliding window;
 * ``set NODE.PARAM VALUE``: change a parameter through the node's queryable
   ``<prefix>/config/<node>`` (VALUE is YAML); exit status 1 if the node rejects it;
-* ``get [NODE]``: the current parameters of a node (or of every node).
+* ``get [NODE]``: the current parameters of a node (or of every node), read from the
+  read-only ``<prefix>/params/<node>``;
+* ``command CMD [STRATEGY]``: a strategy command on ``<prefix>/strategy/command``
+  (``idle``, ``start``, ``allow catch``, ``disallow catch``, or a JSON object).
+
+Security (a graph with ``security: {enabled: true}``, see docs/security.md): ``--user`` /
+``--password`` (default: the ``monitor`` user of the credentials directory, if there is
+one), ``--ca`` for ``tls/`` endpoints and ``--cert``/``--key`` for mutual TLS.  The
+router drops what a role may not do without telling anyone; the monitor notices a
+``set`` or ``command`` nobody answered while the node is alive and says which role it
+needs (exit status 3).
 
 ``KEY`` is relative to ``--prefix`` unless it already starts with ``<prefix>/``.
 ``--count N`` / ``--duration S`` bound ``--echo`` and ``--hz``.
@@ -43,6 +53,9 @@ import yaml
 import zenoh
 
 from duav.runtime.zsession import ZenohStartError, open_session
+from duav.security import SecurityError
+from duav.security.credentials import load_users, security_dir, tls_files
+from duav.security.launch import client_config
 from schemas import (
     ArmState,
     DecodeError,
@@ -55,7 +68,7 @@ from schemas import (
     decode_with_pub_ns,
 )
 
-EXIT_OK, EXIT_REJECTED, EXIT_ERROR = 0, 1, 2
+EXIT_OK, EXIT_REJECTED, EXIT_ERROR, EXIT_DENIED = 0, 1, 2, 3
 QUALITY = {-1: "?", 0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
 FRI_STATE = {-1: "invalid", 0: "off", 1: "monitor", 2: "command"}
 RATE_WINDOW_S = 2.0
@@ -529,13 +542,15 @@ def run_hz(session: Any, args: argparse.Namespace, out: TextIO) -> int:
 
 
 def _query_config(session: Any, prefix: str, node: str, payload: bytes | None,
-                  timeout_s: float) -> list[tuple[str, dict[str, Any] | str]]:
-    """(node, reply dict or error text) for each reply on ``<prefix>/config/<node>``."""
+                  timeout_s: float, family: str = "config"
+                  ) -> list[tuple[str, dict[str, Any] | str]]:
+    """(node, reply dict or error text) for each reply on ``<prefix>/<family>/<node>``
+    (``config``: read or change; ``params``: read only)."""
     out: list[tuple[str, dict[str, Any] | str]] = []
     kw: dict[str, Any] = {"timeout": timeout_s}
     if payload is not None:
         kw["payload"] = payload
-    for reply in session.get(f"{prefix}/config/{node}", **kw):
+    for reply in session.get(f"{prefix}/{family}/{node}", **kw):
         if reply.ok is not None:
             name = node
             try:
@@ -550,9 +565,20 @@ def _query_config(session: Any, prefix: str, node: str, payload: bytes | None,
     return out
 
 
-def _no_reply(session: Any, prefix: str, node: str, out: TextIO) -> int:
+def _no_reply(session: Any, prefix: str, node: str, out: TextIO, family: str = "config",
+              user: str | None = None, what: str = "changing parameters",
+              key: str | None = None) -> int:
+    """No answer: the node is not there -- or it is alive and the router dropped the query
+    (access control denies silently)."""
     alive = _alive_nodes(session, prefix)
-    print(f"error: no node answered on {prefix}/config/{node} (alive nodes: "
+    key = key or f"{prefix}/{family}/{node}"
+    if node in alive and family != "params":
+        print(f"error: denied: {node} is alive but nobody answered on {key}: the router "
+              f"dropped the query (access control). {what.capitalize()} needs a user with "
+              f"the operator role; you connected as {repr(user) if user else 'no user'} "
+              "(see docs/security.md)", file=sys.stderr)
+        return EXIT_DENIED
+    print(f"error: no node answered on {key} (alive nodes: "
           f"{', '.join(alive) or 'none'})", file=sys.stderr)
     return EXIT_ERROR
 
@@ -587,9 +613,9 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_ERROR
     path = param.split(".")
     if len(path) > 1:
-        cur = _query_config(session, args.prefix, node, None, args.timeout)
+        cur = _query_config(session, args.prefix, node, None, args.timeout, "params")
         if not cur or not isinstance(cur[0][1], dict):
-            return _no_reply(session, args.prefix, node, out)
+            return _no_reply(session, args.prefix, node, out, "params")
         try:
             update = _set_nested(cur[0][1].get("params", {}), path, value)
         except ValueError as exc:
@@ -600,7 +626,7 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     replies = _query_config(session, args.prefix, node, json.dumps(update).encode(),
                             args.timeout)
     if not replies:
-        return _no_reply(session, args.prefix, node, out)
+        return _no_reply(session, args.prefix, node, out, user=args.user)
     _, r = replies[0]
     if isinstance(r, str):
         print(f"error: {node}: {r}", file=sys.stderr)
@@ -629,9 +655,9 @@ def run_get(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_ERROR
     status = EXIT_OK
     for node in nodes:
-        replies = _query_config(session, args.prefix, node, None, args.timeout)
+        replies = _query_config(session, args.prefix, node, None, args.timeout, "params")
         if not replies:
-            status = max(status, _no_reply(session, args.prefix, node, out))
+            status = max(status, _no_reply(session, args.prefix, node, out, "params"))
             continue
         r = replies[0][1]
         if isinstance(r, str):
@@ -640,6 +666,47 @@ def run_get(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         else:
             out.write(yaml.safe_dump({node: r.get("params", {})}, sort_keys=False))
     return status
+
+
+def parse_command(words: list[str]) -> dict[str, Any]:
+    """``idle`` / ``start`` / ``allow catch`` / ``disallow catch`` / a JSON object."""
+    if len(words) == 1 and words[0].lstrip().startswith("{"):
+        doc = json.loads(words[0])
+        if not isinstance(doc, dict):
+            raise ValueError("a JSON command must be an object such as {\"cmd\": \"idle\"}")
+        return doc
+    if len(words) == 1:
+        return {"cmd": words[0]}
+    if len(words) == 2:
+        return {"cmd": words[0], "strategy": words[1]}
+    raise ValueError(f"expected CMD [STRATEGY] or a JSON object, got {' '.join(words)!r}")
+
+
+def run_command(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+    try:
+        cmd = parse_command(args.words)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    key = f"{args.prefix}/strategy/command"
+    replies = [r for r in session.get(key, payload=json.dumps(cmd).encode(),
+                                      timeout=args.timeout)]
+    if not replies:
+        return _no_reply(session, args.prefix, "strategy", out, "command", args.user,
+                         "strategy commands", key=key)
+    r = replies[0]
+    if r.ok is None:
+        print(f"error: {r.err.payload.to_bytes().decode(errors='replace')}", file=sys.stderr)
+        return EXIT_ERROR
+    try:
+        body = json.loads(r.ok.payload.to_bytes())
+    except ValueError as exc:
+        print(f"error: unreadable reply on {key}: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    ok = isinstance(body, dict) and bool(body.get("ok"))
+    reason = body.get("reason", "") if isinstance(body, dict) else body
+    out.write(f"{'ok' if ok else 'refused'}: {json.dumps(cmd)}: {reason}\n")
+    return EXIT_OK if ok else EXIT_REJECTED
 
 
 def build_parser(prog: str = "python -m duav.monitor") -> argparse.ArgumentParser:
@@ -651,6 +718,19 @@ def build_parser(prog: str = "python -m duav.monitor") -> argparse.ArgumentParse
     ap.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                     help="robot's Zenoh endpoint (repeatable; default tcp/127.0.0.1:7447)")
     ap.add_argument("--prefix", default="duav", help="graph key prefix (default duav)")
+    sec = ap.add_argument_group("security (graphs with security on; see docs/security.md)")
+    sec.add_argument("--user", default=None,
+                     help="user name (default: 'monitor' if the credentials directory has it)")
+    sec.add_argument("--password", default=None,
+                     help="password (default: $DUAV_PASSWORD, else the credentials directory)")
+    sec.add_argument("--credentials", default=None, metavar="DIR",
+                     help="credentials directory (default $DUAV_SECURITY_DIR or ~/.config/duav)")
+    sec.add_argument("--ca", default=None, metavar="PEM",
+                     help="CA certificate for tls/ endpoints (default DIR/tls/ca.pem)")
+    sec.add_argument("--cert", default=None, metavar="PEM",
+                     help="client certificate for mutual TLS (default DIR/tls/USER.pem)")
+    sec.add_argument("--key", default=None, metavar="PEM",
+                     help="client private key for mutual TLS (default DIR/tls/USER-key.pem)")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--once", action="store_true",
                       help="print one snapshot after --wait seconds and exit "
@@ -677,7 +757,40 @@ def build_parser(prog: str = "python -m duav.monitor") -> argparse.ArgumentParse
     s.add_argument("value", metavar="VALUE")
     g = sub.add_parser("get", help="current parameters of NODE (default: every node)")
     g.add_argument("node", nargs="?", default=None, metavar="NODE")
+    c = sub.add_parser("command", help="strategy command: idle | start | allow S | "
+                       "disallow S | a JSON object (needs the operator role)")
+    c.add_argument("words", nargs="+", metavar="CMD")
     return ap
+
+
+def client_security(args: argparse.Namespace, connect: list[str]) -> tuple[
+        dict[str, Any] | None, bool]:
+    """(extra session config, chosen automatically) from the security options.
+
+    Explicit ``--user``: its password from ``--password``, $DUAV_PASSWORD or the
+    credentials directory.  No ``--user``: the directory's ``monitor`` user if there is
+    one (automatic: the caller retries without credentials if the router has none).
+    """
+    import os
+
+    d = security_dir(override=args.credentials)
+    users = load_users(d)
+    auto = args.user is None
+    user = args.user if not auto else ("monitor" if "monitor" in users else None)
+    password = args.password or os.environ.get("DUAV_PASSWORD") or users.get(user or "")
+    if user is not None and not password:
+        raise SecurityError(f"no password for user {user!r}: give --password, set "
+                            f"DUAV_PASSWORD, or put it in {d / 'credentials.yaml'}")
+    tf = tls_files(d)
+    ca, cert, key = args.ca, args.cert, args.key
+    if any(e.startswith("tls/") for e in connect):
+        ca = ca or (str(tf.ca) if tf.ca.exists() else None)
+        if cert is None and user is not None and tf.have(user):
+            cert, key = str(tf.cert(user)), str(tf.key(user))
+    args.user = user
+    if user is None and not (ca or cert):
+        return None, False
+    return client_config(user, password, ca, cert, key), auto
 
 
 def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
@@ -688,13 +801,24 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     if args.cmd and (args.once or args.plain or args.echo or args.hz):
         ap.error(f"'{args.cmd}' does not combine with --once/--plain/--echo/--hz")
     try:
-        session = open_session("client", connect=connect)
-    except ZenohStartError as exc:
+        extra, auto = client_security(args, connect)
+        try:
+            session = open_session("client", connect=connect, extra=extra)
+        except ZenohStartError:
+            if not auto:
+                raise
+            # The directory's monitor user was a guess: the graph may have security off.
+            args.user = None
+            session = open_session("client", connect=connect,
+                                   extra=client_config(None, None, args.ca))
+    except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     runner: Callable[[Any, argparse.Namespace, TextIO], int]
     if args.cmd == "set":
         runner = run_set
+    elif args.cmd == "command":
+        runner = run_command
     elif args.cmd == "get":
         runner = run_get
     elif args.echo:

@@ -24,7 +24,8 @@ SIGTERM, SIGINT), liveliness (``<prefix>/alive/<id>``), health at 1 Hz
 (``<prefix>/health/<id>``: rates, drops, decode errors, latency, memory) and the
 parameter queryable ``<prefix>/config/<id>`` (get current params; send a JSON
 object to change some: validated against ``Config`` and applied by
-:meth:`Node.on_config`, or rejected with the reason).
+:meth:`Node.on_config`, or rejected with the reason) and its read-only twin
+``<prefix>/params/<id>`` (what the monitor role may query).
 """
 
 from __future__ import annotations
@@ -129,7 +130,8 @@ class Node:
         self.prefix = spec.prefix
         self.config = type(self).Config.model_validate(spec.params)
         self._own_session = session is None
-        self.session = session or open_session("peer", spec.listen, spec.connect)
+        self.session = session or open_session(
+            spec.mode, spec.listen if spec.mode == "peer" else [], spec.connect, spec.zenoh)
         self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self._arrival = itertools.count(1)
         self._inputs: dict[str, _Input] = {}
@@ -277,6 +279,9 @@ class Node:
             self.key(f"control/stop/{self.id}"), stop_cb))
         self._decls.append(self.session.declare_queryable(
             self.key(f"config/{self.id}"), lambda q: self._q.put(("query", q))))
+        # Read-only twin of config/<id>: the monitor role may query it, not config/<id>.
+        self._decls.append(self.session.declare_queryable(
+            self.key(f"params/{self.id}"), lambda q: self._q.put(("params", q))))
         try:
             self.setup()
             self._setup_done = True
@@ -397,16 +402,22 @@ class Node:
             inp.callback(msg, Rx(recv_ns, pub_ns, key))
         elif kind == "query":
             self._answer_config(item[1])
+        elif kind == "params":
+            self._answer_config(item[1], read_only=True)
         elif kind == "call":
             item[1](item[2])
 
-    def _answer_config(self, query: Any) -> None:
+    def _answer_config(self, query: Any, read_only: bool = False) -> None:
         reply: ConfigReply
         try:
             raw = query.payload.to_bytes() if query.payload is not None else b""
             current = self.config.model_dump(mode="json")
             if not raw:
                 reply = ConfigReply(ok=True, params=current)
+            elif read_only:
+                reply = ConfigReply(ok=False, params=current, reason=(
+                    f"{self.key(f'params/{self.id}')} is read-only; change parameters on "
+                    f"{self.key(f'config/{self.id}')}"))
             else:
                 try:
                     update = json.loads(raw)
@@ -424,7 +435,8 @@ class Node:
                 except (ValueError, ConfigRejectedError) as exc:
                     reply = ConfigReply(ok=False, reason=str(exc), params=current)
             # Reply on our own key, so a wildcard get (config/*) tells the nodes apart.
-            query.reply(self.key(f"config/{self.id}"), reply.model_dump_json().encode())
+            family = "params" if read_only else "config"
+            query.reply(self.key(f"{family}/{self.id}"), reply.model_dump_json().encode())
         finally:
             query.drop()
 

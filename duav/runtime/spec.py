@@ -7,7 +7,7 @@ importing any transport.
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -24,6 +24,10 @@ class NodeRuntimeSpec(BaseModel):
     connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     params: dict[str, Any] = Field(default_factory=dict)
+    # "client" when the graph has security on: every message then crosses the router's
+    # access control; ``zenoh`` is extra session config (the node's own credentials).
+    mode: Literal["peer", "client"] = "peer"
+    zenoh: dict[str, Any] = Field(default_factory=dict)
     inputs: dict[str, str] = Field(default_factory=dict)
     outputs: dict[str, str] = Field(default_factory=dict)
     wait_start: bool = True  # hold timers until the launcher declares <prefix>/started

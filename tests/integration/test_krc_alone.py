@@ -25,7 +25,7 @@ def test_krc_sim_alone_serves_an_external_remote(launcher_proc: list[LauncherPro
     remote = FriRemote(FriConfig(port=udp, auto_command=True))
     stop = threading.Event()
     th = threading.Thread(target=run, args=(remote.cfg, None, stop), kwargs={"remote": remote})
-    s = client_session(zport)
+    s = client_session(zport, user="operator")  # graph.yaml has security on
     got: list[SimArm] = []
     in_cmd = threading.Event()
 

@@ -19,7 +19,7 @@ def test_user_controls_the_strategy_at_runtime(launcher_proc: list[LauncherProc]
                       f"tcp/127.0.0.1:{zport}", "--status-period", "0")
     launcher_proc.append(lp)
     lp.wait_for("ready", timeout=30)
-    s = client_session(zport)
+    s = client_session(zport, user="operator")  # graph.yaml has security on
     states: list[StrategyState] = []
     idle = threading.Event()
 
