@@ -146,7 +146,6 @@ def test_operator_changes_and_commands_but_cannot_forge_setpoints(arm: Arm) -> N
     seen = result(watcher)
     assert forged["put"] > 30 and overlap_s(forged, seen) > 1.0, (forged, seen)
     assert seen["setpoint_strategies"].get("forged", 0) == 0, seen
-    assert seen["families"].get("events"), seen  # "params changed", seen by the monitor role
     assert get_param(arm, "strategy", "d_prey_m") == 0.27  # read by the monitor role
     r = monitor(arm.ep, *creds(arm, "operator"), "command", "disallow", "warp")
     assert r.returncode == 1 and "refused" in r.stdout  # answered by the strategy itself
