@@ -124,3 +124,13 @@ nodes:
     cpu: [1]
     params:
       decimate: {camera/image: 30}   # 1 frame a second: a 10-minute run stays near 1.7 GB
+
+  # The live Foxglove view (docs/foxglove.md): ws://127.0.0.1:8765, read-only, loopback.
+  # Off by default; turn it on here or with: python launcher.py graph.yaml --enable foxglove
+  - id: foxglove
+    run: foxglove_view   # (not "foxglove": the module would shadow the SDK)
+    enabled: false
+    cpu: [1]   # like the recorder: not on the control path, below the loop's priority
+    inputs: {arm: arm/state, estimate: fusion/estimate, truth: sim/drone, image: camera/image,
+             marker: vision/marker, strategy: strategy/state, events: events/*}
+    params: {port: 8765, image_hz: 2}

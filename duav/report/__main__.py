@@ -28,11 +28,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smooth-s", type=float, default=0.05,
                     help="moving-average window before each differentiation (default 0.05)")
     ap.add_argument("--no-csv", action="store_true", help="skip the per-key CSV export")
+    ap.add_argument("--foxglove", action="store_true",
+                    help="instead of the HTML report, write a Foxglove-readable MCAP (the live "
+                         "view's channels; --out names it, default RECORDING.foxglove.mcap)")
     args = ap.parse_args(argv)
     if bool(args.recording) == bool(args.compare):
         ap.error("give one RECORDING, or --compare A.mcap B.mcap ...")
     if args.rate_hz <= 0 or args.smooth_s < 0:
         ap.error("--rate-hz must be > 0 and --smooth-s >= 0")
+    if args.foxglove:
+        if args.compare or not args.recording:
+            ap.error("--foxglove converts one RECORDING")
+        return _foxglove(args.recording, args.out)
     opts = Options(rate_hz=args.rate_hz, smooth_s=args.smooth_s, csv=not args.no_csv)
     try:
         if args.compare:
@@ -49,6 +56,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(index)
+    return 0
+
+
+def _foxglove(recording: str, out: str | None) -> int:
+    from duav.view.export import export_foxglove
+
+    try:
+        st = export_foxglove(recording, out)
+    except RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    note = " (the recording is truncated: converted up to the damage)" if st.truncated else ""
+    print(f"{st.path}: {sum(st.written.values())} Foxglove messages from {st.read} recorded"
+          f"{note}", file=sys.stderr)
+    print(st.path)
     return 0
 
 

@@ -64,6 +64,8 @@ class NodeSpec(_Strict):
     host: str | None = None
     env: dict[str, str] = Field(default_factory=dict)
     ready_timeout_s: float = Field(default=30.0, gt=0, le=600)
+    enabled: bool = Field(default=True, description="false: declared but not started (turn "
+                          "on with enabled: true or the launcher's --enable NODE)")
 
     @field_validator("id")
     @classmethod
@@ -311,6 +313,16 @@ def apply_overrides(graph: Graph, sets: list[str]) -> None:
             if not isinstance(target, dict):
                 raise GraphError(f"--set {item!r}: params.{k} is not a mapping")
         target[keys[-1]] = value
+
+
+def apply_enables(graph: Graph, enable: list[str]) -> None:
+    """Turn on the nodes named by ``--enable NODE``, then drop every disabled node."""
+    for node_id in enable:
+        if not any(n.id == node_id for n in graph.nodes):
+            raise GraphError(f"--enable {node_id!r}: unknown node; nodes are "
+                             f"{', '.join(n.id for n in graph.nodes)}")
+        graph.node(node_id).enabled = True
+    graph.nodes = [n for n in graph.nodes if n.enabled]
 
 
 def apply_replacements(graph: Graph, replaces: list[str]) -> None:

@@ -41,6 +41,7 @@ from duav.runtime.graph import (
     Graph,
     GraphError,
     NodeSpec,
+    apply_enables,
     apply_overrides,
     apply_replacements,
     load_graph,
@@ -101,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds; exit 0 if the graph ran it cleanly")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                    help="override a node parameter (VALUE is YAML; repeatable)")
+    p.add_argument("--enable", action="append", default=[], metavar="NODE",
+                   help="start a node the graph declares with enabled: false, e.g. foxglove")
     p.add_argument("--record", default=None, metavar="PATH",
                    help="record to this MCAP file (default: the graph's recording settings)")
     p.add_argument("--no-record", action="store_true", help="do not record")
@@ -130,6 +133,7 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
     base_dir = Path(args.graph).resolve().parent
     apply_replacements(graph, args.replace)
     apply_overrides(graph, args.set)
+    apply_enables(graph, args.enable)
     configure_recording(graph, args)
     if args.only:
         unknown = [n for n in args.only if not any(s.id == n for s in graph.nodes)]

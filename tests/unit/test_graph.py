@@ -137,3 +137,24 @@ def test_replace_with_replay_takes_the_outputs(tmp_path: Path) -> None:
 def test_parse_graph_rejects_non_mapping() -> None:
     with pytest.raises(GraphError, match="mapping"):
         parse_graph([1, 2], "x.yaml")
+
+
+def test_disabled_nodes_start_only_when_enabled(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    p = _write(tmp_path, _mutate(enabled=False))
+    assert main([str(p), "--check"]) == 0
+    assert '"nodes": ["b"]' in capsys.readouterr().out
+    assert main([str(p), "--check", "--enable", "a"]) == 0
+    assert '"nodes": ["a", "b"]' in capsys.readouterr().out
+    code, err = _check(capsys, str(p), "--enable", "nobody")
+    assert code == 2 and "--enable 'nobody': unknown node; nodes are a, b" in err
+    bad = _write(tmp_path, _mutate(enabled="sometimes"), "bad.yaml")
+    code, err = _check(capsys, str(bad))
+    assert code == 2 and "node 'a': field 'enabled' = 'sometimes'" in err, err
+
+
+def test_the_shipped_graph_declares_the_foxglove_view_off() -> None:
+    g = load_graph(Path(__file__).resolve().parents[2] / "graph.yaml")
+    fox = g.node("foxglove")
+    assert not fox.enabled and fox.run == "foxglove_view"
+    assert fox.params.get("host", "127.0.0.1") == "127.0.0.1"

@@ -1,0 +1,111 @@
+"""Foxglove live view: serves the graph over the Foxglove WebSocket protocol (read-only).
+
+Subscribes the graph's state keys, keeps the latest raw payload of the high-rate ones and
+converts them (:mod:`duav.view.convert`) at ``rate_hz`` -- and only while a viewer is
+subscribed, so an idle view costs the Zenoh receive alone.  Strategy states, events and
+detections are converted as they come (low rate, each one matters).  Off in graph.yaml by
+default: ``enabled: true`` there, or ``python launcher.py graph.yaml --enable foxglove``;
+from a laptop ``python -m duav.view --connect tcp/ROBOT:7447``.  See docs/foxglove.md.
+"""
+
+from __future__ import annotations
+
+import time
+
+from pydantic import Field, model_validator
+
+from duav.runtime.node import Node, Rx, run_node
+from duav.view.convert import FoxgloveConverter, ViewConfig
+from duav.view.sink import FoxgloveChannels, start_server
+from schemas import DecodeError, Event, MarkerDetection, StrategyState, decode
+from schemas.codec import decode_header
+
+#: the keys a view reads (input name -> key), as in graph.yaml; ``truth`` is optional
+DEFAULT_INPUTS = {"arm": "arm/state", "estimate": "fusion/estimate", "truth": "sim/drone",
+                  "image": "camera/image", "marker": "vision/marker",
+                  "strategy": "strategy/state", "events": "events/*"}
+_LATEST = ("arm", "estimate", "truth", "image")  # high rate: the latest one at rate_hz
+_EACH = {"marker": MarkerDetection, "strategy": StrategyState, "events": Event}
+
+
+class FoxgloveNodeConfig(ViewConfig):
+    host: str = Field(default="127.0.0.1", description="listen address (loopback by default)")
+    port: int = Field(default=8765, ge=0, le=65535, description="WebSocket port (0: any)")
+    rate_hz: float = Field(default=30.0, gt=0.0, le=250.0,
+                           description="conversion rate of poses, plots and the scene")
+    name: str = "duav"
+    tls_cert: str | None = Field(default=None, description="PEM certificate (wss://)")
+    tls_key: str | None = Field(default=None, description="PEM private key (wss://)")
+
+    @model_validator(mode="after")
+    def _tls_pair(self) -> FoxgloveNodeConfig:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert and tls_key go together")
+        return self
+
+
+class FoxgloveView(Node):
+    """Duav graph -> Foxglove WebSocket server (frames, scene, image, plots, log)."""
+
+    Config = FoxgloveNodeConfig
+    INPUTS = ("arm", "estimate", "strategy", "events")
+
+    def setup(self) -> None:
+        c = self.config
+        self.conv = FoxgloveConverter(c)
+        self.chans = FoxgloveChannels()
+        self.server = start_server(self.chans, c.host, c.port, c.name, c.tls_cert, c.tls_key)
+        self.latest: dict[str, bytes] = {}
+        for name in self.spec.inputs:
+            if name in _EACH:
+                self.subscribe(name, _EACH[name], self.on_message)
+            elif name in _LATEST:
+                self.subscribe(name, None, lambda p, rx, n=name: self.latest.__setitem__(n, p),
+                               keep_last=True)
+            else:
+                raise ValueError(f"node {self.id!r}: unknown input {name!r}; inputs are "
+                                 f"{sorted(DEFAULT_INPUTS)}")
+        self.timer(1.0 / c.rate_hz, self.on_tick)
+        self.extra_health["port"] = self.server.port
+        self.event(f"Foxglove view on ws://{c.host}:{self.server.port} "
+                   f"(open it in Foxglove with docs/foxglove-layout.json)",
+                   port=self.server.port)
+
+    def on_message(self, msg: object, rx: Rx) -> None:
+        if self.chans.any_wanted():
+            self.chans.log(self.conv.convert(msg))
+
+    def on_tick(self) -> None:
+        latest, self.latest = self.latest, {}
+        if not self.chans.any_wanted():
+            self.count("ticks_unwatched")
+            return
+        out = self.conv.static(time.time_ns())
+        for name, payload in latest.items():
+            if name == "image" and not self._image_wanted(payload):
+                continue
+            try:
+                out += self.conv.convert(decode(payload))
+            except DecodeError:
+                self.count(f"decode_error.{name}")
+        self.chans.log(out)
+        self.extra_health["sent"] = {k: v for k, v in self.chans.counts.items() if v}
+
+    def _image_wanted(self, payload: bytes) -> bool:
+        if not self.chans.wanted("/camera/image"):
+            return False
+        try:
+            stamp = int(decode_header(payload)[0].get("stamp_ns", 0))
+        except DecodeError:
+            return False
+        return self.conv.image_due(stamp)
+
+    def on_stop(self) -> None:
+        self.server.stop()
+        self.chans.close()
+
+
+NODE = FoxgloveView
+
+if __name__ == "__main__":
+    run_node(NODE)
