@@ -1,9 +1,10 @@
 """Foxglove live view: serves the graph over the Foxglove WebSocket protocol (read-only).
 
-Subscribes the graph's state keys, keeps the latest raw payload of the high-rate ones and
-converts them (:mod:`duav.view.convert`) at ``rate_hz`` -- and only while a viewer is
-subscribed, so an idle view costs the Zenoh receive alone.  Strategy states, events and
-detections are converted as they come (low rate, each one matters).  Off in graph.yaml by
+The high-rate keys (arm state, estimate, truth, camera frames) are *sampled*: the newest
+payload is kept by the Zenoh thread and converted (:mod:`duav.view.convert`) at ``rate_hz``,
+and they are subscribed only while a viewer watches (the frames only while a viewer watches
+the image), so an idle view receives none of them.  Strategy states, events and detections
+are converted as they come (low rate, each one matters).  Off in graph.yaml by
 default: ``enabled: true`` there, or ``python launcher.py graph.yaml --enable foxglove``;
 from a laptop ``python -m duav.view --connect tcp/ROBOT:7447``.  See docs/foxglove.md.
 """
@@ -14,8 +15,8 @@ import time
 
 from pydantic import Field, model_validator
 
-from duav.runtime.node import Node, Rx, run_node
-from duav.view.convert import FoxgloveConverter, ViewConfig
+from duav.runtime.node import Node, Rx, Sampled, run_node
+from duav.view.convert import IMAGE, FoxgloveConverter, ViewConfig
 from duav.view.sink import FoxgloveChannels, start_server
 from schemas import DecodeError, Event, MarkerDetection, StrategyState, decode
 from schemas.codec import decode_header
@@ -55,14 +56,11 @@ class FoxgloveView(Node):
         self.conv = FoxgloveConverter(c)
         self.chans = FoxgloveChannels()
         self.server = start_server(self.chans, c.host, c.port, c.name, c.tls_cert, c.tls_key)
-        self.latest: dict[str, bytes] = {}
+        self.sampled: dict[str, Sampled] = {}
         for name in self.spec.inputs:
             if name in _EACH:
                 self.subscribe(name, _EACH[name], self.on_message)
-            elif name in _LATEST:
-                self.subscribe(name, None, lambda p, rx, n=name: self.latest.__setitem__(n, p),
-                               keep_last=True)
-            else:
+            elif name not in _LATEST:
                 raise ValueError(f"node {self.id!r}: unknown input {name!r}; inputs are "
                                  f"{sorted(DEFAULT_INPUTS)}")
         self.timer(1.0 / c.rate_hz, self.on_tick)
@@ -75,14 +73,29 @@ class FoxgloveView(Node):
         if self.chans.any_wanted():
             self.chans.log(self.conv.convert(msg))
 
+    def _watch(self) -> bool:
+        """Open the sampled inputs a viewer needs now, close the others."""
+        watching = self.chans.any_wanted()
+        for name in _LATEST:
+            if name not in self.spec.inputs:
+                continue
+            want = watching and (name != "image" or (self.chans.wanted(IMAGE)
+                                                     and self.config.image_hz > 0))
+            slot = self.sampled.get(name)
+            if want and (slot is None or slot._sub is None):
+                self.sampled[name] = self.sample(name)
+            elif not want and slot is not None:
+                slot.close()
+        return watching
+
     def on_tick(self) -> None:
-        latest, self.latest = self.latest, {}
-        if not self.chans.any_wanted():
+        if not self._watch():
             self.count("ticks_unwatched")
             return
         out = self.conv.static(time.time_ns())
-        for name, payload in latest.items():
-            if name == "image" and not self._image_wanted(payload):
+        for name, slot in self.sampled.items():
+            payload = slot.take()
+            if payload is None or (name == "image" and not self._image_due(payload)):
                 continue
             try:
                 out += self.conv.convert(decode(payload))
@@ -91,12 +104,11 @@ class FoxgloveView(Node):
         self.chans.log(out)
         self.extra_health["sent"] = {k: v for k, v in self.chans.counts.items() if v}
 
-    def _image_wanted(self, payload: bytes) -> bool:
-        if not self.chans.wanted("/camera/image"):
-            return False
+    def _image_due(self, payload: bytes) -> bool:
         try:
             stamp = int(decode_header(payload)[0].get("stamp_ns", 0))
         except DecodeError:
+            self.count("decode_error.image")
             return False
         return self.conv.image_due(stamp)
 

@@ -98,6 +98,38 @@ class _Output:
     window_count: int = 0
 
 
+class Sampled:
+    """The newest payload of one key, kept by the Zenoh thread: no queue, no copy until taken.
+
+    For a consumer that wants the latest value at its own pace (a viewer at 30 Hz of a 250 Hz
+    stream): each sample costs one reference store instead of a copy, a queue entry and an
+    event-loop wake-up.  A sample that arrives while :meth:`take` runs may be skipped; the
+    next one is taken.  ``count`` is the number of samples that arrived.
+    """
+
+    __slots__ = ("name", "key", "count", "_payload", "_sub")
+
+    def __init__(self, name: str, key: str) -> None:
+        self.name, self.key = name, key
+        self.count = 0
+        self._payload: Any = None
+        self._sub: Any = None
+
+    def _on_sample(self, sample: Any) -> None:
+        self._payload = sample.payload  # runs on a Zenoh thread: a reference, nothing more
+        self.count += 1
+
+    def take(self) -> bytes | None:
+        """The newest payload since the last take (None if nothing new)."""
+        p, self._payload = self._payload, None
+        return None if p is None else p.to_bytes()
+
+    def close(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+
+
 class _Timer:
     __slots__ = ("period_ns", "callback", "next_ns", "active")
 
@@ -135,6 +167,7 @@ class Node:
         self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
         self._arrival = itertools.count(1)
         self._inputs: dict[str, _Input] = {}
+        self._sampled: dict[str, Sampled] = {}
         self._outputs: dict[str, _Output] = {}
         self._timers: list[tuple[int, int, _Timer]] = []
         self._timer_ids = itertools.count()
@@ -194,6 +227,18 @@ class Node:
 
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
         self._inputs[name] = inp
+
+    def sample(self, name: str, key: str | None = None) -> Sampled:
+        """Keep the newest payload of input ``name`` (see :class:`Sampled`); ``close()`` it to
+        stop receiving, ``sample()`` again to resume."""
+        full = self.key(key if key is not None else self.input_key(name))
+        old = self._sampled.get(name)
+        if old is not None and old._sub is not None:
+            return old
+        slot = old or Sampled(name, full)
+        slot._sub = self.session.declare_subscriber(full, slot._on_sample)
+        self._sampled[name] = slot
+        return slot
 
     def advertise(self, name: str, key: str | None = None, express: bool = False) -> None:
         rel = key if key is not None else self.spec.outputs.get(name)
@@ -464,6 +509,7 @@ class Node:
             rates[f"out.{out.name}"] = out.window_count / dt
             out.window_count = 0
         counts = {f"in.{i.name}": i.count for i in self._inputs.values()}
+        counts.update({f"sampled.{s.name}": s.count for s in self._sampled.values()})
         counts.update({f"out.{o.name}": o.count for o in self._outputs.values()})
         counts.update(self.counters)
         h = Health(
@@ -493,6 +539,8 @@ class Node:
             for inp in self._inputs.values():
                 if inp.subscriber is not None:
                     inp.subscriber.undeclare()
+            for slot in self._sampled.values():
+                slot.close()
             for d in self._decls:
                 d.undeclare()
             if self._own_session:
