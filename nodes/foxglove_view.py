@@ -32,7 +32,7 @@ _EACH = {"marker": MarkerDetection, "strategy": StrategyState, "events": Event}
 class FoxgloveNodeConfig(ViewConfig):
     host: str = Field(default="127.0.0.1", description="listen address (loopback by default)")
     port: int = Field(default=8765, ge=0, le=65535, description="WebSocket port (0: any)")
-    rate_hz: float = Field(default=30.0, gt=0.0, le=250.0,
+    rate_hz: float = Field(default=15.0, gt=0.0, le=250.0,
                            description="conversion rate of poses, plots and the scene")
     name: str = "duav"
     tls_cert: str | None = Field(default=None, description="PEM certificate (wss://)")

@@ -9,7 +9,9 @@ configurations follow each other in a rotating order, each for ``--window`` seco
 * ``absent`` -- no view process (the baseline);
 * ``idle``   -- the view running, no viewer connected;
 * ``viewer`` -- one viewer: a Foxglove WebSocket protocol client (``duav.view.wsclient``)
-  subscribed to every channel, decoding every message.
+  subscribed to every channel, decoding every message;
+* ``viewer_3d`` -- the same viewer without the camera channels (image, calibration,
+  annotations): the view then does not subscribe the 2.7 MB frames at all.
 
 Per window: the view process's CPU (user + system, all threads) in % of one core; the FRI loop
 as the simulated KRC sees it (``sim/arm``: cycles sent, replies missed and late, and the reply
@@ -41,7 +43,8 @@ from duav.view.wsclient import FoxgloveWsClient
 from schemas import DecodeError, SimArm, decode
 
 REPO = Path(__file__).resolve().parents[2]
-CONFIGS = ("absent", "idle", "viewer")
+CONFIGS = ("absent", "idle", "viewer", "viewer_3d")
+_CAMERA = ("/camera/image", "/camera/calibration", "/camera/annotations")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -146,9 +149,10 @@ class _View:
 class _Viewer(threading.Thread):
     """One viewer subscribed to every channel until stopped."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, topics: list[str]) -> None:
         super().__init__(daemon=True)
         self.port = port
+        self.want = topics
         self.stop_flag = threading.Event()
         self.count = 0
         self.bytes = 0
@@ -159,7 +163,7 @@ class _Viewer(threading.Thread):
     def run(self) -> None:
         try:
             with FoxgloveWsClient(f"ws://127.0.0.1:{self.port}") as c:
-                c.subscribe(c.wait_topics(TOPICS, 10).values())
+                c.subscribe(c.wait_topics(self.want, 10).values())
                 self.ready.set()
                 while not self.stop_flag.is_set():
                     r = c.receive(0.2)
@@ -174,8 +178,9 @@ class _Viewer(threading.Thread):
 
 def _window(cfg: str, view: _View, truth: _Truth, args: argparse.Namespace) -> dict[str, Any]:
     viewer = None
-    if cfg == "viewer":
-        viewer = _Viewer(view.ws_port)
+    if cfg.startswith("viewer"):
+        viewer = _Viewer(view.ws_port, [t for t in TOPICS if cfg == "viewer"
+                                        or t not in _CAMERA])
         viewer.start()
         viewer.ready.wait(15)
     time.sleep(args.settle)
@@ -252,7 +257,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         session = open_session("client", [], [listen])
         sub = session.declare_subscriber("duav/sim/arm", truth.on_sample)
         for rnd in range(args.rounds):
-            order = CONFIGS[rnd % 3:] + CONFIGS[:rnd % 3]
+            k = rnd % len(CONFIGS)
+            order = CONFIGS[k:] + CONFIGS[:k]
             for cfg in order:
                 if cfg == "absent":
                     view.stop()

@@ -23,7 +23,6 @@ Times: every Foxglove ``timestamp`` is the duav ``stamp_ns`` (the measurement ti
 
 from __future__ import annotations
 
-import bisect
 import collections
 import math
 from dataclasses import dataclass, field
@@ -61,7 +60,7 @@ from foxglove.messages import (
 from foxglove.messages import Duration as FgDuration
 from pydantic import BaseModel, ConfigDict, Field
 
-from duav.geometry import is_transform, quat_from_R
+from duav.geometry import is_transform
 from duav.strategy.config import StrategyConfig
 from duav.strategy.reachable import ReachableSpace
 from duav.vision.camera import DEFAULT_CAMERA_PATH, CameraModel
@@ -155,8 +154,25 @@ def _stamp_json(stamp_ns: int) -> dict[str, int]:
 
 
 def _q(R: np.ndarray) -> Quaternion:
-    w, x, y, z = quat_from_R(R)
-    return Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
+    """Foxglove quaternion of a rotation matrix: :func:`duav.geometry.quat_from_R` on Python
+    floats (the view converts a few hundred rotations a second; numpy calls dominate there)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 >= r11 and r00 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 1e-12))
+        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 1e-12))
+        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 1e-12))
+        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    n = -n if w < 0.0 else n
+    return Quaternion(x=x / n, y=y / n, z=z / n, w=w / n)
 
 
 def _v(p: np.ndarray) -> Vector3:
@@ -301,15 +317,15 @@ class FoxgloveConverter:
                 (SCENE, SceneUpdate(entities=[entity]))]
 
     def _truth_at(self, stamp_ns: int) -> np.ndarray | None:
-        if not self._truth:
-            return None
-        stamps = [s for s, _ in self._truth]
-        i = bisect.bisect_left(stamps, stamp_ns)
-        best = min((j for j in (i - 1, i) if 0 <= j < len(stamps)),
-                   key=lambda j: abs(stamps[j] - stamp_ns))
-        if abs(stamps[best] - stamp_ns) > _TRUTH_MATCH_NS:
-            return None
-        return self._truth[best][1]
+        """The truth nearest in time to ``stamp_ns`` (within 25 ms), searched from the newest."""
+        best, best_dt = None, _TRUTH_MATCH_NS + 1
+        for s, T in reversed(self._truth):
+            dt = abs(s - stamp_ns)
+            if dt < best_dt:
+                best, best_dt = T, dt
+            if s <= stamp_ns:
+                break  # older ones are further away
+        return best
 
     def estimate(self, m: Estimate) -> list[tuple[str, Any]]:
         g_T_e, size = ellipsoid_2sigma(m.g_T_m, m.cov)
@@ -331,11 +347,10 @@ class FoxgloveConverter:
         truth = self._truth_at(m.stamp_ns)
         if truth is not None:
             e = p - truth[:3, 3]
-            R = truth[:3, :3].T @ m.g_T_m[:3, :3]
+            cos = (float(np.sum(truth[:3, :3] * m.g_T_m[:3, :3])) - 1.0) / 2.0  # tr(Rt^T Re)
             plot.update(truth_m=_xyz(truth[:3, 3]), error_m=_xyz(e),
-                        error_norm_m=float(np.linalg.norm(e)),
-                        error_angle_rad=float(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1)
-                                                                     / 2)))))
+                        error_norm_m=math.sqrt(float(e @ e)),
+                        error_angle_rad=math.acos(max(-1.0, min(1.0, cos))))
         return [(TF, FrameTransforms(transforms=[
                     frame_transform("g", "m", m.g_T_m, m.stamp_ns)])),
                 (SCENE, SceneUpdate(entities=[entity])), (PLOT_ESTIMATE, plot)]

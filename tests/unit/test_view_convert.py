@@ -130,6 +130,10 @@ def test_estimate_vs_truth_is_paired_by_stamp() -> None:
     assert plot["error_norm_m"] == pytest.approx(0.005)
     assert plot["error_m"]["y"] == pytest.approx(-0.004)
     assert plot["sigma2_m"] == pytest.approx({"x": 0.002, "y": 0.004, "z": 0.006})
+    assert plot["error_angle_rad"] == pytest.approx(0.0, abs=1e-7)
+    est[:3, :3] = exp_so3(np.array([0.0, 0.06, 0.08]))  # 0.1 rad off
+    (plot,) = _by_topic(conv.convert(_estimate(est, T0 + 20_000_000, cov)), PLOT_ESTIMATE)
+    assert plot["error_angle_rad"] == pytest.approx(0.1)
     # No truth close in time (or none at all, on hardware): no error fields, still valid.
     (plot,) = _by_topic(conv.convert(_estimate(est, T0 + 200_000_000)), PLOT_ESTIMATE)
     jsonschema.validate(plot, TOPICS[PLOT_ESTIMATE])
