@@ -238,6 +238,29 @@ def frustum_points(camera: CameraModel, depth_m: float) -> np.ndarray:
     return np.array(pts)
 
 
+def compressed_size(data: bytes, fmt: str) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's SOF or a PNG's IHDR header, without decoding (None if
+    the header is not found)."""
+    if fmt == "png":
+        if len(data) >= 24 and data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
+            return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return None
+    i = 2
+    while i + 9 < len(data) and data[:2] == b"\xff\xd8":
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        seg = int.from_bytes(data[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return (int.from_bytes(data[i + 7:i + 9], "big"),
+                    int.from_bytes(data[i + 5:i + 7], "big"))
+        i += 2 + seg
+    return None
+
+
 def _points3(P: np.ndarray) -> list[Point3]:
     return [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in P]
 
@@ -364,27 +387,37 @@ class FoxgloveConverter:
             or stamp_ns < last
 
     def image(self, m: Image) -> list[tuple[str, Any]]:
+        """A compressed frame (JPEG or PNG on the wire) passes through untouched; a raw one is
+        scaled by ``image_scale`` and JPEG-encoded."""
         if not self.image_due(m.stamp_ns):
             self.stats.add(self.stats.skipped, "image_decimated")
             return []
-        frame = np.asarray(m.data)
-        h, w = frame.shape[:2]
-        scale = self.cfg.image_scale
-        if scale != 1.0:
-            frame = cv2.resize(frame, (max(1, round(w * scale)), max(1, round(h * scale))),
-                               interpolation=cv2.INTER_AREA)
-        ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
-        if not ok:
-            self.stats.add(self.stats.skipped, "image_encode_failed")
-            return []
+        if m.compressed:
+            data, fmt = m.data.tobytes(), m.encoding
+            size = compressed_size(data, fmt) or self.camera.size
+            scale = 1.0
+        else:
+            frame = np.asarray(m.data)
+            h, w = frame.shape[:2]
+            if self.cfg.image_scale != 1.0:
+                frame = cv2.resize(frame, (max(1, round(w * self.cfg.image_scale)),
+                                           max(1, round(h * self.cfg.image_scale))),
+                                   interpolation=cv2.INTER_AREA)
+            ok, jpeg = cv2.imencode(".jpg", frame,
+                                    [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
+            if not ok:
+                self.stats.add(self.stats.skipped, "image_encode_failed")
+                return []
+            data, fmt = jpeg.tobytes(), "jpeg"
+            size, scale = (frame.shape[1], frame.shape[0]), frame.shape[1] / w
         self._last_image_ns = m.stamp_ns
-        self._shown[m.stamp_ns] = frame.shape[1] / w
+        self._shown[m.stamp_ns] = scale
         while len(self._shown) > 16:
             self._shown.popitem(last=False)
         out: list[tuple[str, Any]] = [
-            (IMAGE, CompressedImage(timestamp=ts(m.stamp_ns), frame_id="c",
-                                    data=jpeg.tobytes(), format="jpeg")),
-            (CALIBRATION, self.calibration(m.stamp_ns, frame.shape[1], frame.shape[0]))]
+            (IMAGE, CompressedImage(timestamp=ts(m.stamp_ns), frame_id="c", data=data,
+                                    format=fmt)),
+            (CALIBRATION, self.calibration(m.stamp_ns, *size))]
         early = self._pending.pop(m.stamp_ns, None)
         if early is not None:  # the detection of this frame came before the frame was sent
             out += self.detection(early)

@@ -235,3 +235,24 @@ def test_the_saved_layout_shows_only_channels_and_fields_the_view_has() -> None:
                 node = node["properties"][f] if "properties" in node else \
                     node["additionalProperties"]
             assert node["type"] == "number", s["value"]
+
+
+def test_compressed_frames_pass_through_untouched() -> None:
+    from duav.view.convert import CALIBRATION, compressed_size
+
+    conv = FoxgloveConverter(ViewConfig(image_hz=30.0, image_scale=0.5))
+    raw = _frame(T0)
+    for enc in ("jpeg", "png"):
+        img = raw.compress(enc)
+        out = conv.convert(img)
+        (sent,) = _by_topic(out, IMAGE)
+        assert sent.encode() and _roundtrip(sent).data == img.data.tobytes()  # type: ignore
+        assert _roundtrip(sent).format == enc  # type: ignore[attr-defined]
+        assert compressed_size(img.data.tobytes(), enc) == (1280, 720)
+        (cal,) = _by_topic(out, CALIBRATION)
+        assert (_roundtrip(cal).width, _roundtrip(cal).height) == (1280, 720)  # type: ignore
+        (ann,) = _by_topic(conv.convert(_detection(img.stamp_ns)), ANNOTATIONS)
+        pts = [(p.x, p.y) for p in _roundtrip(ann).points[0].points]  # type: ignore
+        assert pts == [(600.0, 340.0), (680.0, 380.0)]  # full size: not scaled
+        raw = _frame(raw.stamp_ns + 50_000_000)
+    assert compressed_size(b"\xff\xd8garbage", "jpeg") is None
