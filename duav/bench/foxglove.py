@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import psutil
+import yaml
 
 from duav.runtime.graph import load_graph, node_class, validate_params
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec
@@ -51,6 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rounds", type=int, default=3, help="rounds of the three configurations")
     p.add_argument("--window", type=float, default=20.0, help="seconds measured per window")
     p.add_argument("--settle", type=float, default=3.0, help="seconds before each window")
+    p.add_argument("--view-set", action="append", default=[], metavar="PARAM=VALUE",
+                   help="a view parameter (VALUE is YAML), e.g. rate_hz=30 (repeatable)")
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -102,10 +105,13 @@ def _hist_percentiles(h0: dict[float, int], h1: dict[float, int], bin_us: float 
 class _View:
     """The view node as its own process, started like the launcher starts a node."""
 
-    def __init__(self, listen: str, ws_port: int) -> None:
+    def __init__(self, listen: str, ws_port: int, sets: list[str] = ()) -> None:  # type: ignore
         g = load_graph(REPO / "graph.yaml")
         spec = g.node("foxglove")
         spec.params = {**spec.params, "port": ws_port}
+        for item in sets:
+            name, _, raw = item.partition("=")
+            spec.params[name] = yaml.safe_load(raw)
         cfg = validate_params(spec, node_class(spec, g.source), g.source)
         self.rt = NodeRuntimeSpec(
             id=spec.id, graph=g.name, prefix=g.prefix, connect=[listen],
@@ -242,7 +248,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
          "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}"],
         cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True, start_new_session=True)
-    view = _View(listen, ws)
+    view = _View(listen, ws, args.view_set)
     truth = _Truth()
     rows: list[dict[str, Any]] = []
     session = None
