@@ -15,8 +15,10 @@ import threading
 import yaml
 from pydantic import ValidationError
 
+from duav.runtime.monitor import client_security
 from duav.runtime.node import NodeRuntimeSpec
 from duav.runtime.zsession import ZenohStartError, open_session
+from duav.security.policy import SecurityError
 from duav.view.sink import ViewServerError
 from nodes.foxglove_view import DEFAULT_INPUTS, FoxgloveView
 
@@ -38,6 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a view parameter (VALUE is YAML), e.g. image_hz=5 (repeatable)")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="stop after S seconds")
+    sec = ap.add_argument_group("security (as duav.monitor: the read-only monitor role suffices)")
+    sec.add_argument("--user", default=None, help="user (default: the directory's 'monitor')")
+    sec.add_argument("--password", default=None, help="password (default: $DUAV_PASSWORD)")
+    sec.add_argument("--credentials", default=None, metavar="DIR", help="credentials directory")
+    sec.add_argument("--ca", default=None, metavar="PEM", help="CA for tls/ endpoints")
+    sec.add_argument("--cert", default=None, metavar="PEM", help="client cert (mutual TLS)")
+    sec.add_argument("--key", default=None, metavar="PEM", help="client key (mutual TLS)")
     return ap
 
 
@@ -55,8 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     spec = NodeRuntimeSpec(id="foxglove_view", prefix=args.prefix, params=params,
                            inputs=inputs, wait_start=False)
     try:
-        session = open_session("client", [], args.connect)
-    except ZenohStartError as exc:
+        extra, _auto = client_security(args, args.connect)
+        session = open_session("client", [], args.connect, extra=extra)
+    except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:

@@ -78,7 +78,7 @@ def test_a_protocol_client_sees_the_whole_view(graph: dict[str, Any]) -> None:
         with lock:
             truth[m.stamp_ns] = m.g_T_m
 
-    zs = client_session(graph["zport"])
+    zs = client_session(graph["zport"], user="monitor")  # the read-only role suffices
     sub = zs.declare_subscriber("duav/sim/drone", on_truth)
     try:
         with FoxgloveWsClient(f"ws://127.0.0.1:{graph['ws']}") as c:
