@@ -131,6 +131,7 @@ nodes:
     run: foxglove_view   # (not "foxglove": the module would shadow the SDK)
     enabled: false
     cpu: [1]   # like the recorder: not on the control path, below the loop's priority
+    restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     inputs: {arm: arm/state, estimate: fusion/estimate, truth: sim/drone, image: camera/image,
              marker: vision/marker, strategy: strategy/state, events: events/*}
     params: {port: 8765, image_hz: 2}
