@@ -12,7 +12,7 @@ from duav.runtime.graph import load_graph, node_class, validate_params
 REPO = Path(__file__).resolve().parents[2]
 GRAPHS = [REPO / "graph.yaml", *sorted((REPO / "graphs").glob("*.yaml"))]
 OPERATORS = {"vision", "fusion", "strategy", "fri", "fri_bridge"}
-ALGORITHM_PACKAGES = ["geometry", "vision", "fusion", "strategy", "sim", "fri"]
+ALGORITHM_PACKAGES = ["geometry", "vision", "fusion", "strategy", "sim", "fri", "devices"]
 
 
 def _imports(path: Path) -> set[str]:
