@@ -16,7 +16,9 @@ rate) plus a random delay (``--jitter-ms``, exponential) after its sample instan
 bytes (``--garbage-every``), frames with a bad checksum (``--bad-checksum-every``) and
 skipped samples (``--drop-every``) are injected.  Every sample is written to ``--truth``
 as a JSON line: counter, host wall-clock ns of the sample instant, whether it was sent
-intact, and the IMU-frame truth (accel_i, gyro_i, q_w_i in w = north-west-up).
+intact, and the IMU-frame truth (accel_i, gyro_i, q_w_i in w = north-west-up); and every
+write as ``{"n", "late_ns"}``: how much later than its modelled delivery the frame really
+left (scheduling on a loaded machine; no receiver can see below it).
 """
 
 from __future__ import annotations
@@ -223,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     dev0_s = 2**32 / 1e4 - 3.0  # SampleTimeFine wraps 3 s into the stream
     t0 = None  # host monotonic time of the first sample of this measurement period
     n = 0
-    pending: list[tuple[float, bytes]] = []  # (host due time, bytes)
+    pending: list[tuple[float, bytes, int]] = []  # (host due time, bytes, sample n)
     wire_free = 0.0  # when the emulated UART has sent everything queued
     try:
         while not stop and time.monotonic() < t_end:
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                         wire_end = max(t_sample, wire_free) + len(fr) * byte_s
                         wire_free = wire_end
                         due = wire_end + float(rng.exponential(a.jitter_ms * 1e-3))
-                        pending.append((max(due, pending[-1][0] if pending else due), bytes(fr)))
+                        pending.append((max(due, pending[-1][0] if pending else due), bytes(fr), n))
                     if truth is not None:
                         truth.write(json.dumps({
                             "counter": k % 65536, "n": n,
@@ -268,7 +270,12 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = None
                 next_t = pending[0][0] if pending else now + 0.05
             while pending and pending[0][0] <= time.monotonic():
-                os.write(master, pending.pop(0)[1])
+                due, fr, n_sent = pending.pop(0)
+                os.write(master, fr)
+                if truth is not None:  # lateness beyond the model (a loaded machine)
+                    truth.write(json.dumps({"n": n_sent,
+                                            "late_ns": int((time.monotonic() - due) * 1e9)})
+                                + "\n")
             r, _, _ = select.select([master], [], [], max(0.0, next_t - time.monotonic()))
             if r:
                 for mid, data, _end in framer.feed(os.read(master, 4096)):
