@@ -5,8 +5,8 @@ MAVLink ``time_usec``/``time_boot_ms``); the host sees the sample arrive some ti
 after a delay that is never negative (transmission, USB polling, scheduling) and jitters.
 :class:`DriftFit` fits ``host = offset + rate * device`` over a sliding window:
 
-* ``rate`` (the device clock's drift, e.g. 1 + 100e-6) by least squares through the least
-  delayed pair of each of up to 30 stretches of the window (once it spans 2 s), and
+* ``rate`` (the device clock's drift, e.g. 1 + 100e-6) from the lower convex hull of the
+  window's pairs (once it spans 2 s): delayed arrivals lie above it and do not count, and
 * ``offset`` from the lower envelope: the smallest residual in the window, because the
   least delayed arrival is the best bound on when the sample was taken.
 
@@ -61,6 +61,37 @@ class Unwrapper:
             self.base += self.modulus
         self.last = raw
         return self.base + raw
+
+
+def _envelope_rate(x: np.ndarray, y: np.ndarray, x_mid: float, bins: int = 200) -> float:
+    """Slope of the lower convex hull of (x, y) at ``x_mid``.
+
+    Of all lines below every point, the one through the hull edge spanning the mean x is
+    closest to the points on average (a linear programme whose optimum is that edge):
+    delayed points lie above the hull and do not move it.  The points are first thinned to
+    the least delayed one per bin (x is increasing, so a bin is a slice).
+    """
+    edges = np.searchsorted(x, np.linspace(x[0], x[-1], bins + 1)[1:-1])
+    starts = np.unique(np.r_[0, edges])
+    starts = starts[starts < len(x)]
+    r = y - x
+    idx = [a + int(np.argmin(r[a:b])) for a, b in zip(starts, np.r_[starts[1:], len(x)],
+                                                       strict=True)]
+    px, py = x[idx], y[idx]
+    hull: list[int] = []  # Andrew's monotone chain, lower hull
+    for i in range(len(px)):
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            if (px[b] - px[a]) * (py[i] - py[a]) - (py[b] - py[a]) * (px[i] - px[a]) <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    if len(hull) < 2:
+        return 1.0
+    j = next((k for k in range(1, len(hull)) if px[hull[k]] >= x_mid), len(hull) - 1)
+    a, b = hull[j - 1], hull[j]
+    return float((py[b] - py[a]) / (px[b] - px[a]))
 
 
 @dataclass
@@ -148,25 +179,9 @@ class DriftFit:
         y = np.fromiter(self._host, float, len(self._host))
         rate = 1.0
         span = x[-1] - x[0] if len(x) else 0.0
-        nb = min(30, int(span / 0.25))
-        if nb >= 8:
-            # The least delayed pair of each stretch of the window lies on the envelope:
-            # fit the rate through those (device time is increasing, so bins are slices).
-            edges = np.searchsorted(x, x[0] + span * np.arange(1, nb) / nb)
-            r = y - x
-            px, py = [], []
-            for a, b in zip(np.r_[0, edges], np.r_[edges, len(x)], strict=True):
-                if b > a:
-                    k = a + int(np.argmin(r[a:b]))
-                    px.append(x[k])
-                    py.append(y[k])
-            pxa, pya = np.asarray(px), np.asarray(py)
-            xm = pxa - pxa.mean()
-            den = float(np.dot(xm, xm))
-            if den > 0:
-                rate = float(np.dot(xm, pya - pya.mean()) / den)
-            if not 1 - self.MAX_DRIFT < rate < 1 + self.MAX_DRIFT:
-                rate = min(max(rate, 1 - self.MAX_DRIFT), 1 + self.MAX_DRIFT)
+        if span > 2.0 and len(x) >= 20:
+            rate = _envelope_rate(x, y, float(x.mean()))
+            rate = min(max(rate, 1 - self.MAX_DRIFT), 1 + self.MAX_DRIFT)
         st.rate = rate
         st.offset_s = float(np.min(y - rate * x))
 

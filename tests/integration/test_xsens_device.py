@@ -103,7 +103,7 @@ def test_decoded_values_frames_and_stamps_match_the_emulator_truth(
         assert np.allclose(r.accel_i, R_tilt.T @ [0, 0, 9.81], atol=1e-4)
         assert float(R_tilt @ r.gyro_i @ [0, 0, 1]) == pytest.approx(np.radians(30), rel=1e-5)
     err_ms = np.array([(r.stamp_ns - truth[r.counter]["stamp_ns"]) / 1e6 for r in readings])
-    settled = err_ms[int(rate * 1.0):]  # after a second of the drift fit
+    settled = err_ms[[r.device_s - readings[0].device_s > 1.0 for r in readings]]
     # On a loaded machine the emulator itself writes late beyond its jitter model; the
     # least late write bounds what any receiver can know, so it is allowed on top.
     floor_ms = min(late_ms[truth[r.counter]["n"]] for r in readings)

@@ -36,7 +36,6 @@ class XsensConfig(BaseModel):
                                   description="window of the device-clock drift fit")
     reply_timeout_s: float = Field(default=1.0, gt=0.0, le=10.0)
     retries: int = Field(default=3, ge=1, le=20)
-    reconnect_period_s: float = Field(default=1.0, gt=0.0, le=60.0)
 
     @model_validator(mode="after")
     def _check(self) -> XsensConfig:
