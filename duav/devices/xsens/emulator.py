@@ -24,6 +24,7 @@ left (scheduling on a loaded machine; no receiver can see below it).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -205,6 +206,12 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _send(fd: int, data: bytes) -> None:
+    """Write to the pty master; bytes nobody reads (the port closed) are lost, as on a wire."""
+    with contextlib.suppress(OSError):  # BlockingIOError included
+        os.write(fd, data)
+
+
 def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
     rng = np.random.default_rng(a.seed)
@@ -213,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     motion = Motion(a.yaw_rate_dps * _DEG, (a.tilt_deg[0] * _DEG, a.tilt_deg[1] * _DEG))
     master, slave = os.openpty()
     tty.setraw(slave)  # no echo, no line discipline: bytes in, bytes out
+    os.set_blocking(master, False)  # a UART nobody listens to still sends: never block
     print(f"pty {os.ttyname(slave)}", flush=True)
     truth = open(a.truth, "w", buffering=1) if a.truth else None  # noqa: SIM115
     stop = []
@@ -271,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                 next_t = pending[0][0] if pending else now + 0.05
             while pending and pending[0][0] <= time.monotonic():
                 due, fr, n_sent = pending.pop(0)
-                os.write(master, fr)
+                _send(master, fr)
                 if truth is not None:  # lateness beyond the model (a loaded machine)
                     truth.write(json.dumps({"n": n_sent,
                                             "late_ns": int((time.monotonic() - due) * 1e9)})
@@ -281,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                 for mid, data, _end in framer.feed(os.read(master, 4096)):
                     reply = emu.handle(mid, data)
                     if reply:
-                        os.write(master, reply)
+                        _send(master, reply)
     finally:
         if truth is not None:
             truth.close()
