@@ -96,10 +96,16 @@ def _read_images(pattern: str) -> Iterable[np.ndarray]:
         yield img
 
 
-def _live(index: int, board: tuple[int, int], n: int, timeout_s: float) -> list[np.ndarray]:
+def _live(index: int, board: tuple[int, int], n: int, timeout_s: float,
+          size: tuple[int, int] = (1280, 720)) -> list[np.ndarray]:
     cap = cv2.VideoCapture(index)
     if not cap.isOpened():
         raise CalibrationError(f"cannot open camera {index}")
+    # Calibrate at the size the camera node captures (MJPG 1280x720 by default): the
+    # intrinsics of another mode do not apply.
+    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*"MJPG"))
+    cap.set(cv2.CAP_PROP_FRAME_WIDTH, size[0])
+    cap.set(cv2.CAP_PROP_FRAME_HEIGHT, size[1])
     views: list[np.ndarray] = []
     t_end = time.monotonic() + timeout_s
     last = 0.0
@@ -132,13 +138,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="camera_info YAML to write")
     ap.add_argument("--name", default="camera", help="camera_name in the YAML")
     ap.add_argument("--views", type=int, default=20, help="live: views to collect")
+    ap.add_argument("--size", type=parse_board, default=(1280, 720),
+                    help="live: capture size WxH (the camera node's width x height)")
     ap.add_argument("--timeout", type=float, default=120.0, help="live: give up after [s]")
     args = ap.parse_args(argv)
     if not args.square > 0:
         ap.error("--square must be > 0")
     try:
         imgs = (_read_images(args.images) if args.images is not None
-                else _live(args.camera, args.board, args.views, args.timeout))
+                else _live(args.camera, args.board, args.views, args.timeout, args.size))
         cal = calibrate(imgs, args.board, args.square, args.name)
     except (CalibrationError, CameraModelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
