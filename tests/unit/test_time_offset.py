@@ -39,3 +39,28 @@ def test_too_little_data_is_an_error() -> None:
     vt, vR, it, g = _rocking(1, 0.0)
     with pytest.raises(ValueError, match="too little data"):
         estimate_offset(vt[:5], vR[:5], it, g)
+
+
+def test_the_command_reads_a_recording(tmp_path, capsys) -> None:  # noqa: ANN001
+    from duav.geometry import make_T
+    from duav.report.time_offset import main
+    from duav.runtime.recording import McapRecorder
+    from schemas import ImuSample, MarkerDetection, encode
+
+    vt, vR, it, g = _rocking(5, 0.040)
+    base = 1_700_000_000_000_000_000
+    rec = McapRecorder(tmp_path / "run.mcap")
+    for t, w in zip(it, g, strict=True):
+        rec.write("duav/imu", encode(ImuSample(stamp_ns=base + int(t), accel_i=np.zeros(3),
+                                               gyro_i=w, q_w_i=np.array([1.0, 0, 0, 0]))),
+                  base + int(t), base + int(t))
+    for t, R in zip(vt, vR, strict=True):
+        T = make_T(R, np.array([0.0, 0.0, 0.6]))
+        rec.write("duav/vision/marker", encode(MarkerDetection(
+            stamp_ns=base + int(t), ok=True, c_T_m=T, cov=np.eye(6))), base + int(t),
+            base + int(t))
+    rec.close()
+    assert main([str(tmp_path / "run.mcap")]) == 0
+    out = capsys.readouterr().out
+    late_ms = float(out.split("camera stamps are ")[1].split(" ms")[0])
+    assert late_ms == pytest.approx(40.0, abs=2.0) and "camera.stamp_offset_s" in out
