@@ -25,6 +25,7 @@ nodes:
       fps: 30
       fourcc: MJPG
       buffer_size: 1
+      passthrough_jpeg: true            # MJPEG frames go on as JPEG (vision decodes them)
       exposure_s: 0.008                 # manual exposure: a known mid-exposure stamp
       stamp_offset_s: 0.0               # the camera-IMU offset measured on a recorded run
     restart: {policy: on-failure, max_restarts: 3, backoff_s: 2.0}
@@ -93,4 +94,4 @@ nodes:
     run: recorder
     cpu: [0]
     params:
-      decimate: {camera/image: 3}   # 10 frames a second: enough to check the time offset
+      decimate: {camera/image: 3}   # 10 JPEG frames a second: enough for the time offset

@@ -1,9 +1,10 @@
 """Camera driver node: publishes ``Image`` on ``image`` exactly as camera_sim does.
 
-``stamp_ns`` = mid-exposure on the wall clock, BGR pixels, ``trace`` with ``exposure`` and
-``image``.  The device going away is counted (``disconnects``, ``reconnects``) and retried
-every ``reconnect_period_s`` while the graph keeps running.  A missing device or
-calibration at start is a clear error.  Device code: :mod:`duav.devices.camera`.
+``stamp_ns`` = mid-exposure on the wall clock, BGR pixels (or, with ``passthrough_jpeg``,
+the camera's MJPEG frame as ``encoding: jpeg``), ``trace`` with ``exposure`` and ``image``.
+The device going away is counted (``disconnects``, ``reconnects``) and retried every
+``reconnect_period_s`` while the graph keeps running.  A missing device or calibration at
+start is a clear error.  Device code: :mod:`duav.devices.camera`.
 """
 
 from __future__ import annotations
@@ -46,9 +47,12 @@ class CameraNode(Node):
                     self.event(self.link.lost(exc), level="warning")
                 else:
                     if f is not None:
-                        self.publish("image", Image(
-                            stamp_ns=f.stamp_ns, data=f.bgr, frame_id="camera",
-                            trace={"exposure": f.stamp_ns, "image": time.time_ns()}))
+                        trace = {"exposure": f.stamp_ns, "image": time.time_ns()}
+                        self.publish("image", Image.from_jpeg(
+                            f.jpeg, f.stamp_ns, frame_id="camera", trace=trace)
+                            if f.jpeg is not None else Image(
+                                stamp_ns=f.stamp_ns, data=f.bgr, frame_id="camera",
+                                trace=trace))
             elif (line := self.link.poll(0.01)) is not None:
                 self.event(line, level="info" if line.endswith("reconnected") else "warning")
             self.spin_once()

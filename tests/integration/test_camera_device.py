@@ -89,3 +89,23 @@ def test_a_source_that_goes_away_raises_and_reconnects(video: tuple[Path, Path])
     gone.rename(v)
     cam.connect()
     assert cam.read(0.5) is not None or cam.read(0.5) is not None
+
+
+def test_mjpeg_frames_pass_through_undecoded(video: tuple[Path, Path]) -> None:
+    from schemas import Image, decode, encode
+
+    v, cal = video
+    cam = Camera(CameraConfig(source=str(v), camera_file=str(cal), passthrough_jpeg=True))
+    cam.connect()
+    frames = []
+    deadline = time.monotonic() + 10
+    while len(frames) < 10 and time.monotonic() < deadline:
+        f = cam.read(0.05)
+        if f is not None:
+            frames.append(f)
+    cam.disconnect()
+    assert len(frames) == 10 and all(f.bgr is None and f.jpeg[:2] == b"\xff\xd8" for f in frames)
+    msgs = [decode(encode(Image.from_jpeg(f.jpeg, f.stamp_ns)), Image) for f in frames]
+    assert all(m.encoding == "jpeg" for m in msgs)
+    assert [frame_index(m.pixels(), 320) for m in msgs] == list(range(10))
+    assert len(frames[0].jpeg) < 320 * 240 * 3 / 4  # compressed on the wire

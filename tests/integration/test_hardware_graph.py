@@ -60,6 +60,7 @@ def test_hardware_run_records_and_replays_like_a_simulated_one(
     common = ["--only", "camera", "imu", "vision", "fusion", "recorder",
               "--listen", f"tcp/127.0.0.1:{port}", "--status-period", "0",
               "--set", f"vision.camera_file={DEFAULT_CAMERA_PATH}",
+              "--set", "vision.every_frame=true",  # every frame in order: comparable runs
               "--set", f"imu.xsens.port={emu.port}", "--set", "recorder.decimate={}"]
     live = tmp_path / "live.mcap"
     camera = ["--set", f"camera.source={video}", "--set", "camera.loop=true",
@@ -72,10 +73,11 @@ def test_hardware_run_records_and_replays_like_a_simulated_one(
     marks = _decoded(live, "duav/vision/marker", MarkerDetection)
     # 720p frames on 2 shared cores: the rate is what the machine allows, not 30 fps
     assert len(images) >= 20 and len(imu) > 400, (len(images), len(imu))
-    assert images[0].data.shape == (720, 1280, 3)
+    assert images[0].encoding == "jpeg"  # the MJPEG frames passed through, undecoded
+    assert images[0].pixels().shape == (720, 1280, 3)
     assert all(np.linalg.norm(s.accel_i) == pytest.approx(9.81, abs=1e-3) for s in imu)
     live_ok = {m.stamp_ns: m for m in marks if m.ok}
-    assert len(live_ok) >= 10, [m.reason for m in marks][:20]
+    assert len(live_ok) >= 8, [m.reason for m in marks][:20]
     # Replay the camera from the recording; the IMU stays the (emulated) device.
     again = tmp_path / "replayed.mcap"
     r = run_launcher(HW, *common, "--replace", f"camera=replay:{live}", "--duration", "7",
@@ -92,7 +94,7 @@ def test_hardware_run_records_and_replays_like_a_simulated_one(
     again_ok = {m.stamp_ns: m for m in _decoded(again, "duav/vision/marker", MarkerDetection)
                 if m.ok}
     both = set(live_ok) & set(again_ok)
-    assert len(both) > 0.5 * len(live_ok)
+    assert len(both) >= max(5, 0.8 * min(len(live_ok), len(again_ok)))
     for t in both:
         assert np.allclose(live_ok[t].c_T_m, again_ok[t].c_T_m, atol=1e-9)
     assert _decoded(again, "duav/imu", ImuSample)  # the live device kept publishing

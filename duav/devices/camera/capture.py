@@ -31,12 +31,14 @@ from duav.vision.camera import CameraModel, CameraModelError
 
 @dataclass
 class Frame:
-    """One frame: ``bgr`` (H, W, 3) uint8, ``stamp_ns`` mid-exposure on the wall clock."""
+    """One frame, ``stamp_ns`` mid-exposure on the wall clock: ``bgr`` (H, W, 3) uint8
+    pixels, or with ``passthrough_jpeg`` the camera's JPEG bytes in ``jpeg`` (``bgr`` None)."""
 
-    bgr: np.ndarray
+    bgr: np.ndarray | None
     stamp_ns: int
     read_ns: int
     index: int
+    jpeg: bytes | None = None
 
 
 @dataclass
@@ -136,6 +138,12 @@ class Camera:
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, c.height)
         cap.set(cv2.CAP_PROP_FPS, c.fps)
         cap.set(cv2.CAP_PROP_BUFFERSIZE, c.buffer_size)
+        if c.passthrough_jpeg:
+            if c.fourcc != "MJPG":
+                cap.release()
+                raise DeviceNotFoundError(f"camera {src!r}: passthrough_jpeg needs fourcc MJPG, "
+                                          f"not {c.fourcc}")
+            cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)  # V4L2: the MJPEG buffer as it came
         if c.exposure_s is not None:
             cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)  # V4L2 menu: 1 = manual
             cap.set(cv2.CAP_PROP_EXPOSURE, c.exposure_s * 1e4)  # UVC: units of 100 us
@@ -155,6 +163,8 @@ class Camera:
         if not cap.isOpened():
             cap.release()
             raise DeviceNotFoundError(f"camera file {src!r}: OpenCV cannot decode it")
+        if self.cfg.passthrough_jpeg:
+            cap.set(cv2.CAP_PROP_FORMAT, -1)  # FFMPEG: the stream's packets (MJPEG: JPEGs)
         fps = cap.get(cv2.CAP_PROP_FPS)
         self._file_fps = fps if 0 < fps <= 240 else self.cfg.fps
         self.stats.settings = {"fps": self._file_fps,
@@ -209,6 +219,12 @@ class Camera:
     def _frame(self, img: np.ndarray, stamp_ns: int, read_ns: int) -> Frame:
         self._index += 1
         self.stats.frames += 1
+        if self.cfg.passthrough_jpeg:
+            raw = np.ascontiguousarray(img).tobytes()
+            if raw[:2] != b"\xff\xd8":
+                raise DeviceNotConnectedError(f"camera {self.cfg.source}: passthrough frame "
+                                              "is not a JPEG (is the format MJPG?)")
+            return Frame(None, stamp_ns, read_ns, self._index, jpeg=raw)
         if img.ndim == 2:
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         return Frame(np.ascontiguousarray(img), stamp_ns, read_ns, self._index)

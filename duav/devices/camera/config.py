@@ -27,6 +27,9 @@ class CameraConfig(BaseModel):
     fps: float = Field(default=30.0, gt=0.0, le=240.0)
     fourcc: str = Field(default="MJPG", description="pixel format asked of the camera")
     buffer_size: int = Field(default=1, ge=1, le=32, description="driver buffers (1: newest)")
+    passthrough_jpeg: bool = Field(
+        default=False, description="publish the camera's MJPEG frames as they come (Image "
+        "encoding jpeg, no decode here; vision decodes) instead of decoded BGR")
     exposure_s: float | None = Field(
         default=None, gt=0.0, le=1.0,
         description="set a manual exposure (auto exposure off); None: leave auto exposure")
