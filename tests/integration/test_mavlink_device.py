@@ -34,7 +34,8 @@ def test_values_frames_rates_and_stamps_match_the_emitter_truth(
     truth_file = tmp_path / "truth.jsonl"
     tilt = (8.0, -4.0)
     dev = MavlinkImu(MavlinkConfig(url=f"udpin:127.0.0.1:{port}", imu_message=imu,
-                                   imu_rate_hz=200, attitude_rate_hz=100, time_sync=sync))
+                                   imu_rate_hz=200, attitude_rate_hz=100, time_sync=sync,
+                                   heartbeat_timeout_s=30.0))  # a loaded machine starts slowly
     emitter = subprocess.Popen(
         [sys.executable, "-m", "duav.devices.mavlink.emulator", "--port", str(port), "--imu",
          imu, "--truth", str(truth_file), "--drift-ppm", "100", "--jitter-ms", "1.0",

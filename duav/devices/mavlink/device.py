@@ -146,6 +146,7 @@ class MavlinkStats:
     nacks: int = 0
     timesyncs: int = 0
     clock_resets: int = 0
+    stamp_clamped: int = 0
 
 
 class MavlinkImu:
@@ -157,6 +158,7 @@ class MavlinkImu:
         self.stats = MavlinkStats()
         self.mounting = Mounting.from_config(cfg.mounting)
         self.clock = DriftFit(window_s=cfg.clock_window_s)
+        self._last_stamp_ns = 0
         self.timesync = TimesyncFit()
         self._ms_unwrap = Unwrapper(2**32, step=0)
         self._att: tuple[float, np.ndarray] | None = None  # (device s, w_R_FLU)
@@ -314,6 +316,10 @@ class MavlinkImu:
             st.clock_resets += self.clock.resets - resets
         st.samples += 1
         wall_ns = int(host_s * 1e9) + (time.time_ns() - time.monotonic_ns())
+        if wall_ns <= self._last_stamp_ns:  # the fit stepped back (a quicker arrival): never
+            wall_ns = self._last_stamp_ns + 1_000  # publish time backwards
+            self.stats.stamp_clamped += 1
+        self._last_stamp_ns = wall_ns
         mnt = self.mounting
         return ImuReading(stamp_ns=wall_ns, accel_i=mnt.vector(acc_b),
                           gyro_i=mnt.vector(gyr_b), q_w_i=quat_from_R(w_R_b @ mnt.s_R_i),

@@ -67,6 +67,7 @@ class XsensStats:
     other_messages: int = 0
     no_device_time: int = 0
     clock_resets: int = 0
+    stamp_clamped: int = 0
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -80,6 +81,7 @@ class XsensMT:
         self.stats = XsensStats()
         self.mounting = Mounting.from_config(cfg.mounting)
         self.clock = DriftFit(window_s=cfg.clock_window_s)
+        self._last_stamp_ns = 0
         self._byte_s = 10.0 / cfg.baud  # 8N1: 10 bits a byte
         self._mode = LEGACY_MODE
         self._settings = LEGACY_SETTINGS
@@ -275,6 +277,10 @@ class XsensMT:
             host_s = self.clock.add(device_s, arrival_s)
             st.clock_resets += self.clock.resets - resets
         wall_ns = int(host_s * 1e9) + (time.time_ns() - time.monotonic_ns())
+        if wall_ns <= self._last_stamp_ns:  # the fit stepped back (a quicker arrival): never
+            wall_ns = self._last_stamp_ns + 1_000  # publish time backwards
+            self.stats.stamp_clamped += 1
+        self._last_stamp_ns = wall_ns
         w_R_s = xbus.W_R_LOCAL[s.frame] @ s.w_R_s
         st.samples += 1
         return ImuReading(stamp_ns=wall_ns, accel_i=self.mounting.vector(s.accel_s),
@@ -290,4 +296,5 @@ class XsensMT:
                 "garbage_bytes": f.garbage_bytes, "bad_checksum": f.bad_checksum,
                 "decode_errors": st.decode_errors, "incomplete": st.incomplete,
                 "device_errors": st.device_errors, "other_messages": st.other_messages,
-                "no_device_time": st.no_device_time, "clock_resets": st.clock_resets}
+                "no_device_time": st.no_device_time, "clock_resets": st.clock_resets,
+                "stamp_clamped": st.stamp_clamped}
