@@ -118,12 +118,15 @@ nodes:
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
   # The recorder is not on the control path: it takes core 1's spare time, below the loop.
+  # Every camera frame is stored as JPEG (q90 for the mission; a long run settles at the
+  # quality that holds 45 MB/min, >= q40), in pieces of 512 MB, stopping at 3 GB with a
+  # warning in the status line from 80 % on (docs/operator-guide.md, "Recording").
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
     cpu: [1]
-    params:
-      decimate: {camera/image: 30}   # 1 frame a second: a 10-minute run stays near 1.7 GB
+    params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 40, rate_mb_per_min: 45,
+             burst_mb: 120, split_mb: 512, budget_mb: 3000}
 
   # The live Foxglove view (docs/foxglove.md): ws://127.0.0.1:8765, read-only, loopback.
   # Off by default; turn it on here or with: python launcher.py graph.yaml --enable foxglove

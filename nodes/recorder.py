@@ -1,4 +1,8 @@
-"""Recorder node: every key it is given to an MCAP file (see duav.runtime.recording)."""
+"""Recorder node: every key it is given to MCAP, images compressed, split, within a budget.
+
+See :mod:`duav.runtime.recording`: raw camera frames stored as JPEG, pieces by size or time,
+a stop at ``budget_mb`` with a warning in health (status line, summary) before it.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +10,19 @@ import datetime as _dt
 import json
 import time
 from pathlib import Path
+from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from duav.runtime.node import Node, Rx, run_node
-from duav.runtime.recording import McapRecorder, key_matches
+from duav.runtime.recording import (
+    ImageCompressor,
+    QualityControl,
+    SplitRecorder,
+    key_matches,
+    link_latest,
+)
 from schemas.codec import pub_ns_of
 
 
@@ -22,16 +34,29 @@ class RecorderConfig(BaseModel):
                             description="key patterns relative to the prefix")
     exclude: list[str] = Field(default_factory=list, description="key patterns not recorded")
     decimate: dict[str, int] = Field(
-        default_factory=dict, description="key -> keep every Nth message (e.g. images)")
+        default_factory=dict, description="key -> keep every Nth message (replay refuses it)")
+    images: Literal["jpeg", "png", "raw"] = Field(
+        default="jpeg", description="how raw camera frames are stored (png: lossless)")
+    jpeg_quality: int = Field(default=90, ge=1, le=100, description="the best (and first)")
+    jpeg_quality_min: int = Field(default=40, ge=1, le=100)
+    rate_mb_per_min: float | None = Field(
+        default=45.0, gt=0, description="long-term rate the JPEG quality holds (None: fixed)")
+    burst_mb: float = Field(default=120.0, ge=0, description="allowance above the rate: a "
+                            "short run (the default mission) stays at jpeg_quality")
+    split_mb: float | None = Field(default=512.0, gt=0, description="new piece beyond this")
+    split_s: float | None = Field(default=None, gt=0, description="new piece after this long")
+    budget_mb: float = Field(default=3000.0, gt=0, description="all pieces together")
+    warn_fraction: float = Field(default=0.8, gt=0, lt=1)
     chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
-    compression: str = Field(default="none", pattern="^(none|lz4|zstd)$")
+    compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
 
 
 class Recorder(Node):
-    """Records keys to MCAP; reports per-key counts in health and at stop."""
+    """Records keys to MCAP; reports size, rate and budget in health and at stop."""
 
     Config = RecorderConfig
     DRAIN_ON_STOP = True
+    DRAIN_TIMEOUT_S = 8.0  # frames still being compressed at the stop request are kept
 
     def setup(self) -> None:
         cfg = self.config
@@ -43,14 +68,32 @@ class Recorder(Node):
         if self.spec.restarts and path.exists():
             # A restarted recorder keeps what its predecessor wrote: a new file beside it.
             path = path.with_name(f"{path.stem}-{self.spec.restarts}{path.suffix}")
-        self.rec = McapRecorder(path, cfg.chunk_size, cfg.compression,
-                                {"graph": self.spec.graph, "prefix": self.prefix})
+        self._decim = {f"{self.prefix}/{k}": n for k, n in cfg.decimate.items() if n > 1}
+        meta = {"graph": self.spec.graph, "prefix": self.prefix,
+                "decimate": json.dumps(self._decim), "images": cfg.images,
+                "jpeg_quality": str(cfg.jpeg_quality), "jpeg_quality_min":
+                str(cfg.jpeg_quality_min), "rate_mb_per_min": str(cfg.rate_mb_per_min)}
+        self.rec = SplitRecorder(path, split_mb=cfg.split_mb, split_s=cfg.split_s,
+                                 budget_mb=cfg.budget_mb, warn_fraction=cfg.warn_fraction,
+                                 chunk_size=cfg.chunk_size, compression=cfg.compression,
+                                 metadata=meta)
+        self.images = ImageCompressor(cfg.images, cfg.jpeg_quality) if cfg.images != "raw" \
+            else None
+        self.qc = QualityControl(cfg.jpeg_quality, min(cfg.jpeg_quality_min, cfg.jpeg_quality),
+                                 cfg.rate_mb_per_min, cfg.burst_mb)
+        self._t0 = time.monotonic()
         self._seen: dict[str, int] = {}
         self._excl = [f"{self.prefix}/{k}" for k in cfg.exclude]
-        self._decim = {f"{self.prefix}/{k}": n for k, n in cfg.decimate.items()}
+        self._state = "ok"
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern)
+        self.timer(1.0, self._budget)
         self.extra_health["path"] = str(path)
+        if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
+            link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")
+        if self.rec.budget_limited_by_disk:
+            self.event(f"only {self.rec.budget_bytes / 1e6:.0f} MB free for the recording "
+                       f"(budget {cfg.budget_mb:.0f} MB)", level="warning")
         self.event(f"recording to {path}", path=str(path))
 
     def on_payload(self, payload: bytes, rx: Rx) -> None:
@@ -66,19 +109,48 @@ class Recorder(Node):
         pub = pub_ns_of(payload)  # fixed offset: no parsing per message
         if pub is None:
             self.count("undecodable_recorded")
-        self.rec.write(key, payload, rx.recv_ns, pub if pub is not None else rx.recv_ns)
-        self.extra_health["messages"] = sum(self.rec.counts.values())
+            pub = rx.recv_ns
+        if self.images is not None and not self.rec.full:
+            payload = self.images(key, payload, pub)
+        self.rec.write(key, payload, rx.recv_ns, pub)
+
+    def _budget(self) -> None:
+        st = self.rec.status()
+        h = self.extra_health
+        h.update(messages=sum(self.rec.counts.values()), rec_mb=round(st.bytes / 1e6, 1),
+                 budget_mb=round(st.budget_bytes / 1e6, 1), rec_state=st.state,
+                 rec_line=st.line(), pieces=len(self.rec.pieces),
+                 dropped_over_budget=self.rec.dropped)
+        if np.isfinite(st.mb_per_min):
+            h["rec_mb_per_min"] = round(st.mb_per_min, 2)
+        if self.images is not None and self.images.encode_ms:
+            h["image_encode_ms_p50"] = round(float(np.median(self.images.encode_ms[-300:])), 2)
+            h["image_ratio"] = round(self.images.raw_bytes / max(1, self.images.stored_bytes), 1)
+        if self.images is not None and self.images.encoding == "jpeg":
+            q = self.qc.update(time.monotonic() - self._t0, st.bytes)
+            if q != self.images.quality:
+                self.event(f"JPEG quality {self.images.quality} -> {q} to hold "
+                           f"{self.config.rate_mb_per_min} MB/min", quality=q)
+                self.images.quality = q
+            h["jpeg_quality"] = q
+        if st.state != self._state:
+            self._state = st.state
+            level = "error" if st.state == "full" else "warning"
+            self.event(st.line(), level=level, state=st.state)
 
     def on_stop(self) -> None:
-        # The runtime drained what had arrived; finish the file (summary and index).
+        # The runtime drained what had arrived; finish the pieces (summary and index).
         self.rec.close()
+        self._budget()
         counts = dict(sorted(self.rec.counts.items()))
         Path(str(self.rec.path) + ".counts.json").write_text(json.dumps(
-            {"path": str(self.rec.path), "stopped_ns": time.time_ns(), "counts": counts},
+            {"path": str(self.rec.path), "pieces": [str(p) for p in self.rec.pieces],
+             "bytes": self.rec.bytes, "dropped_over_budget": self.rec.dropped,
+             "decimate": self._decim, "stopped_ns": time.time_ns(), "counts": counts},
             indent=1))
         total = sum(counts.values())
         print(f"[{self.id}] wrote {total} messages on {len(counts)} keys to {self.rec.path} "
-              f"({self.rec.bytes / 2**20:.1f} MiB)", flush=True)
+              f"({self.rec.bytes / 1e6:.1f} MB in {len(self.rec.pieces)} piece(s))", flush=True)
 
 
 NODE = Recorder

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -17,13 +18,15 @@ from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
 from schemas import ArmState, Estimate, Setpoint, StrategyState
 
-_NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s"}
+_NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s", "clock"}
 
 
 class StrategyNodeConfig(StrategyConfig):
     rate_hz: float = Field(default=100.0, gt=0, le=1000)
     auto_start: bool = Field(default=True, description="leave Idle for Spot at start")
     state_period_s: float = Field(default=0.5, gt=0, le=60)
+    clock: Literal["wall", "data"] = Field(
+        default="wall", description="data: now = the inputs' stamps (open loop on a replay)")
 
 
 class StrategyNode(Node):
@@ -38,16 +41,15 @@ class StrategyNode(Node):
         self.last_est_trace: dict[str, int] = {}
         self.last_reason = "start"
         self.last_catch: dict | None = None
+        self._clock_offset_ns = 0  # data clock: input stamp - receipt time
         self.advertise("setpoint")
         self.advertise("state")
         self.subscribe("estimate", Estimate, self.on_estimate)
         self.subscribe("arm", ArmState, self.on_arm)
         self.queryable("strategy/command", self.on_command)
-        if self.config.auto_start:
-            # A restarted operator resumes from the arm's measured pose (not the spot pose).
-            ok, why = (self.op.resume(time.time_ns()) if self.spec.restarts else
-                       self.op.request({"cmd": "start"}, time.time_ns()))
-            self.last_reason = why if ok else f"auto start refused: {why}"
+        self._start_pending = self.config.auto_start
+        if self.config.auto_start and self.config.clock == "wall":
+            self._start()
         self.timer(1.0 / self.config.rate_hz, self.on_step)
         self.timer(self.config.state_period_s, self.publish_state)
 
@@ -71,7 +73,21 @@ class StrategyNode(Node):
         self.event(f"command {raw!r}: {'accepted' if ok else 'refused'}: {why}")
         return json.dumps({"ok": ok, "reason": why}).encode()
 
+    def _start(self) -> None:
+        self._start_pending = False
+        # A restarted operator resumes from the arm's measured pose (not the spot pose).
+        ok, why = (self.op.resume(self._now()) if self.spec.restarts else
+                   self.op.request({"cmd": "start"}, self._now()))
+        self.last_reason = why if ok else f"auto start refused: {why}"
+
+    def _now(self) -> int:
+        return time.time_ns() + self._clock_offset_ns
+
     def on_estimate(self, m: Estimate, rx: Rx) -> None:
+        if self.config.clock == "data":
+            self._clock_offset_ns = m.stamp_ns - rx.recv_ns
+            if self._start_pending:  # start on the data's clock, not the wall's
+                self._start()
         ok, _why = self.op.on_estimate(m.stamp_ns, m.g_T_m, m.v_g, m.cov, m.reliable,
                                        m.vision_age_s)
         if not ok:
@@ -83,10 +99,14 @@ class StrategyNode(Node):
             self.on_step()  # a new camera frame is in the estimate: act on it now
 
     def on_arm(self, m: ArmState, rx: Rx) -> None:
+        if self.config.clock == "data":
+            self._clock_offset_ns = m.stamp_ns - rx.recv_ns
+            if self._start_pending:
+                self._start()
         self.op.on_arm_state(m.stamp_ns, m.g_T_h)
 
     def on_step(self) -> None:
-        now = time.time_ns()
+        now = self._now()
         out: StrategyOutput = self.op.step(now)
         for ev in out.events:
             self.last_reason = ev.reason

@@ -160,6 +160,13 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
     for spec in chosen:
         cls = node_class(spec, graph.source, base_dir)
         configs[spec.id] = validate_params(spec, cls, graph.source)
+        preflight = getattr(cls, "preflight", None)  # e.g. replay: does the recording fit?
+        if preflight is not None:
+            try:
+                preflight(configs[spec.id], graph.prefix, spec.id)
+            except ValueError as exc:
+                raise GraphError(f"{graph.source}: node {spec.id!r} ({spec.run}): {exc}") \
+                    from None
         # The node process gets exactly what was validated (defaults and run argument included).
         spec.params = configs[spec.id].model_dump(mode="json")
         procs.append(Proc(spec, resolve_run(spec.run, base_dir),
@@ -376,6 +383,9 @@ class Launcher:
                     self._on_exit(p, p.popen.returncode, now)
             if self.failed:
                 return
+            if all(p.state == "exited" for p in self.procs):
+                log("every node finished")  # e.g. a replay graph asked them to stop
+                return
             if self.progress is not None:
                 self.progress.tick()
                 if (self.graph.stop_after_catch and not self.args.keep_running
@@ -421,6 +431,10 @@ class Launcher:
             parts.append(f"{p.spec.id}:{s}")
         line = "  ".join(parts)
         prog = self.progress.line() if self.progress is not None else ""
+        # The recorder's disk budget: a warning up front once it is near (or reached).
+        rec = [str(p.health.extra["rec_line"]) for p in self.procs
+               if p.health is not None and p.ready and "rec_line" in p.health.extra]
+        prog = "  ".join([*rec, prog]).strip()
         log(f"{prog}  | {line}" if prog else line)
 
     def _signal(self, p: Proc, sig: int) -> None:
@@ -497,8 +511,25 @@ class Launcher:
             path = (p.health.extra.get("path") if p.health is not None else None)
             if path:
                 log(f"recording: {path}  (report: python -m duav.report {path})")
+                self._recording_summary(p.health.extra if p.health is not None else {})
         if self.failed:
             log(f"FAILED: {', '.join(self.failed)}")
+
+
+    def _recording_summary(self, extra: dict[str, Any]) -> None:
+        if "rec_mb" not in extra:
+            return
+        rate = extra.get("rec_mb_per_min")
+        log(f"  {extra['rec_mb']:.0f} MB in {extra.get('pieces', 1)} piece(s)"
+            + (f", {rate:.0f} MB/min" if rate is not None else "")
+            + f"; budget {extra.get('budget_mb', 0):.0f} MB")
+        state = extra.get("rec_state")
+        if state == "full":
+            log(f"WARNING: recording budget reached: recording stopped early, "
+                f"{extra.get('dropped_over_budget', 0)} messages not recorded "
+                "(raise recorder budget_mb, or free disk space)")
+        elif state == "near":
+            log(f"WARNING: {extra.get('rec_line')}")
 
 
 def main(argv: list[str] | None = None) -> int:

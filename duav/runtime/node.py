@@ -150,6 +150,7 @@ class Node:
     HEALTH_PERIOD_S: ClassVar[float] = 1.0
     AUTO_READY: ClassVar[bool] = True
     DRAIN_ON_STOP: ClassVar[bool] = False  # dispatch queued messages before on_stop()
+    DRAIN_TIMEOUT_S: ClassVar[float] = 5.0  # at most this long (the launcher's SIGKILL: ~10 s)
     PRESTART_PERIOD_S: ClassVar[float] = 0.5
 
     def prestart(self) -> None:
@@ -529,7 +530,7 @@ class Node:
         try:
             if self._setup_done:
                 if self.DRAIN_ON_STOP:
-                    self._drain(time.monotonic() + 5.0)
+                    self._drain(time.monotonic() + self.DRAIN_TIMEOUT_S)
                 self.on_stop()
                 self._publish_health()  # final counts, for the launcher's summary
         finally:

@@ -2,9 +2,17 @@
 
 One MCAP channel per Zenoh key (topic = the full key), message encoding
 ``msgpack`` (the duav codec, see :mod:`schemas.codec`), log time = receipt time
-and publish time = the publisher's stamp.  The writer is chunked: a crash loses at
-most the chunk being filled.  The reader reads a truncated file up to the damage
-and says so.
+and publish time = the publisher's stamp.  The writer is chunked (zstd by default):
+a crash loses at most the chunk being filled.  The reader reads a truncated file up
+to the damage and says so.
+
+A recording may be split into pieces, as rosbag2 splits a bag: ``RUN.mcap`` (the
+first), then ``RUN_001.mcap``, ``RUN_002.mcap``... each a complete MCAP file of its own
+(a new piece starts when the current one exceeds ``split_mb`` or ``split_s``).  Every
+reader here (:func:`iter_recording`, the report, replay) takes the first piece's path
+and reads the pieces in order.  Every piece carries a ``duav`` metadata record: graph,
+prefix, recording name, piece index, the recorder's decimation and image encoding --
+:func:`describe_recording` reads them (replay refuses decimated keys from it).
 
 ``python -m duav.runtime.recording export RUN.mcap [--out DIR]`` writes one CSV per
 key (the thesis logger's output, for MATLAB or pandas).
@@ -14,8 +22,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
+import re
+import shutil
 import sys
+import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
@@ -24,11 +36,14 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from schemas import DecodeError, decode
+from schemas import DecodeError, Image, decode, encode
+from schemas.codec import decode_header
+from schemas.image import COMPRESSED_ENCODINGS, encode_pixels
 
 MESSAGE_ENCODING = "msgpack"
 
@@ -46,7 +61,7 @@ class McapRecorder:
     """Writes payloads to one MCAP file, a channel per key, counting per key."""
 
     def __init__(self, path: Path, chunk_size: int = 4 * 2**20,
-                 compression: str = "none", metadata: dict[str, str] | None = None) -> None:
+                 compression: str = "zstd", metadata: dict[str, str] | None = None) -> None:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
         self._f: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
@@ -73,13 +88,352 @@ class McapRecorder:
         self.counts[key] = n + 1
         self.bytes += len(payload)
 
+    @property
+    def file_bytes(self) -> int:
+        """Bytes on disk so far (the open chunk is not counted until it is flushed)."""
+        return self._f.tell() if not self._closed else self.path.stat().st_size
+
     def close(self) -> None:
         if self._closed:
             return
-        self._closed = True
         self._w.finish()
         self._f.flush()
         self._f.close()
+        self._closed = True
+
+
+def piece_path(first: Path, index: int) -> Path:
+    """Path of piece ``index`` of the recording whose first piece is ``first`` (0 = first)."""
+    return first if index == 0 else first.with_name(f"{first.stem}_{index:03d}{first.suffix}")
+
+
+def recording_pieces(path: str | Path) -> list[Path]:
+    """The files of a recording, in order: ``RUN.mcap``, ``RUN_001.mcap``, ...
+
+    ``path`` is the first piece (or a folder: its ``*.mcap`` files in name order).  A path
+    that does not exist is returned as is (the reader then says it cannot open it).
+    """
+    p = Path(path)
+    if p.is_symlink():  # e.g. runs/<graph>-latest.mcap -> the newest recording's first piece
+        p = p.resolve()
+    if p.is_dir():
+        return sorted(p.glob("*.mcap"))
+    pat = re.compile(rf"^{re.escape(p.stem)}_(\d{{3,}}){re.escape(p.suffix)}$")
+    rest = []
+    if p.parent.is_dir():
+        for q in p.parent.iterdir():
+            m = pat.match(q.name)
+            if m:
+                rest.append((int(m.group(1)), q))
+    return [p, *(q for _, q in sorted(rest))]
+
+
+def link_latest(target: Path, link: Path) -> None:
+    """Point the symlink ``link`` at ``target`` (relative, replaced atomically; best effort)."""
+    tmp = link.with_name(link.name + ".tmp")
+    try:
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(target.name if target.parent.resolve() == link.parent.resolve()
+                       else target.resolve())
+        tmp.replace(link)
+    except OSError:
+        return
+
+
+@dataclass
+class BudgetStatus:
+    """Where a recording stands against its disk budget (the recorder's health extra)."""
+
+    bytes: int
+    budget_bytes: int
+    mb_per_min: float
+    state: str  # ok, near (>= warn_fraction), full (recording stopped)
+    min_left: float | None  # at the current rate; None when the rate is not known yet
+
+    def line(self) -> str:
+        mb, budget = self.bytes / 1e6, self.budget_bytes / 1e6
+        left = f", ~{self.min_left:.0f} min left" if self.min_left is not None else ""
+        if self.state == "full":
+            return f"REC BUDGET REACHED {mb:.0f}/{budget:.0f} MB: recording stopped"
+        if self.state == "near":
+            return f"REC {100 * mb / budget:.0f}% of {budget:.0f} MB budget{left}"
+        rate = f" ({self.mb_per_min:.0f} MB/min{left})" if math.isfinite(self.mb_per_min) else ""
+        return f"rec {mb:.0f}/{budget:.0f} MB{rate}"
+
+
+class SplitRecorder:
+    """A recording in pieces within a total disk budget.
+
+    Parameters
+    ----------
+    path : the first piece (``RUN.mcap``); pieces follow as ``RUN_001.mcap``...
+    split_mb, split_s : start a new piece beyond this size (MB, 1e6 bytes) or duration (s);
+        None: no limit.
+    budget_mb : total size of all pieces; at ``warn_fraction`` of it the status says so
+        (state ``near``); when a write would pass it the recording stops (state ``full``)
+        and later messages are counted in ``dropped``, never written.  The free disk space
+        also limits the budget (minus ``reserve_mb``).
+    """
+
+    def __init__(self, path: Path, *, split_mb: float | None = 512.0,
+                 split_s: float | None = None, budget_mb: float = 3000.0,
+                 warn_fraction: float = 0.8, reserve_mb: float = 500.0,
+                 chunk_size: int = 4 * 2**20, compression: str = "zstd",
+                 metadata: dict[str, str] | None = None) -> None:
+        self.first = path
+        self.split_bytes = int(split_mb * 1e6) if split_mb else None
+        self.split_ns = int(split_s * 1e9) if split_s else None
+        self.warn_fraction = warn_fraction
+        self._chunk, self._comp = chunk_size, compression
+        self._meta = dict(metadata or {})
+        self._meta.setdefault("recording", path.stem)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        free = shutil.disk_usage(path.parent).free
+        self.budget_bytes = int(min(budget_mb * 1e6, max(0.0, free - reserve_mb * 1e6)))
+        self.budget_limited_by_disk = self.budget_bytes < int(budget_mb * 1e6)
+        self.pieces: list[Path] = []
+        self.closed_bytes = 0
+        self.counts: dict[str, int] = {}
+        self.dropped = 0
+        self.full = False
+        self._rate: list[tuple[float, int]] = []  # (monotonic s, bytes) samples, ~30 s
+        self._piece_t0: int | None = None
+        self._cur: McapRecorder | None = None
+        self._open(0)
+
+    @property
+    def path(self) -> Path:
+        return self.first
+
+    def _open(self, index: int) -> None:
+        p = piece_path(self.first, index)
+        self._cur = McapRecorder(p, self._chunk, self._comp, {**self._meta, "piece": str(index)})
+        self.pieces.append(p)
+        self._piece_t0 = None
+
+    @property
+    def bytes(self) -> int:
+        return self.closed_bytes + (self._cur.file_bytes if self._cur is not None else 0)
+
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int) -> bool:
+        """Write one message; False if the budget is reached (the message is dropped)."""
+        if self.full or self._cur is None:
+            self.dropped += 1
+            return False
+        if self.bytes + len(payload) + self._chunk > self.budget_bytes:
+            # Stop before the open chunk could push the files past the budget.
+            self.full = True
+            self.dropped += 1
+            self._close_current()
+            return False
+        cur = self._cur
+        if self._piece_t0 is None:
+            self._piece_t0 = log_time_ns
+        elif ((self.split_bytes and cur.file_bytes >= self.split_bytes)
+              or (self.split_ns and log_time_ns - self._piece_t0 >= self.split_ns)):
+            self._close_current()
+            self._open(len(self.pieces))
+            cur = self._cur
+            assert cur is not None
+            self._piece_t0 = log_time_ns
+        cur.write(key, payload, log_time_ns, publish_time_ns)
+        self.counts[key] = self.counts.get(key, 0) + 1
+        return True
+
+    def _close_current(self) -> None:
+        if self._cur is not None:
+            self._cur.close()
+            self.closed_bytes += self._cur.file_bytes
+            self._cur = None
+
+    def status(self, now_s: float | None = None) -> BudgetStatus:
+        now = time.monotonic() if now_s is None else now_s
+        b = self.bytes
+        self._rate.append((now, b))
+        while len(self._rate) > 2 and now - self._rate[0][0] > 30.0:
+            self._rate.pop(0)
+        (t0, b0) = self._rate[0]
+        rate = (b - b0) / (now - t0) if now - t0 >= 2.0 else float("nan")
+        mb_min = rate * 60 / 1e6 if math.isfinite(rate) else float("nan")
+        left = ((self.budget_bytes - b) / rate / 60 if math.isfinite(rate) and rate > 0
+                else None)
+        state = ("full" if self.full else
+                 "near" if b >= self.warn_fraction * self.budget_bytes else "ok")
+        return BudgetStatus(b, self.budget_bytes, mb_min, state, left)
+
+    def close(self) -> None:
+        self._close_current()
+
+
+class QualityControl:
+    """JPEG quality that holds a recording to a long-term rate, with a burst allowance.
+
+    The allowance after ``t`` seconds is ``burst_mb + rate_mb_per_min * t / 60`` (a token
+    bucket, as video encoders' rate control): a short run -- the default mission -- stays
+    at ``q_max``; a long one settles at whatever quality the rate allows, never below
+    ``q_min``.  :meth:`update` (about once a second) steps the quality down when the bytes
+    written pass 85 % of the allowance and back up below 50 %.
+    ``rate_mb_per_min=None`` keeps ``q_max`` always.
+    """
+
+    STEPS = (95, 90, 85, 80, 75, 70, 60, 50, 40, 30, 20)
+
+    def __init__(self, q_max: int = 90, q_min: int = 40, rate_mb_per_min: float | None = 45.0,
+                 burst_mb: float = 120.0) -> None:
+        if not 1 <= q_min <= q_max <= 100:
+            raise ValueError(f"need 1 <= q_min ({q_min}) <= q_max ({q_max}) <= 100")
+        self.q_max, self.q_min = q_max, q_min
+        self.rate, self.burst = rate_mb_per_min, burst_mb
+        self.ladder = [q_max, *[q for q in self.STEPS if q_min <= q < q_max]]
+        if self.ladder[-1] != q_min:
+            self.ladder.append(q_min)
+        self.level = 0
+
+    @property
+    def quality(self) -> int:
+        return self.ladder[self.level]
+
+    def allowance_bytes(self, elapsed_s: float) -> float:
+        return ((self.burst + (self.rate or 0.0) * elapsed_s / 60.0) * 1e6)
+
+    def update(self, elapsed_s: float, written_bytes: int) -> int:
+        """The quality for the next frames, given the bytes written after ``elapsed_s``."""
+        if self.rate is None:
+            return self.quality
+        allow = self.allowance_bytes(elapsed_s)
+        if written_bytes > 0.85 * allow and self.level < len(self.ladder) - 1:
+            self.level += 1
+        elif written_bytes < 0.5 * allow and self.level > 0:
+            self.level -= 1
+        return self.quality
+
+
+class ImageCompressor:
+    """Re-encodes raw ``Image`` payloads (JPEG/PNG) before they are written.
+
+    Keeps stamp, seq, trace and the publish time; a payload that is not an Image, or is
+    already compressed, passes unchanged.  ``encode_ms`` collects the time per frame.
+    """
+
+    def __init__(self, encoding: str = "jpeg", quality: int = 90) -> None:
+        if encoding not in COMPRESSED_ENCODINGS:
+            raise ValueError(f"image encoding {encoding!r}: allowed {COMPRESSED_ENCODINGS}")
+        self.encoding, self.quality = encoding, quality
+        # Import and warm OpenCV now: a first import on the first frame holds the GIL for
+        # long enough (seconds on a loaded machine) for the transport to drop messages.
+        encode_pixels(np.zeros((16, 16, 3), np.uint8), encoding, quality)
+        self._is_image: dict[str, bool] = {}
+        self.encode_ms: list[float] = []
+        self.raw_bytes = self.stored_bytes = 0
+
+    def __call__(self, key: str, payload: bytes, pub_ns: int) -> bytes:
+        known = self._is_image.get(key)
+        if known is False:
+            return payload
+        try:
+            header, _ = decode_header(payload)
+        except DecodeError:
+            return payload
+        is_img = header.get("_t") == "Image"
+        self._is_image[key] = is_img
+        if not is_img or header.get("encoding") in COMPRESSED_ENCODINGS:
+            return payload
+        try:
+            msg = decode(payload, Image)
+        except DecodeError:
+            return payload
+        t0 = time.perf_counter()
+        out = encode(msg.compress(self.encoding, self.quality), pub_ns=pub_ns)
+        self.encode_ms.append((time.perf_counter() - t0) * 1e3)
+        self.raw_bytes += len(payload)
+        self.stored_bytes += len(out)
+        return out
+
+
+def raw_image_payload(payload: bytes) -> bytes:
+    """A compressed ``Image`` payload decoded to raw pixels (bgr8/mono8) -- same stamp, seq,
+    trace and publish time; any other payload unchanged.  Raises ``ValueError`` on
+    undecodable bytes."""
+    header, _ = decode_header(payload)
+    if header.get("_t") != "Image" or header.get("encoding") not in COMPRESSED_ENCODINGS:
+        return payload
+    msg = decode(payload, Image)
+    px = msg.pixels()
+    raw = Image(stamp_ns=msg.stamp_ns, seq=msg.seq, trace=msg.trace, data=px,
+                encoding="bgr8" if px.shape[2] == 3 else "mono8", frame_id=msg.frame_id)
+    return encode(raw, pub_ns=header.get("_pub_ns"))
+
+
+@dataclass
+class RecordingInfo:
+    """What a recording holds, from its pieces' summaries (or a scan when one is damaged)."""
+
+    pieces: list[Path]
+    counts: dict[str, int] = field(default_factory=dict)
+    metadata: dict[str, str] = field(default_factory=dict)  # the first piece's duav record
+    decimate: dict[str, int] = field(default_factory=dict)  # full key -> N
+
+    @property
+    def prefix(self) -> str:
+        return self.metadata.get("prefix", "")
+
+
+def describe_recording(path: str | Path) -> RecordingInfo:
+    """Keys, message counts and duav metadata of a (split) recording.
+
+    Raises :class:`RecordingError` if the first piece is missing or not MCAP.
+    """
+    pieces = recording_pieces(path)
+    info = RecordingInfo(pieces)
+    for i, p in enumerate(pieces):
+        try:
+            f = open(p, "rb")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise RecordingError(f"{p}: cannot open recording: {exc.strerror}") from None
+        with f:
+            if f.read(8) != b"\x89MCAP0\r\n":
+                raise RecordingError(f"{p}: not an MCAP file")
+            f.seek(0)
+            summary = None
+            try:
+                reader = make_reader(f)
+                summary = reader.get_summary()
+            except (McapError, EOFError, ValueError, KeyError, OSError):
+                summary = None
+            if summary is not None and summary.statistics is not None:
+                for cid, n in summary.statistics.channel_message_counts.items():
+                    ch = summary.channels.get(cid)
+                    if ch is not None:
+                        info.counts[ch.topic] = info.counts.get(ch.topic, 0) + n
+                f.seek(0)
+                metas = [m for m in make_reader(f).iter_metadata() if m.name == "duav"]
+                meta = metas[0].metadata if metas else {}
+            else:  # no summary (the recorder died): scan the records
+                f.seek(0)
+                meta = {}
+                channels: dict[int, str] = {}
+                try:
+                    for rec in StreamReader(f, skip_magic=False).records:
+                        if isinstance(rec, Channel):
+                            channels[rec.id] = rec.topic
+                        elif isinstance(rec, Message):
+                            k = channels.get(rec.channel_id, "")
+                            info.counts[k] = info.counts.get(k, 0) + 1
+                        elif isinstance(rec, Metadata) and rec.name == "duav":
+                            meta = dict(rec.metadata)
+                except (McapError, EOFError, ValueError, KeyError, OSError):
+                    pass
+        if i == 0:
+            info.metadata = dict(meta)
+            raw = meta.get("decimate", "{}")
+            try:
+                dec = json.loads(raw)
+            except ValueError:
+                dec = {}
+            if isinstance(dec, dict):
+                info.decimate = {str(k): int(v) for k, v in dec.items()
+                                 if isinstance(v, int) and v > 1}
+    return info
 
 
 @dataclass
@@ -92,14 +446,23 @@ class RecordingStats:
 
 def iter_recording(path: str | Path, keys: Iterable[str] | None = None,
                    stats: RecordingStats | None = None) -> Iterator[tuple[str, int, int, bytes]]:
-    """Yield ``(key, log_time_ns, publish_time_ns, payload)`` in file order.
+    """Yield ``(key, log_time_ns, publish_time_ns, payload)`` in file order, over every
+    piece of a split recording (see :func:`recording_pieces`).
 
-    A truncated file yields what is readable, then sets ``stats.truncated``; a file
-    that is not MCAP raises :class:`RecordingError` before anything is yielded.
+    A truncated piece yields what is readable, then sets ``stats.truncated`` (and the
+    next piece is read); a first piece that is not MCAP raises :class:`RecordingError`
+    before anything is yielded.
     """
-    p = Path(path)
     pats = list(keys) if keys is not None else None
     st = stats if stats is not None else RecordingStats()
+    for i, p in enumerate(recording_pieces(path)):
+        if i and not p.exists():
+            continue
+        yield from _iter_piece(p, pats, st)
+
+
+def _iter_piece(p: Path, pats: list[str] | None,
+                st: RecordingStats) -> Iterator[tuple[str, int, int, bytes]]:
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed in finally
     except OSError as exc:
@@ -118,7 +481,8 @@ def iter_recording(path: str | Path, keys: Iterable[str] | None = None,
                 break
             except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
                 st.truncated = True
-                st.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                msg = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                st.error = f"{p.name}: {msg}"
                 break
             if isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
@@ -134,6 +498,40 @@ def iter_recording(path: str | Path, keys: Iterable[str] | None = None,
             yield key, message.log_time, message.publish_time, message.data
     finally:
         f.close()
+
+
+def check_replay_source(path: str | Path, keys: Iterable[str], who: str = "replay") -> \
+        RecordingInfo:
+    """Refuse a recording that cannot stand in for a node's outputs.
+
+    ``keys`` are the full keys the replay must publish (patterns allowed).  Each must
+    have messages in the recording, and none may have been decimated by the recorder
+    (a camera kept at one frame a second is not the camera).
+
+    Raises
+    ------
+    RecordingError
+        Naming the file, the missing or decimated keys, and what the recording holds.
+    """
+    info = describe_recording(path)
+    want = list(keys)
+    held = {k: n for k, n in info.counts.items() if n > 0}
+    missing = [k for k in want if not any(key_matches(h, [k]) for h in held)]
+    problems = []
+    if missing:
+        shown = ", ".join(f"{k} ({n})" for k, n in sorted(held.items())[:25])
+        problems.append(f"it has no messages on {missing} (the keys {who} must publish); "
+                        f"it holds: {shown or 'nothing'}"
+                        + (f"; its graph prefix is {info.prefix!r}" if info.prefix else ""))
+    dec = {k: n for k, n in info.decimate.items() if any(key_matches(k, [w]) for w in want)}
+    if dec:
+        problems.append("the recorder kept only every Nth message of "
+                        + ", ".join(f"{k} (N={n})" for k, n in sorted(dec.items()))
+                        + f": a decimated stream cannot stand in for {who}; record without "
+                          "'decimate' for those keys")
+    if problems:
+        raise RecordingError(f"{info.pieces[0]}: cannot replay: " + "; and ".join(problems))
+    return info
 
 
 def flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:

@@ -31,9 +31,18 @@ def test_recorder_loses_nothing_at_graph_rates(tmp_path: Path, port: int,
     expected = {"t/camera/image": 90, "t/imu": 1500, "t/arm/state": 750}
     seen: dict[str, list[int]] = {k: [] for k in expected}
     stats = RecordingStats()
+    stored = []
     for key, _log, _pub, payload in iter_recording(rec, list(expected), stats):
-        seen[key].append(decode(payload).trace["i"])
+        msg = decode(payload)
+        seen[key].append(msg.trace["i"])
+        if key == "t/camera/image":
+            stored.append(len(payload))
+            assert msg.encoding == "jpeg"  # the recorder's default: every frame compressed
+            last_image = msg
     assert not stats.truncated
+    # q90 of a rendered 1280x720 frame: ~0.1 MB instead of 2.76 MB raw
+    assert max(stored) < 2764800 / 10
+    assert last_image.pixels().shape == (720, 1280, 3)
     for key, n in expected.items():
         assert seen[key] == list(range(1, n + 1)), f"{key}: {len(seen[key])} of {n} or out of order"
     counts_file = Path(str(rec) + ".counts.json").read_text()
@@ -73,8 +82,9 @@ def test_replay_of_a_file_that_is_not_mcap_fails_clearly(tmp_path: Path, port: i
     a = {"id": "a", "run": "ticker", "outputs": {"tick": "a/tick"}}
     g = write_graph(tmp_path / "g.yaml", [a], port)
     r = run_launcher(str(g), "--duration", "5", "--replace", f"a=replay:{junk}")
-    assert r.returncode == 1
-    assert "not an MCAP file" in r.stderr and "node 'a' failed" in r.stderr
+    # refused before anything starts (exit 2), naming the node and the file
+    assert r.returncode == 2
+    assert "not an MCAP file" in r.stderr and "node 'a'" in r.stderr and str(junk) in r.stderr
 
 
 def test_truncated_recording_reads_up_to_the_damage(tmp_path: Path) -> None:
