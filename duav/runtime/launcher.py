@@ -157,20 +157,24 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
                          f"{sorted({str(n.host) for n in graph.nodes})}")
     configs = {}
     procs = []
+    checks: list[tuple[NodeSpec, Any]] = []
     for spec in chosen:
         cls = node_class(spec, graph.source, base_dir)
         configs[spec.id] = validate_params(spec, cls, graph.source)
-        preflight = getattr(cls, "preflight", None)  # e.g. replay: does the recording fit?
-        if preflight is not None:
-            try:
-                preflight(configs[spec.id], graph.prefix, spec.id)
-            except ValueError as exc:
-                raise GraphError(f"{graph.source}: node {spec.id!r} ({spec.run}): {exc}") \
-                    from None
         # The node process gets exactly what was validated (defaults and run argument included).
         spec.params = configs[spec.id].model_dump(mode="json")
         procs.append(Proc(spec, resolve_run(spec.run, base_dir),
                           zenoh=bool(getattr(cls, "ZENOH", True))))
+        checks.append((spec, getattr(cls, "preflight", None)))
+    # Once every node's params are valid: the nodes' own checks of the outside world
+    # (replay: does the recording hold the keys, undecimated?).
+    for spec, preflight in checks:
+        if preflight is None:
+            continue
+        try:
+            preflight(configs[spec.id], graph.prefix, spec.id)
+        except ValueError as exc:
+            raise GraphError(f"{graph.source}: node {spec.id!r} ({spec.run}): {exc}") from None
     return graph, procs, configs
 
 
