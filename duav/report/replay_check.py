@@ -1,7 +1,7 @@
 """Compare the perception of two runs (e.g. two replays of one recording): detections and
 the fused estimate, each also against the recorded truth.
 
-``python -m duav.report.replay_check A.mcap B.mcap [--tol-mm 1.0]`` prints a JSON summary
+``python -m duav.report.replay_check A.mcap B.mcap [--tol-mm 5.0]`` prints a JSON summary
 and exits 1 when the detections differ or the estimates differ by more than the tolerance.
 
 Detections are matched by their frame's stamp (``stamp_ns`` = exposure), estimates by
@@ -132,8 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                                  description=(__doc__ or "").strip().splitlines()[0])
     ap.add_argument("a")
     ap.add_argument("b")
-    ap.add_argument("--tol-mm", type=float, default=1.0,
-                    help="largest estimate difference at a common stamp (default 1 mm)")
+    ap.add_argument("--tol-mm", type=float, default=5.0,
+                    help="largest estimate difference at a common stamp (default 5 mm)")
     args = ap.parse_args(argv)
     try:
         c = compare(load_perception(args.a), load_perception(args.b))

@@ -22,7 +22,7 @@ class Lockstep(BaseModel):
     after: str = Field(default="camera/image", description="pause after each message here")
     until: str = Field(default="vision/marker", description="...until this key answers it")
     timeout_s: float = Field(default=5.0, gt=0, le=60)
-    settle_s: float = Field(default=0.005, ge=0, le=1, description="then wait this long")
+    settle_s: float = Field(default=0.02, ge=0, le=1, description="then wait this long")
 
 
 class ReplayConfig(BaseModel):

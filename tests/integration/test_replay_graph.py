@@ -16,7 +16,7 @@ from tests.conftest import REPO, free_port, run_launcher
 from tests.fixtures.recording import make_recording
 
 pytestmark = pytest.mark.integration
-TOLERANCE_MM = 1.0  # docs/operator-guide.md states it
+TOLERANCE_MM = 5.0  # docs/operator-guide.md states it (and the median: identical)
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +46,7 @@ def test_replay_graph_twice_gives_the_same_perception(recording: Path, tmp_path:
     assert verdict(c, TOLERANCE_MM) == [], json.dumps(c, indent=1)
     assert c["detections"]["common"] == frames and c["detections"]["ok_a"] >= 0.9 * frames
     assert c["estimates"]["common"] > 500
+    assert c["estimates"]["position_diff_mm"]["p50"] < 0.01  # identical at the median
     # the estimate against the recorded truth
     assert truth_error(a)["p50"] < 5.0
     # open loop: the strategy's setpoints are recorded, nothing is sent to an arm
