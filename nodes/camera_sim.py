@@ -28,6 +28,9 @@ class CameraSimConfig(BaseModel):
     camera_file: str = str(DEFAULT_CAMERA_PATH)
     fps: float = Field(default=30.0, gt=0, le=120)
     delay_s: float = Field(default=0.150, ge=0, le=2.0, description="exposure -> delivery")
+    delay_jitter_s: float = Field(default=0.0, ge=0, le=0.5,
+                                  description="delivery delay uniform in delay_s +- this "
+                                  "(frames may then arrive out of order)")
     exposure_s: float = Field(default=0.010, ge=0, le=0.1, description="motion blur window")
     render_lag_s: float = Field(default=0.030, ge=0.0, le=0.5,
                                 description="render a frame this long after its exposure, "
@@ -103,7 +106,9 @@ class CameraSim(Node):
         msg = Image(stamp_ns=exposure_ns, data=frame, trace={"exposure": exposure_ns})
         if c.encoding != "bgr8":
             msg = msg.compress(c.encoding, c.jpeg_quality)
-        due = time.monotonic_ns() + max(0, exposure_ns + int(c.delay_s * 1e9) - time.time_ns())
+        delay_s = c.delay_s + (c.delay_jitter_s * self.rng.uniform(-1.0, 1.0)
+                               if c.delay_jitter_s else 0.0)
+        due = time.monotonic_ns() + max(0, exposure_ns + int(delay_s * 1e9) - time.time_ns())
         self.call_at(due, lambda: self._deliver(msg))
 
     def _deliver(self, msg: Image) -> None:

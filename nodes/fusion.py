@@ -14,6 +14,9 @@ from duav.fusion import FusionConfig, make_estimator
 from duav.runtime.node import Node, Rx, run_node
 from schemas import ArmState, Estimate, ImuSample, MarkerDetection
 
+#: an IMU sample older than this when handled is behind a backlog (see on_imu)
+BACKLOG_NS = 25_000_000
+
 
 class FusionNode(Node):
     """Estimates g_T_m from IMU, vision and the arm-state history."""
@@ -25,6 +28,7 @@ class FusionNode(Node):
     def setup(self) -> None:
         self.f = make_estimator(self.config)
         self.vision_trace: dict[str, int] = {}
+        self.last_pub_ns = 0
         self.advertise("estimate")
         self.subscribe("arm", ArmState, self.on_arm)
         self.subscribe("imu", ImuSample, self.on_imu)
@@ -52,6 +56,14 @@ class FusionNode(Node):
         est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
         if est is None:
             return
+        now = time.time_ns()
+        # The estimate is for the sample's stamp: behind a backlog (a slow update, a loaded
+        # core) publishing every old sample only keeps the node behind; integrate them all
+        # but publish the estimate of now (and at least one every BACKLOG_NS).
+        if (now - m.stamp_ns > BACKLOG_NS and now - self.last_pub_ns < BACKLOG_NS):
+            self.count("estimates_skipped_backlog")
+            return
+        self.last_pub_ns = now
         self.publish("estimate", Estimate(
             stamp_ns=est.stamp_ns, trace={**self.vision_trace, "estimate": time.time_ns()},
             estimator=est.estimator, g_T_m=est.g_T_m, v_g=est.v_m_g(),

@@ -116,7 +116,8 @@ class StrategyNode(Node):
             self.last_catch = {"success": bool(c.success), "reason": c.reason,
                                "stamp_ns": int(c.stamp_ns), "duration_s": float(c.duration_s),
                                "pos_err_m": float(c.pos_err_m), "ang_err_rad": float(c.ang_err_rad),
-                               "reference": c.reference}
+                               "reference": c.reference, "grabbed": bool(c.grabbed),
+                               "sigma_pos_m": float(c.sigma_pos_m)}
             self.event(f"catch {'SUCCESS' if c.success else 'FAILED'}: {c.reason}",
                        **self.last_catch)
         if out.events or out.catch_outcome is not None:
@@ -127,6 +128,7 @@ class StrategyNode(Node):
                                               strategy=str(out.strategy), twist=out.twist_b))
         self.extra_health["strategy"] = str(out.strategy)
         self.extra_health["hold_reason"] = out.hold_reason
+        self.extra_health["vision_delay_s"] = out.vision_delay_s
 
     def publish_state(self, out: StrategyOutput | None = None) -> None:
         strat = str(out.strategy) if out is not None else str(self.op.strategy)

@@ -9,6 +9,9 @@ arrive, so the same code serves every graph.
 
 from __future__ import annotations
 
+import bisect
+import collections
+import math
 import threading
 import time
 from typing import Any
@@ -17,6 +20,10 @@ import numpy as np
 
 from duav.strategy.catch import catch_error
 from schemas import ArmState, DecodeError, Estimate, SimArm, SimDrone, StrategyState, decode
+
+#: the grabber's tolerance the truth judges a grab against (thesis: 1 cm, 5 deg)
+TRUTH_TOL_M = 0.01
+TRUTH_TOL_RAD = math.radians(5.0)
 
 
 class Progress:
@@ -41,6 +48,9 @@ class Progress:
             session.declare_subscriber(f"{prefix}/sim/arm", self._on_sim_arm),
         ]
         self._est_n = 0
+        # ~2 s of raw truth (drone, arm) to judge a grab at its own stamp
+        self._truth_hist: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=500)
+        self._arm_hist: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=500)
         self.mission_complete = False
         self._n_printed = 0
 
@@ -63,13 +73,16 @@ class Progress:
             if m.catch and not any(c.get("stamp_ns") == m.catch.get("stamp_ns")
                                    for c in self.catches):
                 c = dict(m.catch)
-                truth, arm = self.truth, self.sim_arm
+                stamp = c.get("stamp_ns")
+                truth = self._at(self._truth_hist, stamp, SimDrone)
+                arm = self._at(self._arm_hist, stamp, SimArm)
                 if truth is not None and arm is not None:
-                    # Judged against simulation truth (the grabber's 1 cm tolerance).
+                    # Judged against simulation truth at the grab's own stamp (the
+                    # grabber's tolerance: 1 cm, 5 deg)
                     pe, ae = catch_error(arm.g_T_h, truth.g_T_m)
                     c["truth_pos_err_mm"] = round(pe * 1e3, 2)
                     c["truth_ang_err_deg"] = round(float(np.degrees(ae)), 2)
-                    c["truth_success"] = bool(pe <= 0.01)
+                    c["truth_success"] = bool(pe <= TRUTH_TOL_M and ae <= TRUTH_TOL_RAD)
                 self.catches.append(c)
                 print(f"[mission] catch {'SUCCESS' if c.get('success') else 'FAILED'}: "
                       f"{c.get('reason')}"
@@ -77,9 +90,27 @@ class Progress:
                          f"{c['truth_ang_err_deg']} deg" if "truth_pos_err_mm" in c else ""),
                       flush=True)
 
+    @staticmethod
+    def _at(hist: collections.deque[tuple[int, bytes]], stamp_ns: Any, cls: Any) -> Any:
+        """The message of ``hist`` nearest ``stamp_ns`` (within 50 ms), decoded, or None."""
+        if not isinstance(stamp_ns, int) or not hist:
+            return None
+        ts = [t for t, _ in hist]
+        i = bisect.bisect_left(ts, stamp_ns)
+        best = min((j for j in (i - 1, i) if 0 <= j < len(ts)),
+                   key=lambda j: abs(ts[j] - stamp_ns))
+        if abs(ts[best] - stamp_ns) > 50_000_000:
+            return None
+        try:
+            return decode(hist[best][1], cls)
+        except DecodeError:
+            return None
+
     # Truth arrives at 100-250 Hz: keep the raw bytes, decode only when needed.
     def _on_truth(self, sample: Any) -> None:
-        self._truth_raw = sample.payload.to_bytes()
+        raw = sample.payload.to_bytes()
+        self._truth_raw = raw
+        self._truth_hist.append((time.time_ns(), raw))
 
     @property
     def truth(self) -> SimDrone | None:
@@ -115,7 +146,9 @@ class Progress:
                     del self.err_mm[:50_000]
 
     def _on_sim_arm(self, sample: Any) -> None:
-        self._sim_arm_raw = sample.payload.to_bytes()
+        raw = sample.payload.to_bytes()
+        self._sim_arm_raw = raw
+        self._arm_hist.append((time.time_ns(), raw))
 
     def _on_arm(self, sample: Any) -> None:
         self._arm_n = getattr(self, "_arm_n", 0) + 1
@@ -156,12 +189,26 @@ class Progress:
                 e = np.asarray(self.err_mm)
                 out.append(f"tracking error vs truth: median {np.median(e):.1f} mm, p95 "
                            f"{np.percentile(e, 95):.1f} mm over {e.size} samples")
+            judged = []
             for c in self.catches:
-                verdict = "SUCCESS" if c.get("truth_success", c.get("success")) else "FAILED"
-                out.append(f"catch {verdict}: {c.get('reason')} after {c.get('duration_s', 0):.1f}"
-                           f" s in Catch; estimate error {1e3 * c.get('pos_err_m', 0):.1f} mm"
-                           + (f", truth error {c['truth_pos_err_mm']} mm "
-                              f"{c['truth_ang_err_deg']} deg" if "truth_pos_err_mm" in c else ""))
+                own = "SUCCESS" if c.get("success") else "FAILED"
+                truth = ("" if "truth_success" not in c else
+                         f"; truth: {'SUCCESS' if c['truth_success'] else 'FAILED'} "
+                         f"({c['truth_pos_err_mm']} mm, {c['truth_ang_err_deg']} deg)")
+                pe = c.get("pos_err_m", math.nan)
+                out.append(f"catch (strategy) {own}: {c.get('reason')} after "
+                           f"{c.get('duration_s', 0):.1f} s in Catch; predicted error "
+                           f"{1e3 * pe:.1f} mm{truth}")
+                if c.get("grabbed", c.get("success")) and "truth_success" in c:
+                    judged.append(c)
+            if judged:
+                bad = [c for c in judged if bool(c.get("success")) != c["truth_success"]]
+                out.append(f"grabs: {len(judged)}, strategy agrees with truth in "
+                           f"{len(judged) - len(bad)}/{len(judged)}"
+                           + ("" if not bad else "; disagreements: " + "; ".join(
+                               f"strategy {'SUCCESS' if c.get('success') else 'FAILED'} vs "
+                               f"truth {c['truth_pos_err_mm']} mm {c['truth_ang_err_deg']} deg"
+                               for c in bad)))
             if not self.catches:
                 out.append("no catch attempted")
             if self.remote_state:

@@ -17,8 +17,12 @@ Motions (``DroneConfig.motion``):
 ``waypoints``  minimum-jerk segments through ``waypoints`` ``[(t_s, x, y, z), ...]``;
 ``random``     seeded random smooth motion (band-limited, RMS ``random_amplitude_m``).
 
-Gusts are added on top of every motion when ``gust_amplitude_m > 0``.  Everything is
-seeded: the same config and seed give the same motion.
+Gusts are added on top of every motion when ``gust_amplitude_m > 0``.  ``overlay`` adds
+the ``random`` motion and/or the ``y_move`` displacement (from 0 to +y and back) on top of
+the base motion from ``overlay_start_s`` on (random: amplitude ramped in smoothly over
+``overlay_ramp_s``), or from :meth:`DroneSim.start_overlay` (e.g. a scenario that starts
+the thesis Y move once the arm is in Prey).  Everything is seeded: the same config and
+seed give the same motion.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from duav.geometry import inv, is_transform, log_so3, make_T
 
 GRAVITY_MPS2 = 9.80665
 _E_Z = np.array([0.0, 0.0, 1.0])
+_E_Y = np.array([0.0, 1.0, 0.0])
 _DIFF_H_S = 1e-5
 
 #: Default IMU-from-marker transform (scene conventions): the marker on the drone's front
@@ -71,6 +76,12 @@ class DroneConfig(BaseModel):
     waypoints: list[tuple[float, float, float, float]] = Field(default_factory=list)
     random_amplitude_m: float = Field(0.08, ge=0.0, le=1.0)
     random_bandwidth_hz: float = Field(0.3, gt=0.0, le=5.0)
+    overlay: tuple[Literal["random", "y_move"], ...] = Field(
+        (), description="motions added on top of the base motion from overlay_start_s on")
+    overlay_start_s: float | None = Field(
+        0.0, description="start of the overlay [s]; None: only on DroneSim.start_overlay")
+    overlay_ramp_s: float = Field(1.0, gt=0.0, le=30.0,
+                                  description="random overlay amplitude ramp-in time")
     i_T_m: tuple[tuple[float, ...], ...] = DEFAULT_I_T_M
     gravity_mps2: float = Field(GRAVITY_MPS2, gt=0.0)
 
@@ -171,6 +182,13 @@ class DroneSim:
         ra = c.random_amplitude_m
         self._rand = _Sines(rng, np.array([0.5 * ra, ra, 0.5 * ra]), c.random_bandwidth_hz)
         self._yaw_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        #: overlay start [s from t0] or None (not started)
+        self.overlay_t0_s: float | None = c.overlay_start_s if c.overlay else None
+
+    def start_overlay(self, stamp_ns: int) -> None:
+        """Start the overlay motions at ``stamp_ns`` (no effect if already started)."""
+        if self.config.overlay and self.overlay_t0_s is None:
+            self.overlay_t0_s = self.t_s(stamp_ns)
 
     # -- translation -------------------------------------------------------------------
     def _base(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -182,18 +200,8 @@ class DroneSim:
             p, v, a = self._rand.eval(t)
             return self._center + p, v, a
         if c.motion == "y_move":
-            d, T, H = c.y_move_distance_m, c.y_move_duration_s, c.y_move_hold_s
-            period = 2.0 * (H + T)
-            tm = t % period if t >= 0 else 0.0
-            y_dir = np.array([0.0, 1.0, 0.0])
-            A = self._center - 0.5 * d * y_dir
-            if tm < H + T:
-                s, ds, dds = _min_jerk((tm - H) / T)
-                sign = 1.0
-            else:
-                s, ds, dds = _min_jerk((tm - 2.0 * H - T) / T)
-                s, sign = 1.0 - s, -1.0
-            return A + d * s * y_dir, sign * d * ds / T * y_dir, sign * d * dds / (T * T) * y_dir
+            p, v, a = self._y_move(t)
+            return self._center - 0.5 * c.y_move_distance_m * _E_Y + p, v, a
         # waypoints
         wps = c.waypoints
         if not wps:
@@ -209,8 +217,42 @@ class DroneSim:
                 return p0 + s * dp, ds / T * dp, dds / (T * T) * dp
         return np.array(wps[-1][1:], dtype=float), z3, z3.copy()
 
+    def _y_move(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Displacement of the thesis Y move from A: hold, A -> B (+y), hold, back, repeat."""
+        c = self.config
+        d, T, H = c.y_move_distance_m, c.y_move_duration_s, c.y_move_hold_s
+        period = 2.0 * (H + T)
+        tm = t % period if t >= 0 else 0.0
+        if tm < H + T:
+            s, ds, dds = _min_jerk((tm - H) / T)
+            sign = 1.0
+        else:
+            s, ds, dds = _min_jerk((tm - 2.0 * H - T) / T)
+            s, sign = 1.0 - s, -1.0
+        return d * s * _E_Y, sign * d * ds / T * _E_Y, sign * d * dds / (T * T) * _E_Y
+
+    def _overlay(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        t0 = self.overlay_t0_s
+        if t0 is None or t < t0:
+            return None
+        tau = t - t0
+        p, v, a = np.zeros(3), np.zeros(3), np.zeros(3)
+        if "random" in self.config.overlay:
+            q, dq, ddq = self._rand.eval(t)
+            T = self.config.overlay_ramp_s
+            r, dr, ddr = _min_jerk(tau / T)
+            dr, ddr = dr / T, ddr / (T * T)
+            p, v, a = p + r * q, v + dr * q + r * dq, a + ddr * q + 2.0 * dr * dq + r * ddq
+        if "y_move" in self.config.overlay:
+            q, dq, ddq = self._y_move(tau)
+            p, v, a = p + q, v + dq, a + ddq
+        return p, v, a
+
     def _pva(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p, v, a = self._base(t)
+        ov = self._overlay(t)
+        if ov is not None:
+            p, v, a = p + ov[0], v + ov[1], a + ov[2]
         if self._gust is not None:
             gp, gv, ga = self._gust.eval(t)
             p, v, a = p + gp, v + gv, a + ga

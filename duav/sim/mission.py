@@ -11,6 +11,7 @@ faster than real time.  Tests use it as the known-truth scenario of the whole ch
 from __future__ import annotations
 
 import collections
+import heapq
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,8 +60,16 @@ class MissionConfig(BaseModel):
     render: RenderConfig = Field(default_factory=RenderConfig)
     fri_sample_s: float = Field(default=0.002, ge=0.001, le=0.01)
     fps: float = 30.0
-    camera_delay_s: float = 0.150
+    camera_delay_s: float = Field(default=0.150, ge=0.0, le=2.0)
+    #: delivery delay uniform in camera_delay_s +- this (frames may arrive out of order)
+    camera_jitter_s: float = Field(default=0.0, ge=0.0, le=0.5)
     occlusions_s: list[tuple[float, float]] = Field(default_factory=list)
+    #: start the drone's overlay motions (DroneConfig.overlay, with overlay_start_s None)
+    #: when the strategy first enters Prey: the thesis Y move while in Prey
+    overlay_on_prey: bool = False
+    #: the grabber's tolerance the truth judges a grab against (thesis: 1 cm, 5 deg)
+    grab_tol_m: float = Field(default=0.01, gt=0.0)
+    grab_tol_rad: float = Field(default=math.radians(5.0), gt=0.0)
     h_T_c: list[list[float]] = Field(
         default_factory=lambda: make_T(p=[0.0, 0.06, 0.0]).tolist())
 
@@ -76,21 +85,33 @@ class MissionResult:
 
     @property
     def success(self) -> bool:
-        """A catch that the truth confirms: grabber within 1 cm of the marker."""
-        return any(c["truth_pos_err_m"] <= 0.01 for c in self.catches if c["success"])
+        """A grab the strategy claimed and the truth confirms (within the tolerance)."""
+        return any(c["success"] and c["truth_ok"] for c in self.catches)
 
     @property
     def time_to_catch_s(self) -> float:
         for c in self.catches:
-            if c["success"] and c["truth_pos_err_m"] <= 0.01:
+            if c["success"] and c["truth_ok"]:
                 return float(c["t_s"])
         return math.nan
+
+    @property
+    def grabs(self) -> list[dict[str, Any]]:
+        """Attempts where the grabber closed (only those can truth judge)."""
+        return [c for c in self.catches if c["grabbed"]]
+
+    @property
+    def disagreements(self) -> list[dict[str, Any]]:
+        """Grabs where the strategy's verdict differs from the truth's."""
+        return [c for c in self.grabs if c["success"] != c["truth_ok"]]
 
     def summary(self) -> dict[str, Any]:
         e = np.asarray(self.tracking_err_mm) if self.tracking_err_mm else np.array([np.nan])
         return {"success": self.success, "time_to_catch_s": self.time_to_catch_s,
                 "strategies": [t[2] for t in self.transitions],
-                "catches": self.catches, "tracking_err_mm_p50": float(np.nanmedian(e)),
+                "catches": self.catches, "grabs": len(self.grabs),
+                "disagreements": len(self.disagreements),
+                "tracking_err_mm_p50": float(np.nanmedian(e)),
                 "tracking_err_mm_p95": float(np.nanpercentile(e, 95)),
                 "vision": dict(self.vision), "fri": self.fri, "t_end_s": self.t_end_s}
 
@@ -111,7 +132,8 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
     h_T_c = np.array(cfg.h_T_c, dtype=float)
     sp = ShmSetpoint()
     rx = bytearray(2048)
-    pending: collections.deque[tuple[int, Any]] = collections.deque()
+    pending: list[tuple[int, int, Any]] = []  # (delivery, exposure, detection) heap
+    jitter_rng = np.random.default_rng(cfg.seed + 7)
     strat.request({"cmd": "start"}, T0_NS)
 
     dt_ns = int(cfg.fri_sample_s * 1e9)
@@ -159,14 +181,18 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 occ.append(ImageRect(float(x0), float(y0), float(x1), float(y1)))
             det = vision.process(renderer.render(c_T_m, occluders=occ))
             res.vision[det.reason] += 1
-            pending.append((t + int(cfg.camera_delay_s * 1e9), (t, det)))
+            delay_s = cfg.camera_delay_s + (cfg.camera_jitter_s * jitter_rng.uniform(-1.0, 1.0)
+                                            if cfg.camera_jitter_s else 0.0)
+            heapq.heappush(pending, (t + int(delay_s * 1e9), t, det))
             next_frame += frame_ns
         while pending and pending[0][0] <= t:
-            _, (exp_ns, det) = pending.popleft()
+            _, exp_ns, det = heapq.heappop(pending)
             fusion.on_vision(exp_ns, det.ok, det.c_T_m, det.cov, det.reason)
             fusion.update()
         if t >= next_step:
             out = strat.step(t)
+            if cfg.overlay_on_prey and out.strategy.value == "prey":
+                drone.start_overlay(t)
             for ev in out.events:
                 res.transitions.append(((ev.stamp_ns - T0_NS) / 1e9, str(ev.from_strategy),
                                         str(ev.to_strategy), ev.reason))
@@ -179,9 +205,13 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 ref_err = (float(np.linalg.norm(c.g_T_m_ref[:3, 3] - tr.g_T_m[:3, 3]))
                            if c.g_T_m_ref is not None else math.nan)
                 res.catches.append({"t_s": (c.stamp_ns - T0_NS) / 1e9, "success": c.success,
+                                    "grabbed": bool(c.grabbed),
                                     "reason": c.reason, "duration_s": float(c.duration_s),
                                     "est_pos_err_m": float(c.pos_err_m),
+                                    "pred_sigma_m": float(c.sigma_pos_m),
                                     "truth_pos_err_m": float(pe), "truth_ang_err_rad": float(ae),
+                                    "truth_ok": bool(pe <= cfg.grab_tol_m
+                                                     and ae <= cfg.grab_tol_rad),
                                     "ref_vs_truth_m": ref_err})
             if out.g_T_s is not None:
                 sp.valid = True

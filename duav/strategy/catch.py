@@ -6,8 +6,10 @@ there, ``t + tau`` with ``tau = distance / v_max_catch + 1 / K_p_catch + arm_lag
 distance term intercepts, the ``1/K_p`` term removes the steady-state lag of the P path
 generator on a target moving at constant velocity and ``arm_lag_s`` the lag of the
 measured flange behind the command (Cartesian impedance).  The grab is declared when the
-MEASURED flange is within ``grab_trigger_m`` / ``grab_tol_rad`` of the docking pose of the
-marker predicted for now, and judged against the latest estimate (``grab_tol_m``).  In
+MEASURED flange is within ``grab_trigger_m`` of the docking pose of the marker predicted
+for now; the grabber closes only if the predicted error at the grab time, mean + 2 sigma
+(:meth:`CatchPlanner.grab_prediction`), is inside the tolerance -- otherwise the attempt
+is aborted after ``grab_window_s`` and retried.  In
 "tracked" mode the prediction is re-seeded from every fresh reliable estimate that agrees with
 it (``catch_gate_m``): the fused estimate of now is IMU-propagated, far better than a
 constant-velocity extrapolation of an old one.
@@ -16,12 +18,29 @@ constant-velocity extrapolation of an old one.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from duav.strategy.config import StrategyConfig
 from duav.strategy.setpoint import dock_pose, predict_marker
 from duav.strategy.types import Estimate
+
+
+@dataclass(frozen=True)
+class GrabPrediction:
+    """Predicted docking error at the grab time and its RMS (1 sigma of the error norm).
+
+    ``ok``: ``pos + k sigma_pos <= grab_tol_m`` and ``ang + k sigma_ang <= grab_tol_rad``
+    (k = ``grab_sigma_k``).  ``g_T_m`` (4, 4) the marker predicted to the grab time.
+    """
+
+    pos_err_m: float
+    ang_err_rad: float
+    sigma_pos_m: float
+    sigma_ang_rad: float
+    ok: bool
+    g_T_m: np.ndarray
 
 
 def catch_error(
@@ -74,6 +93,9 @@ class CatchPlanner:
         self.retreat_start_ns = 0
         #: first time the camera came within catch_min_vision_dist_m of the marker
         self.close_since_ns: int | None = None
+        #: first time the measured flange was within grab_trigger_m of the dock point
+        self.trigger_ns: int | None = None
+        self.last_prediction: GrabPrediction | None = None
 
     def marker_at(self, t_ns: int) -> np.ndarray:
         """Saved marker pose predicted at constant velocity to ``t_ns``."""
@@ -118,7 +140,37 @@ class CatchPlanner:
 
     def grabbed(self, now_ns: int, g_T_h_now: np.ndarray) -> bool:
         pos, ang = catch_error(g_T_h_now, self.marker_at(now_ns), self.cfg.dock_standoff_m)
-        return pos <= self.cfg.grab_trigger_m and ang <= self.cfg.grab_tol_rad
+        return pos <= self.cfg.grab_trigger_m
+
+    def grab_prediction(self, now_ns: int, g_T_h: np.ndarray, arm_ns: int,
+                        v_h_g: np.ndarray, acc_g: np.ndarray | None) -> GrabPrediction:
+        """Predicted docking error at the grab time ``now + grab_latency_s``.
+
+        The flange is the measured one (stamp ``arm_ns``) moved on at its measured velocity
+        ``v_h_g`` (3,); the marker the latest estimate moved on at its velocity.  The
+        error's RMS: the estimate's position covariance (trace: the expected squared norm),
+        the constant-velocity prediction's unknown acceleration ``0.5 |a| dt^2`` over the
+        estimate's age, and the arm's own tracking error (``arm_sigma_*`` per axis).
+        """
+        cfg = self.cfg
+        t_g = now_ns + int(cfg.grab_latency_s * 1e9)
+        est = self.latest
+        dt_m = max((t_g - est.stamp_ns) * 1e-9, 0.0)
+        g_T_m = predict_marker(est.g_T_m, est.v_g, dt_m)
+        g_T_hg = np.array(g_T_h, dtype=float, copy=True)
+        g_T_hg[:3, 3] += np.asarray(v_h_g, dtype=float) * max((t_g - arm_ns) * 1e-9, 0.0)
+        pos, ang = catch_error(g_T_hg, g_T_m, cfg.dock_standoff_m)
+        a = 0.0 if acc_g is None else float(np.linalg.norm(acc_g))
+        P = np.asarray(est.cov, dtype=float)
+        var_p = (float(np.trace(P[3:, 3:])) + (0.5 * a * dt_m * dt_m) ** 2
+                 + 3.0 * cfg.arm_sigma_m ** 2)
+        # the grabber is symmetric about its axis: only the two tilt components count,
+        # bounded by the whole rotation block
+        var_a = float(np.trace(P[:3, :3])) + 2.0 * cfg.arm_sigma_rad ** 2
+        sp, sa = math.sqrt(max(var_p, 0.0)), math.sqrt(max(var_a, 0.0))
+        k = cfg.grab_sigma_k
+        ok = pos + k * sp <= cfg.grab_tol_m and ang + k * sa <= cfg.grab_tol_rad
+        return GrabPrediction(pos, ang, sp, sa, ok, g_T_m)
 
     def reference(self, now_ns: int) -> tuple[np.ndarray, str]:
         """Marker pose to judge the grab against: the latest estimate fresher than the

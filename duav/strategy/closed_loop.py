@@ -78,7 +78,7 @@ def run_closed_loop(
     rate_hz: float = 100.0,
     arm_tau_s: float = 0.0,
     pos_noise_m: float = 0.0,
-    sigma_pos_m: float = 0.003,
+    sigma_pos_m: float = 0.001,
     sigma_ang_rad: float = 0.01,
     rng: np.random.Generator | None = None,
     start: bool = True,

@@ -108,9 +108,21 @@ class StrategyConfig(BaseModel):
     reach_margin_m: float = Field(0.02, ge=0.0, le=0.2)
 
     # --- estimator advice (thesis 3.1.1 "State Estimator"): freshness and covariance
+    #: the estimate of now (IMU-propagated by the fusion) may be this old [s]
     max_estimate_age_s: float = Field(0.25, gt=0.0, le=5.0)
+    #: vision age limits follow the camera delay measured at run time (the vision age of
+    #: each estimate that brought a new frame is the exposure -> fused delay; the limit is
+    #: its p90 over the last ``vision_delay_window`` frames + the margin below).  Until
+    #: ``vision_delay_min_frames`` frames were seen, or with ``vision_delay_adaptive``
+    #: False, the limits are max_vision_age_s / catch_max_vision_age_s themselves
+    vision_delay_adaptive: bool = True
+    vision_delay_window: int = Field(90, ge=5, le=10000)
+    vision_delay_min_frames: int = Field(5, ge=1, le=1000)
+    vision_delay_max_s: float = Field(1.0, gt=0.0, le=10.0)
     max_vision_age_s: float = Field(3.0, gt=0.0, le=30.0)
     catch_max_vision_age_s: float = Field(0.3, gt=0.0, le=30.0)
+    #: adaptive: Catch needs vision <= measured delay + this (3 frame periods at 30 Hz)
+    catch_vision_age_margin_s: float = Field(0.1, gt=0.0, le=5.0)
     lost_timeout_s: float = Field(1.0, ge=0.0, le=30.0)
     silent_timeout_s: float = Field(
         10.0, ge=0.0, le=120.0,
@@ -135,7 +147,7 @@ class StrategyConfig(BaseModel):
     # --- Prey -> Catch: the arm must be settled on the Prey target, marker slow enough
     settle_pos_m: float = Field(0.02, gt=0.0, le=0.5)
     settle_ang_rad: float = Field(0.10, gt=0.0, le=math.pi)
-    catch_max_marker_speed_mps: float = Field(0.15, ge=0.0, le=5.0)
+    catch_max_marker_speed_mps: float = Field(0.3, ge=0.0, le=5.0)
     #: Prey -> Catch only if the constant-velocity prediction is expected to hold:
     #: 0.5 |a_est| T^2 <= catch_max_pred_error_m, T the time the aim relies on prediction
     #: alone (the whole approach for "saved", the part closer than catch_min_vision_dist_m
@@ -184,11 +196,24 @@ class StrategyConfig(BaseModel):
     #: close-range vision belongs to the fusion/vision side (see docs/strategy.md)
     catch_min_vision_dist_m: float = Field(0.0, ge=0.0, le=2.0)
     catch_max_horizon_s: float = Field(1.5, gt=0.0, le=10.0)
-    #: the grab is triggered within grab_trigger_m of the predicted dock point and judged a
-    #: success within grab_tol_m of the reference (thesis magnetic grabber: 1 cm)
+    #: honest grab decision: the grabber closes only when the measured flange is within
+    #: grab_trigger_m of the predicted dock point AND the predicted error at the grab time
+    #: (mean + 2 sigma, sigma the RMS of the error: the estimate's covariance propagated
+    #: to the grab plus the arm's own tracking error) is inside the grabber's tolerance
+    #: (thesis magnetic grabber: 1 cm, 5 deg); if that does not happen within
+    #: grab_window_s of the first trigger the attempt is aborted (and retried)
     grab_trigger_m: float = Field(0.004, gt=0.0, le=0.1)
     grab_tol_m: float = Field(0.01, gt=0.0, le=0.1)
-    grab_tol_rad: float = Field(0.15, gt=0.0, le=math.pi)
+    grab_tol_rad: float = Field(math.radians(5.0), gt=0.0, le=math.pi)
+    grab_sigma_k: float = Field(2.0, ge=0.0, le=10.0)
+    grab_window_s: float = Field(0.3, gt=0.0, le=10.0)
+    #: time from the decision to the grabber holding (the flange and the marker are
+    #: predicted to then)
+    grab_latency_s: float = Field(0.0, ge=0.0, le=1.0)
+    #: the arm's own tracking error at the grab (1 sigma per axis): the measured flange
+    #: against where it is when the grabber closes (KRC impedance, state age)
+    arm_sigma_m: float = Field(0.0005, ge=0.0, le=0.1)
+    arm_sigma_rad: float = Field(0.002, ge=0.0, le=1.0)
     dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
     catch_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
     retreat_distance_m: float = Field(0.15, ge=0.0, le=1.0)

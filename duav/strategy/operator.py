@@ -16,6 +16,7 @@ Spot.  The user can force Idle, start (Idle -> Spot) and (dis)allow strategies.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import fields
 from typing import Any
@@ -85,6 +86,10 @@ class StrategyOperator:
         self._resume_at_arm = False  # Spot holds the measured pose (a restarted operator)
         self._resume_T: np.ndarray | None = None
         self._lost_silent = False  # the current loss began with a silent estimator
+        self._vis_exp_ns: int | None = None  # exposure of the newest vision seen in estimates
+        self._vis_delays: collections.deque[float] = collections.deque(
+            maxlen=self.cfg.vision_delay_window)
+        self._v_h = np.zeros(3)  # measured flange velocity in g
 
     # ================================================================== configuration
     def _set_config(self, cfg: StrategyConfig) -> None:
@@ -263,6 +268,7 @@ class StrategyOperator:
         est = Estimate(stamp, frozen_array(T), frozen_array(v), frozen_array(P),
                        bool(reliable), age, sig_p, sig_a)
         self._update_accel(est)
+        self._note_vision_delay(stamp, age)
         self._est = est
         if not est.reliable:
             self._est_status = "estimator says unreliable"
@@ -275,6 +281,31 @@ class StrategyOperator:
             if not reseeded:
                 self._n["catch_estimates_ignored"] += 1
         return True, "ok"
+
+    def _note_vision_delay(self, stamp_ns: int, vision_age_s: float) -> None:
+        """The vision age of the first estimate that contains a new frame is that frame's
+        delay from exposure to fused (camera delay + transport + detection + fusion)."""
+        if vision_age_s > self.cfg.vision_delay_max_s:
+            return
+        exp_ns = stamp_ns - int(vision_age_s * 1e9)
+        if self._vis_exp_ns is None or exp_ns > self._vis_exp_ns + 1_000_000:
+            self._vis_exp_ns = exp_ns
+            self._vis_delays.append(vision_age_s)
+
+    @property
+    def vision_delay_s(self) -> float | None:
+        """Camera delay measured at run time (p90 of the recent frames' delays), or None."""
+        d = self._vis_delays
+        if not self.cfg.vision_delay_adaptive or len(d) < self.cfg.vision_delay_min_frames:
+            return None
+        return float(np.percentile(np.fromiter(d, float), 90))
+
+    def _vision_limits(self) -> tuple[float, float]:
+        """(max vision age to move at all, max vision age to enter Catch) [s]."""
+        d = self.vision_delay_s
+        if d is None:
+            return self.cfg.max_vision_age_s, self.cfg.catch_max_vision_age_s
+        return d + self.cfg.max_vision_age_s, d + self.cfg.catch_vision_age_margin_s
 
     def _update_accel(self, est: Estimate) -> None:
         """Low-pass marker acceleration from successive reliable estimate velocities."""
@@ -313,6 +344,13 @@ class StrategyOperator:
         if self._arm_ns is not None and stamp < self._arm_ns:
             self._n["arm_states_invalid"] += 1
             return False, "out of order"
+        if self._arm_T is not None and self._arm_ns is not None:
+            dt = (stamp - self._arm_ns) * 1e-9
+            if 5e-4 <= dt <= 0.05:
+                v = (T[:3, 3] - self._arm_T[:3, 3]) / dt
+                self._v_h = self._v_h + min(1.0, dt / 0.01) * (v - self._v_h)  # ~10 ms low-pass
+            elif dt > 0.05:
+                self._v_h = np.zeros(3)
         self._arm_T = T.copy()
         self._arm_ns = stamp
         return True, "ok"
@@ -328,8 +366,9 @@ class StrategyOperator:
             self._n["estimates_stale_steps"] += 1
             return None, f"stale estimate ({age:.3f} s > {self.cfg.max_estimate_age_s} s)"
         vis = est.vision_age_s + max(age, 0.0)
-        if vis > self.cfg.max_vision_age_s:
-            return None, f"no vision for {vis:.2f} s > {self.cfg.max_vision_age_s} s"
+        lim, _ = self._vision_limits()
+        if vis > lim:
+            return None, f"no vision for {vis:.2f} s > {lim:.2f} s"
         return est, "ok"
 
     def _est_ok(self, est: Estimate | None, s: Strategy, now_ns: int, factor: float = 1.0
@@ -345,9 +384,9 @@ class StrategyOperator:
                            f"for {s.value}")
         if s is Strategy.CATCH:
             vis = est.vision_age_s + max((now_ns - est.stamp_ns) * 1e-9, 0.0)
-            if vis > self.cfg.catch_max_vision_age_s:
-                return False, (f"vision {vis:.2f} s old > "
-                               f"{self.cfg.catch_max_vision_age_s} s for catch")
+            _, lim = self._vision_limits()
+            if vis > lim:
+                return False, f"vision {vis:.2f} s old > {lim:.2f} s for catch"
         return True, "ok"
 
     def _marker_for(self, est: Estimate, now_ns: int, lead_s: float) -> np.ndarray:
@@ -389,6 +428,9 @@ class StrategyOperator:
                 return False, "no arm state"
             g_T_m_now = self._marker_for(est, now_ns, 0.0)
             prey_now = self.sp.follow(g_T_m_now, cfg.d_prey_m, cfg.prey_frame, self._arm_T)
+            if prey_now.margin_m <= 0.0:
+                return False, (f"prey target outside the reachable space (margin "
+                               f"{prey_now.margin_m:+.3f} m): waiting at the edge")
             dp, da = _pose_error(self._arm_T, prey_now.g_T_h)
             if dp > cfg.settle_pos_m or da > cfg.settle_ang_rad:
                 return False, f"not settled on prey target ({dp:.3f} m, {da:.3f} rad)"
@@ -480,13 +522,15 @@ class StrategyOperator:
         self._finish(now_ns, False, reason, g_T_h, None, "prediction", math.nan, math.nan)
 
     def _finish(self, now_ns: int | None, success: bool, reason: str, g_T_h: np.ndarray,
-                g_T_m_ref: np.ndarray | None, ref: str, pos: float, ang: float) -> None:
+                g_T_m_ref: np.ndarray | None, ref: str, pos: float, ang: float,
+                grabbed: bool = False, sigma_pos: float = math.nan,
+                sigma_ang: float = math.nan) -> None:
         c = self._catch
         assert c is not None
         now_ns = c.start_ns if now_ns is None else now_ns
         self._outcome = CatchOutcome(
             success, reason, int(now_ns), (now_ns - c.start_ns) * 1e-9, pos, ang, ref,
-            frozen_array(g_T_h), frozen_array(g_T_m_ref))
+            frozen_array(g_T_h), frozen_array(g_T_m_ref), grabbed, sigma_pos, sigma_ang)
         self._n["catches_success" if success else "catches_failure"] += 1
         self._catch_failures = 0 if success else self._catch_failures + 1
         c.phase = "retreat"
@@ -588,15 +632,24 @@ class StrategyOperator:
         return est is None or (now_ns - est.stamp_ns) * 1e-9 > self.cfg.max_estimate_age_s
 
     def _follow_target(self, s: Strategy, tg: dict[str, Any]) -> FollowTarget:
-        """Target of a following strategy; an unreachable one falls back to the Watch search
-        (while the demotion is pending) so no target outside the space is ever used."""
-        for cand in (s, Strategy.STALK) if s is Strategy.PREY else (s,):
-            if cand is Strategy.WATCH:
-                break
-            t = tg[cand]
-            if t.margin_m > 0.0:
-                return t
+        """Target of a following strategy.  Prey: a marker out of reach is followed to the
+        edge of the space on the Prey line and waited for (no demotion); Stalk: an
+        unreachable target falls back to the Watch search while the demotion is pending.
+        No target outside the space is ever used."""
+        if s is Strategy.PREY:
+            return self._prey_target(tg)
+        if s is Strategy.STALK and tg[s].margin_m > 0.0:
+            return tg[s]
         return tg[Strategy.WATCH]
+
+    def _prey_target(self, tg: dict[str, Any]) -> FollowTarget:
+        t = tg[Strategy.PREY]
+        if t.margin_m > 0.0:
+            return t
+        if "prey_edge" not in tg:
+            tg["prey_edge"] = self.sp.edge(tg["g_T_m"], self.cfg.d_prey_m, self.cfg.prey_frame,
+                                           self._arm_T)
+        return tg["prey_edge"]
 
     def _transitions(self, now_ns: int, est: Estimate, tg: dict[str, Any]) -> None:
         cfg = self.cfg
@@ -604,7 +657,9 @@ class StrategyOperator:
         # ---- demotion: an adviser withdraws for demote_hold_s
         if s in _FOLLOWING:
             ok_e, why_e = self._est_ok(est, s, now_ns, factor=cfg.cov_hysteresis)
-            ok_s, why_s = self._sp_ok(s, est, tg, now_ns, keep=True)
+            # a Prey target out of reach is waited for at the edge, not abandoned
+            ok_s, why_s = ((True, "ok") if s is Strategy.PREY
+                           else self._sp_ok(s, est, tg, now_ns, keep=True))
             if not (ok_e and ok_s):
                 if self._demote_since_ns is None:
                     self._demote_since_ns = now_ns
@@ -649,13 +704,33 @@ class StrategyOperator:
         if c.phase == "approach":
             elapsed = (now_ns - c.start_ns) * 1e-9
             c.note_camera(now_ns, g_T_h @ self.sp.h_T_c)
+            done = False
             if c.grabbed(now_ns, g_T_h):
-                g_T_m_ref, ref = c.reference(now_ns)
-                pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
-                ok = pos <= cfg.grab_tol_m and ang <= cfg.grab_tol_rad
-                reason = ("grabbed" if ok else f"grabbed on the prediction but {ref} "
-                          f"differs ({pos:.4f} m, {ang:.3f} rad)")
-                self._finish(now_ns, ok, reason, g_T_h, g_T_m_ref, ref, pos, ang)
+                if c.trigger_ns is None:
+                    c.trigger_ns = now_ns
+                gp = c.grab_prediction(now_ns, g_T_h, self._arm_ns or now_ns, self._v_h,
+                                       self._acc_g)
+                c.last_prediction = gp
+                k = cfg.grab_sigma_k
+                what = (f"predicted {1e3 * gp.pos_err_m:.1f} mm + {k:g} x "
+                        f"{1e3 * gp.sigma_pos_m:.1f} mm, {math.degrees(gp.ang_err_rad):.1f} deg"
+                        f" + {k:g} x {math.degrees(gp.sigma_ang_rad):.1f} deg")
+                tol = f"{1e3 * cfg.grab_tol_m:.0f} mm, {math.degrees(cfg.grab_tol_rad):.0f} deg"
+                if gp.ok:
+                    self._finish(now_ns, True, f"grabbed: {what} within {tol}", g_T_h,
+                                 gp.g_T_m, "estimate", gp.pos_err_m, gp.ang_err_rad,
+                                 grabbed=True, sigma_pos=gp.sigma_pos_m,
+                                 sigma_ang=gp.sigma_ang_rad)
+                    done = True
+                elif (now_ns - c.trigger_ns) * 1e-9 > cfg.grab_window_s:
+                    self._n["grabs_aborted"] += 1
+                    self._finish(now_ns, False, f"aborted before the grab: {what} not within "
+                                 f"{tol}", g_T_h, gp.g_T_m, "estimate", gp.pos_err_m,
+                                 gp.ang_err_rad, sigma_pos=gp.sigma_pos_m,
+                                 sigma_ang=gp.sigma_ang_rad)
+                    done = True
+            if done:
+                pass  # the outcome is set; the retreat starts below
             elif elapsed > cfg.catch_timeout_s:
                 g_T_m_ref, ref = c.reference(now_ns)
                 pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
@@ -758,6 +833,7 @@ class StrategyOperator:
             events=events,
             catch_outcome=outcome,
             counters=StrategyCounters(**self._n),
+            vision_delay_s=math.nan if self.vision_delay_s is None else self.vision_delay_s,
         )
 
     def _base(self) -> np.ndarray:

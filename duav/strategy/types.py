@@ -60,16 +60,20 @@ class CatchOutcome:
 
     Attributes
     ----------
-    success : grab within ``grab_tol_m`` / ``grab_tol_rad`` of the reference.
-    reason : human-readable cause ("grabbed", "timeout after 3.0 s", ...).
+    success : the grabber closed, the predicted error at the grab (mean + grab_sigma_k
+        sigma) inside ``grab_tol_m`` / ``grab_tol_rad``; False for every abort.
+    reason : human-readable cause ("grabbed: ...", "aborted: ...", "timeout after 3.0 s").
     stamp_ns : time of the grab (or of the failure).
     duration_s : time from entering Catch to the grab / failure.
-    pos_err_m : flange origin to reference marker origin [m] (nan if no grab).
-    ang_err_rad : angle between flange z and -marker z [rad] (nan if no grab).
+    pos_err_m : predicted flange origin to marker dock point at the grab time [m]
+        (nan if unknown).
+    ang_err_rad : angle between flange z and -marker z [rad] (nan if unknown).
     reference : "estimate" (latest fresh reliable estimate, predicted to the grab time) or
         "prediction" (the saved estimate predicted at constant velocity).
     g_T_h : (4, 4) measured flange pose at the grab / failure.
     g_T_m_ref : (4, 4) reference marker pose, or None.
+    grabbed : the grabber closed (only then can truth judge the grab).
+    sigma_pos_m, sigma_ang_rad : RMS of the predicted error (nan if not computed).
     """
 
     success: bool
@@ -81,6 +85,9 @@ class CatchOutcome:
     reference: str
     g_T_h: np.ndarray
     g_T_m_ref: np.ndarray | None
+    grabbed: bool = False
+    sigma_pos_m: float = float("nan")
+    sigma_ang_rad: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -109,6 +116,7 @@ class StrategyCounters:
     catches_success: int = 0
     catches_failure: int = 0
     bad_clock_steps: int = 0
+    grabs_aborted: int = 0  # the trigger was reached but the predicted error was too large
 
 
 @dataclass(frozen=True)
@@ -152,3 +160,5 @@ class StrategyOutput:
     events: tuple[StrategyEvent, ...]
     catch_outcome: CatchOutcome | None
     counters: StrategyCounters
+    #: camera delay measured from the estimates' vision ages (p90, s), nan until measured
+    vision_delay_s: float = float("nan")

@@ -20,11 +20,14 @@ def test_same_seed_same_motion_different_seed_differs():
     assert not np.allclose(a.truth(t).g_T_m, c.truth(t).g_T_m)
 
 
-@pytest.mark.parametrize("motion", ["hover", "y_move", "random"])
+@pytest.mark.parametrize("motion", ["hover", "y_move", "random", "overlay"])
 def test_noiseless_imu_integration_reproduces_trajectory(motion):
     """Strapdown integration of f_i / omega_i (1 kHz, midpoint) follows truth over 6 s."""
+    extra = {}
+    if motion == "overlay":  # hover + random and Y move on top, starting (ramped) at 1 s
+        motion, extra = "hover", {"overlay": ("random", "y_move"), "overlay_start_s": 1.0}
     sim = DroneSim(DroneConfig(motion=motion, seed=1, gust_amplitude_m=0.01,
-                               yaw_amplitude_rad=0.2, y_move_hold_s=1.0), T0)
+                               yaw_amplitude_rad=0.2, y_move_hold_s=1.0, **extra), T0)
     dt_ns = 1_000_000
     tr = sim.truth(T0 + 500_000_000)
     R, p, v = tr.g_T_i[:3, :3].copy(), tr.g_T_i[:3, 3].copy(), tr.v_g.copy()
@@ -76,3 +79,23 @@ def test_waypoints_pass_through():
     assert np.allclose(sim.truth(T0 + 9_000_000_000).g_T_i[:3, 3], [1.0, 0.1, 0.6])
     with pytest.raises(ValueError):
         DroneConfig(waypoints=[(1.0, 0, 0, 0), (0.5, 0, 0, 0)])
+
+
+def test_overlay_starts_smoothly_on_trigger_and_adds_the_motions():
+    c = DroneConfig(motion="hover", gust_amplitude_m=0.0, overlay=("random", "y_move"),
+                    overlay_start_s=None, y_move_hold_s=1.0, random_amplitude_m=0.08)
+    sim = DroneSim(c, T0)
+    still = [sim.truth(T0 + int(s * 1e9)).g_T_i[:3, 3] for s in (0.0, 2.0, 4.0)]
+    assert np.allclose(still[0], still[1]) and np.allclose(still[0], still[2])  # not started
+    sim.start_overlay(T0 + int(4.0e9))
+    sim.start_overlay(T0 + int(9.0e9))  # a second trigger changes nothing
+    # continuous at the start: position, velocity (the random part ramps in)
+    a, b = sim.truth(T0 + int(4.0e9)), sim.truth(T0 + int(4.001e9))
+    assert np.linalg.norm(b.g_T_i[:3, 3] - a.g_T_i[:3, 3]) < 1e-6
+    assert np.linalg.norm(a.v_g) < 1e-9
+    # later: the random motion (RMS 8 cm in y, 4 cm in x/z) plus the 25 cm Y move
+    ys = np.array([sim.truth(T0 + int(s * 1e9)).g_T_i[:3, 3] for s in np.arange(6, 60, 0.1)])
+    dev = ys - still[0]
+    assert 0.03 < np.std(dev[:, 1]) < 0.20
+    assert 0.01 < np.std(dev[:, 0]) < 0.10
+    assert 0.5 * 0.25 - 0.05 < np.mean(dev[:, 1]) < 0.5 * 0.25 + 0.05  # half the time at B

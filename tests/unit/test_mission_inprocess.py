@@ -18,7 +18,7 @@ def test_default_mission_docks_a_gusting_drone() -> None:
     assert strategies[:5] == ["spot", "watch", "stalk", "prey", "catch"], res.transitions
     assert res.success, res.catches
     first = res.catches[0]
-    assert first["truth_pos_err_m"] <= 0.01 and first["truth_ang_err_rad"] < 0.15
+    assert first["grabbed"] and first["truth_ok"]  # 1 cm, 5 deg against truth
     # the aim is the estimate of now (IMU-propagated after vision is lost), not a stale
     # constant-velocity extrapolation: at the grab it is within a few mm of truth
     assert first["ref_vs_truth_m"] < 0.003
@@ -34,3 +34,12 @@ def test_same_seed_same_mission() -> None:
     b = run_mission(MissionConfig(seed=3, duration_s=6.0))
     assert a.transitions == b.transitions
     assert a.tracking_err_mm == b.tracking_err_mm
+
+
+def test_slow_jittery_camera_docks_without_retuning() -> None:
+    """Issue 11 item 3: a 400 ms camera with +-30 ms jitter (frames out of order), the
+    default parameters: docked, and the strategy's verdict agrees with truth."""
+    res = run_mission(MissionConfig(seed=2, duration_s=30.0, camera_delay_s=0.40,
+                                    camera_jitter_s=0.03))
+    assert res.success, (res.transitions, res.catches)
+    assert res.grabs and not res.disagreements, res.catches

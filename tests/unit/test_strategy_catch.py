@@ -16,7 +16,7 @@ from duav.strategy.closed_loop import (
     run_closed_loop,
 )
 
-COV = np.diag([0.01**2] * 3 + [0.003**2] * 3)
+COV = np.diag([0.01**2] * 3 + [0.001**2] * 3)  # a fused estimate close in: ~1 mm
 SCENE_TOL_M = 0.01  # the thesis's magnetic grabber (shared scene conventions)
 
 

@@ -14,7 +14,7 @@ from duav.strategy.closed_loop import marker_pose
 
 T0 = 1_000_000_000_000
 DT_NS = 10_000_000  # 100 Hz
-COV_GOOD = np.diag([0.01**2] * 3 + [0.003**2] * 3)
+COV_GOOD = np.diag([0.01**2] * 3 + [0.001**2] * 3)  # fused estimate: ~1 mm
 
 FAR = np.array([1.6, 0.0, 0.55])  # Stalk pose out of reach: Watch
 MID = np.array([0.95, 0.0, 0.55])  # Stalk and Prey reachable, dock not (default scene)
@@ -122,15 +122,35 @@ def test_after_catch_spot_is_configurable() -> None:
     assert d.transitions()[-1] == ("catch", "spot")
 
 
-def test_demotions_prey_to_stalk_to_watch_when_targets_leave_the_space() -> None:
+def test_prey_waits_at_the_edge_for_a_target_out_of_reach_stalk_demotes() -> None:
+    """Issue 11: a Prey target outside the reachable space is followed to its edge and
+    waited for (no Prey <-> Stalk flapping); when it comes back the catch follows."""
     d = Driver()
     d.start()
     d.run(8.0, Est(MID), until=at(Strategy.PREY))
-    d.run(3.0, Est(np.array([1.25, 0.0, 0.55])), until=at(Strategy.STALK))
-    assert d.transitions()[-1] == ("prey", "stalk")
-    assert "prey target outside the reachable space" in d.reasons()[-1]
-    d.run(3.0, Est(FAR), until=at(Strategy.WATCH))
-    assert d.transitions()[-1] == ("stalk", "watch")
+    n0 = len(d.outs)
+    d.run(3.0, Est(np.array([1.25, 0.0, 0.55])))
+    outs = d.outs[n0:]
+    assert all(o.strategy is Strategy.PREY for o in outs), d.transitions()[-3:]
+    space = d.op.sp.space
+    edge = [o for o in outs[-100:] if o.target_method == "edge"]
+    assert len(edge) == 100  # followed at the edge ...
+    for o in edge:  # ... always inside the space, camera still looking at the marker
+        assert space.contains(o.g_T_target[:3, 3])
+        g_T_c = o.g_T_target @ d.op.sp.h_T_c
+        to_m = np.array([1.25, 0.0, 0.55]) - g_T_c[:3, 3]
+        assert float(g_T_c[:3, 2] @ to_m) / np.linalg.norm(to_m) > 0.999
+    out = d.run(10.0, Est(NEAR), until=lambda o: o.catch_outcome is not None)
+    assert out.catch_outcome is not None and out.catch_outcome.success
+    assert ("prey", "stalk") not in d.transitions()
+    # Stalk still steps back to Watch when its target leaves the space
+    d2 = Driver()
+    d2.start()
+    d2.run(8.0, Est(MID), until=at(Strategy.STALK))
+    d2.op.request({"cmd": "disallow", "strategy": "prey"})
+    d2.run(3.0, Est(FAR), until=at(Strategy.WATCH))
+    assert d2.transitions()[-1] == ("stalk", "watch")
+    assert "stalk target outside the reachable space" in d2.reasons()[-1]
 
 
 def test_lost_pose_holds_then_goes_to_spot_after_the_timeout() -> None:
