@@ -45,7 +45,7 @@ COUNTER_NAMES = (
     "vision_out_of_order", "vision_too_old", "vision_no_imu", "arm_history_missing",
     "vision_gated", "vision_fused", "keyframes", "init", "reinit", "reinit_gating",
     "reinit_lost", "reinit_stale", "smoother_error", "lost",
-    "smoother_compactions",
+    "smoother_compactions", "init_imu_inconsistent",
 )
 
 
@@ -107,7 +107,25 @@ class FusionConfig(BaseModel):
     unreliable_failure_ratio: float = Field(0.9, gt=0.0, le=1.0)
     reliable_success_ratio: float = Field(0.2, gt=0.0, le=1.0)
     max_position_sigma_m: float = Field(0.05, gt=0.0)
-    tracking_age_s: float = Field(0.3, gt=0.0)
+    #: "tracking" while the last fused vision is at most (the camera delay measured at run
+    #: time from the exposure stamps + tracking_age_s) old, else "coasting"
+    tracking_age_s: float = Field(0.15, gt=0.0)
+    delay_window: int = Field(60, ge=5, le=10000)
+    #: honest reliability: while coasting (no fresh vision) the estimate stays reliable
+    #: only while reliable_k x the RMS position error (sqrt of the covariance trace) is
+    #: within reliable_error_m -- the catch tolerance: it drops before the error can
+    #: exceed it.  While tracking, vision bounds the error (max_position_sigma_m)
+    reliable_error_m: float = Field(0.01, gt=0.0, le=1.0)
+    reliable_k: float = Field(2.0, ge=0.0, le=10.0)
+    #: a re-initialisation onto poses the prediction had rejected (gate_reinit_count gated
+    #: in a row) is only a hypothesis: unreliable until confirmed by reinit_confirm_s of
+    #: fused vision
+    reinit_confirm_s: float = Field(1.5, ge=0.0, le=30.0)
+    #: initialisation: the init poses must agree with the IMU's motion between them
+    #: (chi2 of the position residual of a constant-bias preintegration with a fitted
+    #: initial velocity, per pose, plus init_imu_slack_m)
+    init_imu_chi2: float = Field(16.27, gt=0.0, description="3-dof chi2, p = 0.999")
+    init_imu_slack_m: float = Field(0.003, ge=0.0)
     # EKF baseline
     ekf_tilt_sigma_rad: float = Field(0.01, ge=0.0, description="AHRS tilt error as noise")
     ekf_tilt_tau_s: float = Field(1.0, gt=0.0)
@@ -313,6 +331,8 @@ class EstimatorBase:
         self._success = SuccessWindow(c.success_window, c.unreliable_failure_ratio,
                                       c.reliable_success_ratio)
         self._last_vision_ns: int | None = None  # exposure of the last fused vision pose
+        self._delays: deque[float] = deque(maxlen=c.delay_window)
+        self._delay_s = 0.0
         self.latest: Estimate | None = None
         self._g = c.gravity_mps2
 
@@ -420,13 +440,32 @@ class EstimatorBase:
         age = (stamp_ns - self._last_vision_ns) * 1e-9 if self._last_vision_ns else math.inf
         if self._success.lost:
             return age, "lost"
-        return age, ("tracking" if age <= self.config.tracking_age_s else "coasting")
+        return age, ("tracking" if age <= self._delay_s + self.config.tracking_age_s
+                     else "coasting")
+
+    def _note_delay(self, exposure_ns: int) -> None:
+        """Camera delay measured at run time: newest IMU stamp - exposure when a vision
+        result is handled (p90 over the last ``delay_window`` frames)."""
+        if self._last_imu_ns is None or exposure_ns > self._last_imu_ns:
+            return
+        self._delays.append((self._last_imu_ns - exposure_ns) * 1e-9)
+        if len(self._delays) >= 5:
+            self._delay_s = float(np.percentile(np.fromiter(self._delays, float), 90))
+
+    def _honest(self, status: str, pose_cov: np.ndarray) -> bool:
+        """Coasting: reliable only while k x RMS position error <= reliable_error_m."""
+        if status != "coasting":
+            return True
+        c = self.config
+        var = float(pose_cov[3, 3] + pose_cov[4, 4] + pose_cov[5, 5])
+        return c.reliable_k * math.sqrt(max(var, 0.0)) <= c.reliable_error_m
 
     def _drain_vision(self) -> list[LiftedVision]:
         """Check and lift the queued vision results; failures go to the success window."""
         out: list[LiftedVision] = []
         while self._vision_in:
             exposure_ns, ok, c_T_m, cov, _reason = self._vision_in.popleft()
+            self._note_delay(exposure_ns)
             if not ok:
                 self.counters["vision_failed"] += 1
                 self._push_success(False)

@@ -134,8 +134,8 @@ class EkfFusion(_InitMixin, EstimatorBase):
         v = v + am * dt
         self._base = (stamp_ns, p, v, ag, ba, R, pc, vc, sig)
         age, status = self._status(stamp_ns)
-        reliable = self._initialised and status != "lost" and sig <= \
-            self.config.max_position_sigma_m
+        reliable = (self._initialised and status != "lost" and self._honest(status, pc)
+                    and sig <= self.config.max_position_sigma_m)
         if not self._initialised and status != "lost":
             status = "init"
         g_T_m = make_T(R, p) @ self.i_T_m

@@ -43,6 +43,8 @@ from duav.geometry import log_so3, skew
 
 _E_Z = np.array([0.0, 0.0, 1.0])
 _DUP_NS = 500_000  # two exposures closer than 0.5 ms are the same frame
+_COV_IMU_NS = 50_000_000  # the IMU path propagates a covariance older than this
+_GRAVITY_DIR = np.array([0.0, 0.0, -1.0])
 
 
 @dataclass
@@ -120,6 +122,10 @@ class GtsamFusion(EstimatorBase):
         self._P_im = gtsam.Pose3(self.i_T_m)
         self._base: _Base | None = None
         self._reset_requested = False
+        #: after a re-initialisation from gated poses: unreliable until vision is fused
+        #: up to this exposure (reinit_confirm_s later)
+        self._confirm_until_ns: int | None = None
+        self._reinit_from_gating = False
         self._t0_ns: int | None = None
         self._lag_ns = int(c.smoother_lag_s * 1e9)
         self._reset_smoother()
@@ -216,6 +222,13 @@ class GtsamFusion(EstimatorBase):
         b.last_ns, b.last_a, b.last_w = stamp_ns, a, w
         nav = b.pim.predict(b.nav, b.bias)
         b.nav_now = nav
+        if stamp_ns - b.cov_ns >= _COV_IMU_NS:
+            # no update() for a while (a frozen camera sends nothing): the covariance
+            # must grow on the IMU path too, or a drifting estimate would stay reliable
+            R = nav.attitude().matrix()
+            b.P = propagate_cov(b.P, R, a - b.bias_a, (stamp_ns - b.cov_ns) * 1e-9, self.noise)
+            b.cov_ns = stamp_ns
+            self._publish_cov(b, R)
         return self._estimate(stamp_ns, nav, w, b)
 
     def _step_cov(self, b: _Base, nav: gtsam.NavState, a: np.ndarray) -> None:
@@ -236,7 +249,10 @@ class GtsamFusion(EstimatorBase):
         g_T_m = nav.pose().compose(self._P_im).matrix()
         age, status = self._status(stamp_ns)
         reliable = (self._initialised and status != "lost"
-                    and b.pos_sigma_max <= self.config.max_position_sigma_m)
+                    and b.pos_sigma_max <= self.config.max_position_sigma_m
+                    and self._honest(status, b.pose_cov)
+                    and (self._confirm_until_ns is None
+                         or (self._last_vision_ns or 0) >= self._confirm_until_ns))
         if not self._initialised:
             status = "init" if status != "lost" else status
         return make_estimate(stamp_ns, g_T_m, nav.velocity(), w - b.bias_g, b.bias_a,
@@ -401,6 +417,7 @@ class GtsamFusion(EstimatorBase):
             recent = self._gated[-self.config.init_frames:]
             self._reset_smoother()
             self._init_buf = recent[:-1]
+            self._reinit_from_gating = True
         return False
 
     def _after_keyframe(self, m: LiftedVision) -> None:
@@ -472,9 +489,11 @@ class GtsamFusion(EstimatorBase):
                     ang > c.init_max_rate_rps * dt + 0.05:
                 buf[:] = buf[-1:]
                 return False
-        first = last[0]
-        dt = (m.exposure_ns - first.exposure_ns) * 1e-9
-        v0 = (m.g_T_i[:3, 3] - first.g_T_i[:3, 3]) / dt
+        v0 = self._imu_consistent(last, n)
+        if v0 is None:
+            self.counters["init_imu_inconsistent"] += 1
+            buf[:] = buf[-1:]
+            return False
         n_ = self.noise
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -495,6 +514,9 @@ class GtsamFusion(EstimatorBase):
         self._kf_t, self._kf_key = [m.exposure_ns], [0]
         self._initialised = True
         self.counters["init"] += 1
+        if self._reinit_from_gating:
+            self._reinit_from_gating = False
+            self._confirm_until_ns = m.exposure_ns + int(c.reinit_confirm_s * 1e9)
         self._init_buf = []
         self._kf_nav = gtsam.NavState(gtsam.Pose3(m.g_T_i), v0)
         self._kf_bias = gtsam.imuBias.ConstantBias()
@@ -503,6 +525,45 @@ class GtsamFusion(EstimatorBase):
         if self._last_vision_ns is None or m.exposure_ns > self._last_vision_ns:
             self._last_vision_ns = m.exposure_ns
         return True
+
+    def _imu_consistent(self, poses: list[LiftedVision], n: int) -> np.ndarray | None:
+        """The init poses must agree with the IMU's motion between them.
+
+        Positions: ``p_k = p_0 + v_0 dt_k + g dt_k^2 / 2 + R_0 dP_0k`` (zero-bias
+        preintegration from the first pose), ``v_0`` fitted by least squares; each residual
+        must pass a chi2 test against the vision covariance + the accel-bias prior over dt
+        + ``init_imu_slack_m``.  Rotations: ``R_k`` against ``R_0 dR_0k``.  Returns the
+        velocity (3,) at the last pose, or None if inconsistent (or no IMU to check).
+        """
+        c = self.config
+        p0, R0 = poses[0].g_T_i[:3, 3], poses[0].g_T_i[:3, :3]
+        t0 = poses[0].exposure_ns
+        rows = []
+        for m in poses[1:]:
+            pim = self._preintegrate(t0, m.exposure_ns, n, gtsam.imuBias.ConstantBias())
+            if pim is None:
+                return None
+            dt = (m.exposure_ns - t0) * 1e-9
+            r = m.g_T_i[:3, 3] - p0 - 0.5 * self._g * _GRAVITY_DIR * dt * dt \
+                - R0 @ pim.deltaPij()
+            rows.append((dt, r, pim, m))
+        den = sum(dt * dt for dt, *_ in rows)
+        v0 = sum(dt * r for dt, r, *_ in rows) / den
+        s0 = poses[0].cov_i
+        for dt, r, pim, m in rows:
+            e = r - v0 * dt
+            Rk = m.g_T_i[:3, :3]
+            cov = (Rk @ m.cov_i[3:, 3:] @ Rk.T + R0 @ s0[3:, 3:] @ R0.T
+                   + np.eye(3) * ((0.5 * self.noise["ba0"] * dt * dt) ** 2
+                                  + c.init_imu_slack_m ** 2))
+            if float(e @ np.linalg.solve(cov, e)) > c.init_imu_chi2:
+                return None
+            dR = log_so3((R0 @ pim.deltaRij().matrix()).T @ Rk)
+            sr = math.sqrt(float(np.trace(m.cov_i[:3, :3]) + np.trace(s0[:3, :3])))
+            if float(np.linalg.norm(dR)) > 4.0 * sr + self.noise["bg0"] * dt + 0.02:
+                return None
+        dt, _r, pim, _m = rows[-1]
+        return v0 + self._g * _GRAVITY_DIR * dt + R0 @ pim.deltaVij()
 
     def _joint_P(self, key: int, R: np.ndarray) -> np.ndarray:
         isam = self._smoother.getISAM2()
