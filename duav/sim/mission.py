@@ -82,6 +82,12 @@ class MissionResult:
     vision: collections.Counter[str] = field(default_factory=collections.Counter)
     fri: dict[str, int] = field(default_factory=dict)
     t_end_s: float = 0.0
+    #: lost tracks: {"t_s", "lost_for_s", "reacquired" (back in a following strategy, not
+    #: given up to Spot)}; lost_for_s is nan for a loss still open at the end
+    losses: list[dict[str, Any]] = field(default_factory=list)
+    strategy_counters: dict[str, int] = field(default_factory=dict)
+    #: (t_s, strategy, target_method, hold_reason) whenever the method or reason changes
+    methods: list[tuple[float, str, str, str]] = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -109,7 +115,7 @@ class MissionResult:
         e = np.asarray(self.tracking_err_mm) if self.tracking_err_mm else np.array([np.nan])
         return {"success": self.success, "time_to_catch_s": self.time_to_catch_s,
                 "strategies": [t[2] for t in self.transitions],
-                "catches": self.catches, "grabs": len(self.grabs),
+                "catches": self.catches, "grabs": len(self.grabs), "losses": self.losses,
                 "disagreements": len(self.disagreements),
                 "tracking_err_mm_p50": float(np.nanmedian(e)),
                 "tracking_err_mm_p95": float(np.nanpercentile(e, 95)),
@@ -191,6 +197,19 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
             fusion.update()
         if t >= next_step:
             out = strat.step(t)
+            t_rel = (t - T0_NS) / 1e9
+            key = (str(out.strategy), out.target_method, out.hold_reason.split(":")[0])
+            if not res.methods or res.methods[-1][1:] != key:
+                res.methods.append((t_rel, *key))
+            lost_open = bool(res.losses) and not res.losses[-1]["closed"]
+            if math.isfinite(out.lost_s) and not lost_open:
+                res.losses.append({"t_s": t_rel - out.lost_s, "lost_for_s": math.nan,
+                                   "reacquired": False, "closed": False})
+            elif not math.isfinite(out.lost_s) and lost_open:
+                loss = res.losses[-1]
+                loss["closed"] = True
+                loss["lost_for_s"] = t_rel - loss["t_s"]
+                loss["reacquired"] = out.strategy.value in ("watch", "stalk", "prey", "catch")
             if cfg.overlay_on_prey and out.strategy.value == "prey":
                 drone.start_overlay(t)
             for ev in out.events:
@@ -231,4 +250,5 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
     res.fri = {"missed": st.missed, "trips": st.trips, "quality": st.quality,
                "remote_rejected": remote.rejected_setpoints}
     res.t_end_s = (t - T0_NS) / 1e9
+    res.strategy_counters = {k: int(v) for k, v in vars(strat.counters).items()}
     return res

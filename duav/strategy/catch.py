@@ -96,6 +96,8 @@ class CatchPlanner:
         #: first time the measured flange was within grab_trigger_m of the dock point
         self.trigger_ns: int | None = None
         self.last_prediction: GrabPrediction | None = None
+        #: since when the aim has been outside the reachable space (None: inside)
+        self.outside_since_ns: int | None = None
 
     def marker_at(self, t_ns: int) -> np.ndarray:
         """Saved marker pose predicted at constant velocity to ``t_ns``."""

@@ -123,7 +123,8 @@ class StrategyConfig(BaseModel):
     catch_max_vision_age_s: float = Field(0.3, gt=0.0, le=30.0)
     #: adaptive: Catch needs vision <= measured delay + this (3 frame periods at 30 Hz)
     catch_vision_age_margin_s: float = Field(0.1, gt=0.0, le=5.0)
-    lost_timeout_s: float = Field(1.0, ge=0.0, le=30.0)
+    #: a lost track (pose unusable) is re-acquired for at most this long, then Spot
+    lost_timeout_s: float = Field(3.0, ge=0.0, le=30.0)
     silent_timeout_s: float = Field(
         10.0, ge=0.0, le=120.0,
         description="no estimate at all (the estimator is silent, e.g. restarting): hold the "
@@ -138,6 +139,35 @@ class StrategyConfig(BaseModel):
     catch_sigma_ang_rad: float = Field(0.05, gt=0.0)
     #: a strategy is left when sigma exceeds ``cov_hysteresis`` x its threshold
     cov_hysteresis: float = Field(2.0, ge=1.0, le=10.0)
+
+    # --- re-acquisition of a lost track (Watch/Stalk/Prey with the pose unusable): aim at
+    # the marker where it should be -- the latest estimate if it continues the last usable
+    # one (the fusion's IMU-propagated estimate), else the last usable one propagated at
+    # constant velocity (at most reacq_predict_max_s) -- back off until the whole marker
+    # plus reacq_sigma_k x its position uncertainty fits reacq_fill of the half field of
+    # view, then after reacq_backoff_s a bounded search (the look point stepped around a
+    # circle, reacq_dwell_s per point) until lost_timeout_s
+    reacquire: bool = True
+    camera_half_fov_rad: float = Field(0.37, gt=0.05, lt=1.5,
+                                       description="smaller half field of view (vertical)")
+    marker_radius_m: float = Field(0.075, gt=0.0, le=1.0)
+    reacq_fill: float = Field(0.7, gt=0.1, le=1.0)
+    reacq_sigma_k: float = Field(2.0, ge=0.0, le=10.0)
+    reacq_backoff_s: float = Field(1.0, ge=0.0, le=30.0)
+    reacq_dwell_s: float = Field(0.3, gt=0.0, le=10.0)
+    reacq_search_points: int = Field(6, ge=1, le=64)
+    reacq_accel_mps2: float = Field(0.5, ge=0.0, le=50.0,
+                                    description="unknown marker acceleration while lost")
+    reacq_predict_max_s: float = Field(1.0, ge=0.0, le=30.0)
+    reacq_gate_m: float = Field(0.05, ge=0.0, le=2.0)
+    #: Spot without any usable estimate for spot_search_after_s: scan around the Spot pose
+    #: (pitch/yaw offsets and a step back), spot_search_dwell_s each, cyclically
+    spot_search_after_s: float = Field(5.0, gt=0.0, le=600.0)
+    spot_search_dwell_s: float = Field(1.5, gt=0.0, le=60.0)
+    spot_search_rpy_rad: tuple[Vec3, ...] = (
+        (0.0, 0.0, 0.0), (0.25, 0.0, 0.0), (-0.25, 0.0, 0.0), (0.0, 0.3, 0.0),
+        (0.0, -0.3, 0.0))
+    spot_search_back_m: float = Field(0.08, ge=0.0, le=0.5)
 
     # --- dwell / hysteresis of the machine
     min_dwell_s: float = Field(0.5, ge=0.0, le=30.0)
@@ -216,6 +246,8 @@ class StrategyConfig(BaseModel):
     arm_sigma_rad: float = Field(0.002, ge=0.0, le=1.0)
     dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
     catch_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    #: an aim outside the reachable space is followed at its edge this long, then abort
+    catch_outside_s: float = Field(0.3, ge=0.0, le=10.0)
     retreat_distance_m: float = Field(0.15, ge=0.0, le=1.0)
     retreat_tol_m: float = Field(0.01, gt=0.0, le=0.2)
     retreat_timeout_s: float = Field(3.0, gt=0.0, le=60.0)

@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from duav.geometry import inv, is_transform, log_so3
+from duav.geometry import R_from_rpy, inv, is_transform, log_so3
 from duav.strategy.catch import CatchPlanner, catch_error, catch_horizon_s
 from duav.strategy.config import CHAIN, Strategy, StrategyConfig
 from duav.strategy.path import PathLimits, PathStep, brake_step, path_step
-from duav.strategy.setpoint import FollowTarget, SetpointGenerator, predict_marker
+from duav.strategy.setpoint import FollowTarget, SetpointGenerator, look_at_R, predict_marker
 from duav.strategy.types import (
     CatchOutcome,
     Estimate,
@@ -90,6 +90,8 @@ class StrategyOperator:
         self._vis_delays: collections.deque[float] = collections.deque(
             maxlen=self.cfg.vision_delay_window)
         self._v_h = np.zeros(3)  # measured flange velocity in g
+        self._last_usable: Estimate | None = None
+        self._spot_since_ns: int | None = None  # in Spot without a usable estimate since
 
     # ================================================================== configuration
     def _set_config(self, cfg: StrategyConfig) -> None:
@@ -369,6 +371,7 @@ class StrategyOperator:
         lim, _ = self._vision_limits()
         if vis > lim:
             return None, f"no vision for {vis:.2f} s > {lim:.2f} s"
+        self._last_usable = est
         return est, "ok"
 
     def _est_ok(self, est: Estimate | None, s: Strategy, now_ns: int, factor: float = 1.0
@@ -594,6 +597,7 @@ class StrategyOperator:
                 # that the restarted estimator initialises from the next frames; the
                 # episode gets silent_timeout_s (restart and initialisation) before Spot.
                 self._lost_silent = self._estimator_silent(now_ns)
+                self._n["tracks_lost"] += 1
             lost_s = (now_ns - self._lost_since_ns) * 1e-9
             silent = self._lost_silent
             timeout = self.cfg.silent_timeout_s if silent else self.cfg.lost_timeout_s
@@ -604,14 +608,22 @@ class StrategyOperator:
                 else:
                     hold_reason = "idle"
             else:
-                hold_reason = f"{'estimator silent' if silent else 'pose lost'}: {why}"
+                t = (self._reacquire(now_ns, lost_s)
+                     if (self.cfg.reacquire and arm_ok and not silent) else None)
+                if t is None:
+                    hold_reason = f"{'estimator silent' if silent else 'pose lost'}: {why}"
+                else:
+                    target, method, d_m = t.g_T_h, t.method, t.d_m
+                    self._n["reacquire_steps"] += 1
         else:
+            if self._lost_since_ns is not None and s in _FOLLOWING:
+                self._n["tracks_reacquired"] += 1
             self._lost_since_ns = None
             if arm_ok:
                 self._transitions(now_ns, est, tg)
             s = self.strategy
             if s is Strategy.SPOT:
-                target, method = self._spot_target(), "spot"
+                target, method = self._spot_search(now_ns, est)
             elif s is Strategy.CATCH:
                 target, method, hold_reason, lim = self._step_catch(now_ns, arm_ok)
             elif s in _FOLLOWING and tg is not None:
@@ -623,6 +635,8 @@ class StrategyOperator:
         if target is not None and not arm_ok:
             hold_reason = "no fresh arm state"
             target = None
+        if self.strategy is not Strategy.SPOT or est is not None:
+            self._spot_since_ns = None
         return self._output(now_ns, target, lim, method, d_m, hold_reason, e_adv, s_adv,
                             hold=target is None, move=arm_ok, dt=dt)
 
@@ -630,6 +644,94 @@ class StrategyOperator:
         """No estimate (usable or not) for longer than ``max_estimate_age_s``."""
         est = self._est
         return est is None or (now_ns - est.stamp_ns) * 1e-9 > self.cfg.max_estimate_age_s
+
+    # ================================================================== re-acquisition
+    def _look_point(self, now_ns: int) -> tuple[np.ndarray, float] | None:
+        """Where the lost marker should be now and the RMS of that position [m].
+
+        The latest estimate (the fusion's IMU-propagated estimate of now, flagged
+        unreliable while it coasts) if it continues the last usable one; otherwise the
+        last usable one propagated at constant velocity (for at most reacq_predict_max_s).
+        """
+        cfg = self.cfg
+        u = self._last_usable
+        if u is None:
+            return None
+        dt = min(max((now_ns - u.stamp_ns) * 1e-9, 0.0), cfg.reacq_predict_max_s)
+        p_u = u.g_T_m[:3, 3] + u.v_g * dt
+        sig_u = (math.sqrt(max(float(np.trace(u.cov[3:, 3:])), 0.0))
+                 + 0.5 * cfg.reacq_accel_mps2 * dt * dt)
+        e = self._est
+        if e is not None and e is not u and (now_ns - e.stamp_ns) * 1e-9 <= 0.1:
+            p_e = e.g_T_m[:3, 3] + e.v_g * max((now_ns - e.stamp_ns) * 1e-9, 0.0)
+            sig_e = math.sqrt(max(float(np.trace(e.cov[3:, 3:])), 0.0))
+            if float(np.linalg.norm(p_e - p_u)) <= 3.0 * sig_u + cfg.reacq_gate_m:
+                return p_e, sig_e
+        return p_u, sig_u
+
+    def _reacquire(self, now_ns: int, lost_s: float) -> FollowTarget | None:
+        """Target for a lost track: aim at the look point, back off until the marker and
+        its uncertainty fit the image, then a bounded search around it."""
+        cfg = self.cfg
+        look = self._look_point(now_ns)
+        if look is None or self._arm_T is None:
+            return None
+        p_m, sig = look
+        g_T_c = self._arm_T @ self.sp.h_T_c
+        r = cfg.marker_radius_m + cfg.reacq_sigma_k * sig
+        d_fit = r / math.tan(cfg.reacq_fill * cfg.camera_half_fov_rad)
+        phase, p_look = "aim", p_m
+        if lost_s > cfg.reacq_backoff_s:
+            phase = "search"
+            n = cfg.reacq_search_points
+            k = int((lost_s - cfg.reacq_backoff_s) / cfg.reacq_dwell_s) % (n + 1)
+            if k > 0:
+                w = g_T_c[:3, 3] - p_m
+                u0 = w / max(float(np.linalg.norm(w)), 1e-9)
+                e1 = np.cross(np.array([0.0, 0.0, 1.0]), u0)
+                if float(np.linalg.norm(e1)) < 1e-6:
+                    e1 = g_T_c[:3, 0]
+                e1 = e1 / np.linalg.norm(e1)
+                e2 = np.cross(u0, e1)
+                a = 2.0 * math.pi * (k - 1) / n
+                rho = max(cfg.reacq_sigma_k * sig, cfg.marker_radius_m)
+                p_look = p_m + rho * (math.cos(a) * e1 + math.sin(a) * e2)
+        w = g_T_c[:3, 3] - p_look
+        d_now = float(np.linalg.norm(w))
+        if d_now < 1e-6:
+            return None
+        u = w / d_now
+        R_gc = look_at_R(-u, g_T_c[:3, 0])
+        d_min = min(max(d_now, d_fit, cfg.d_prey_m), cfg.d_watch_max_m)
+        return self.sp.on_line(p_look, u, R_gc, d_min, f"reacquire_{phase}",
+                               d_floor_m=cfg.d_prey_m)
+
+    def _spot_search(self, now_ns: int, est: Estimate | None
+                     ) -> tuple[np.ndarray | None, str]:
+        """Spot; without a usable estimate for spot_search_after_s a cyclic scan around it
+        (the marker may be just out of the image, or cut off at its border).  A resumed
+        operator holds the measured pose instead (no scan)."""
+        cfg = self.cfg
+        base = self._spot_target()
+        if est is not None or self._resume_at_arm:
+            self._spot_since_ns = None
+            return base, "spot"
+        if self._spot_since_ns is None:
+            self._spot_since_ns = now_ns
+        t = (now_ns - self._spot_since_ns) * 1e-9 - cfg.spot_search_after_s
+        if t < 0.0:
+            return base, "spot"
+        self._n["spot_search_steps"] += 1
+        offs = cfg.spot_search_rpy_rad
+        k = int(t / cfg.spot_search_dwell_s) % (2 * len(offs))
+        T = cfg.g_T_spot()
+        T[:3, :3] = T[:3, :3] @ R_from_rpy(*offs[k % len(offs)])
+        if k >= len(offs):  # second round one step back along the camera axis
+            T[:3, 3] -= cfg.spot_search_back_m * T[:3, 2]
+        p = self.sp.space.project(T[:3, 3], max(cfg.reach_margin_m, 1e-3))
+        if p is not None:
+            T[:3, 3] = p
+        return T, "spot_search"
 
     def _follow_target(self, s: Strategy, tg: dict[str, Any]) -> FollowTarget:
         """Target of a following strategy.  Prey: a marker out of reach is followed to the
@@ -740,7 +842,16 @@ class StrategyOperator:
                 aim, _ = c.aim(now_ns, g_T_h)
                 margin = float(self.sp.space.signed_margin(aim[:3, 3]))
                 if margin > 0.0:
+                    c.outside_since_ns = None
                     return aim, "catch", "", self._lim_catch
+                # a moving marker may carry the aim briefly out of reach: wait at the edge
+                if c.outside_since_ns is None:
+                    c.outside_since_ns = now_ns
+                p = self.sp.space.project(aim[:3, 3], 1e-3)
+                if (now_ns - c.outside_since_ns) * 1e-9 <= cfg.catch_outside_s and p is not None:
+                    aim = aim.copy()
+                    aim[:3, 3] = p
+                    return aim, "catch_edge", "", self._lim_catch
                 g_T_m_ref, ref = c.reference(now_ns)
                 pos, ang = catch_error(g_T_h, g_T_m_ref, cfg.dock_standoff_m)
                 self._finish(now_ns, False,
@@ -834,6 +945,8 @@ class StrategyOperator:
             catch_outcome=outcome,
             counters=StrategyCounters(**self._n),
             vision_delay_s=math.nan if self.vision_delay_s is None else self.vision_delay_s,
+            lost_s=(math.nan if self._lost_since_ns is None
+                    else (now_ns - self._lost_since_ns) * 1e-9),
         )
 
     def _base(self) -> np.ndarray:

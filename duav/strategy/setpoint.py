@@ -166,20 +166,31 @@ class SetpointGenerator:
         """Wait for a marker out of reach at the edge of the space: the smallest follow
         distance >= ``d_min_m`` on the follow line of ``frame`` whose flange is inside the
         space with the margin (method "edge"); failing that the Watch fallbacks."""
-        cfg = self.cfg
-        p_m = g_T_m[:3, 3]
         g_T_c_now = None if g_T_h_now is None else g_T_h_now @ self.h_T_c
         u, R_gc = self._line(g_T_m, frame, g_T_c_now)
+        t = self.on_line(g_T_m[:3, 3], u, R_gc, d_min_m, "edge")
+        return t if t is not None else self.watch(g_T_m, frame, g_T_h_now)
+
+    def on_line(self, p_m: np.ndarray, u: np.ndarray, R_gc: np.ndarray, d_min_m: float,
+                method: str, d_floor_m: float | None = None) -> FollowTarget | None:
+        """Camera on the line ``p_m + d u`` (unit u, rotation g_R_c) at the smallest
+        d >= ``d_min_m`` (up to d_watch_max) whose flange is inside the space with the
+        margin; with ``d_floor_m``, failing that the largest such d in [d_floor, d_min]
+        (as far back as the space allows); else None."""
+        cfg = self.cfg
         ds = d_min_m + cfg.d_search_step_m * np.arange(
             int(np.ceil(max(cfg.d_watch_max_m - d_min_m, 0.0) / cfg.d_search_step_m)) + 1)
+        if d_floor_m is not None and d_floor_m < d_min_m:
+            ds = np.concatenate([ds, d_min_m - cfg.d_search_step_m * np.arange(
+                1, int(np.ceil((d_min_m - d_floor_m) / cfg.d_search_step_m)) + 1)])
         off = R_gc @ self.c_T_h[:3, 3]
         m = self.space.signed_margin(p_m[None, :] + ds[:, None] * u[None, :] + off[None, :])
         ok = np.nonzero(m > cfg.reach_margin_m)[0]
         if len(ok) == 0:
-            return self.watch(g_T_m, frame, g_T_h_now)
+            return None
         k = int(ok[0])
         g_T_h = self._pose_at(p_m, u, R_gc, float(ds[k]))
-        return FollowTarget(g_T_h, g_T_h @ self.h_T_c, float(ds[k]), float(m[k]), "edge", True)
+        return FollowTarget(g_T_h, g_T_h @ self.h_T_c, float(ds[k]), float(m[k]), method, True)
 
     def watch(
         self, g_T_m: np.ndarray, frame: FollowFrame, g_T_h_now: np.ndarray | None

@@ -117,6 +117,10 @@ class StrategyCounters:
     catches_failure: int = 0
     bad_clock_steps: int = 0
     grabs_aborted: int = 0  # the trigger was reached but the predicted error was too large
+    tracks_lost: int = 0  # a following strategy lost a usable pose
+    tracks_reacquired: int = 0  # ... and got it back before lost_timeout_s
+    reacquire_steps: int = 0  # steps spent aiming/backing off/searching for a lost track
+    spot_search_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -162,3 +166,5 @@ class StrategyOutput:
     counters: StrategyCounters
     #: camera delay measured from the estimates' vision ages (p90, s), nan until measured
     vision_delay_s: float = float("nan")
+    #: how long the current track has been lost (s), nan while tracking
+    lost_s: float = float("nan")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from duav.sim.drone import DroneConfig
 from duav.sim.mission import MissionConfig, run_mission
 
 
@@ -43,3 +44,21 @@ def test_slow_jittery_camera_docks_without_retuning() -> None:
                                     camera_jitter_s=0.03))
     assert res.success, (res.transitions, res.catches)
     assert res.grabs and not res.disagreements, res.catches
+
+
+def test_lost_track_is_reacquired_when_the_drone_moves_while_occluded() -> None:
+    """Issue 11 item 4: the marker is occluded for 2 s while the drone makes the thesis
+    Y move (20 cm) in Prey.  The lost track aims at the fusion's IMU-propagated estimate,
+    backs off and searches: re-acquired within 3 s, never back to Spot."""
+    hover = DroneConfig(motion="waypoints", seed=1, gust_bandwidth_hz=0.5,
+                        waypoints=[(0, 1.30, 0.12, 0.52), (4, 1.30, 0.12, 0.52),
+                                   (9, 0.76, 0.0, 0.45)],
+                        gust_amplitude_m=0.004, overlay=("y_move",), overlay_start_s=None,
+                        y_move_hold_s=0.5, y_move_distance_m=0.2)
+    res = run_mission(MissionConfig(seed=1, duration_s=11.0, drone=hover,
+                                    overlay_on_prey=True, occlusions_s=[(6.5, 8.5)]))
+    assert [t[2] for t in res.transitions][:4] == ["spot", "watch", "stalk", "prey"]
+    assert "spot" not in [t[2] for t in res.transitions][1:]
+    assert res.losses and all(x["reacquired"] and x["lost_for_s"] < 3.0 for x in res.losses)
+    assert any(m[2].startswith("reacquire") for m in res.methods)
+    assert res.strategy_counters["tracks_reacquired"] == res.strategy_counters["tracks_lost"]

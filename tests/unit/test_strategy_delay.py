@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from duav.strategy import Strategy, StrategyConfig
+from duav.strategy import Strategy
 from tests.unit.test_strategy_machine import NEAR, Driver, Est
 
 

@@ -153,8 +153,8 @@ def test_prey_waits_at_the_edge_for_a_target_out_of_reach_stalk_demotes() -> Non
     assert "stalk target outside the reachable space" in d2.reasons()[-1]
 
 
-def test_lost_pose_holds_then_goes_to_spot_after_the_timeout() -> None:
-    """The estimator says the track is lost: hold for lost_timeout_s, then Spot."""
+def test_lost_pose_reacquires_then_goes_to_spot_after_the_timeout() -> None:
+    """The estimator says the track is lost: re-acquire for lost_timeout_s, then Spot."""
     d = Driver()
     d.start()
     d.run(8.0, Est(MID), until=at(Strategy.STALK))
@@ -165,9 +165,19 @@ def test_lost_pose_holds_then_goes_to_spot_after_the_timeout() -> None:
     lost_for = (len(d.outs) - n0) * 0.01
     cfg = d.op.cfg
     assert cfg.lost_timeout_s - 0.02 <= lost_for <= cfg.lost_timeout_s + 0.05
-    held = [o for o in d.outs[n0:] if o.hold_reason.startswith("pose lost")]
-    assert held and all(o.g_T_target is None for o in held)
-    assert out.counters.estimates_unreliable > 0
+    # while lost it re-acquired: aimed at where the marker should be, then a bounded
+    # search around it; every target inside the space
+    lost = d.outs[n0:-1]
+    methods = [o.target_method for o in lost]
+    assert "reacquire_aim" in methods and "reacquire_search" in methods
+    space = d.op.sp.space
+    views = set()
+    for o in lost:
+        if o.target_method.startswith("reacquire"):
+            assert space.contains(o.g_T_target[:3, 3])
+            views.add(tuple(np.round((o.g_T_target @ d.op.sp.h_T_c)[:3, 2], 3)))
+    assert len(views) >= 4  # the search looked in several directions
+    assert out.counters.estimates_unreliable > 0 and out.counters.tracks_lost == 1
 
 
 def test_silent_estimator_holds_for_the_silent_timeout_then_spot() -> None:
@@ -232,10 +242,19 @@ def test_bad_estimates_never_move_the_arm_and_lead_to_spot(bad: str) -> None:
                "stale_vision": Est(MID + 0.2, vision_age_s=10.0)}[bad]
     n0 = len(d.outs)
     d.run(0.5, bad_est)
-    # no motion toward the (moved) bad estimate: only the tiny braking of the settled arm
-    assert np.linalg.norm(d.g_T_h[:3, 3] - g_T_h0[:3, 3]) < 1e-3
-    assert all(o.g_T_target is None for o in d.outs[n0:])
-    assert all(o.holding for o in d.outs[n0:])
+    # no motion toward the (moved) bad estimate: it does not continue the last usable one,
+    # so the re-acquisition aims where the last usable one says the marker is (at most
+    # backing off so that the whole marker fits the image)
+    for o in d.outs[n0:]:
+        assert o.g_T_target is None or o.target_method == "reacquire_aim"
+        if o.g_T_target is not None:
+            g_T_c = o.g_T_target @ d.op.sp.h_T_c
+            to_m = MID - g_T_c[:3, 3]
+            assert float(g_T_c[:3, 2] @ to_m) / np.linalg.norm(to_m) > 0.9998
+    h_T_c = d.op.sp.h_T_c
+    cam0, cam1 = (g_T_h0 @ h_T_c)[:3, 3], (d.g_T_h @ h_T_c)[:3, 3]
+    assert np.linalg.norm(cam1 - (MID + 0.2)) >= np.linalg.norm(cam0 - (MID + 0.2)) - 1e-3
+    assert np.linalg.norm(cam1 - MID) >= np.linalg.norm(cam0 - MID) - 1e-3
     d.run(3.0, bad_est, until=at(Strategy.SPOT))
     assert d.transitions()[-1] == (s0.value, "spot")
     c = d.outs[-1].counters
