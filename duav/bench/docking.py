@@ -10,6 +10,16 @@ Two parts, each beside its baseline in the same run:
   ``time_to_catch_s`` from the mission start (the drone arrives after ~9 s), ``catch_s`` from
   entering Catch to the grab, ``attempts_mean`` catch attempts per mission (a failed one is
   retreated from and retried).
+* **conditions** (issue 11, in-process, ``--cond-runs`` seeds each from ``--cond-seed0`` on,
+  disjoint from the seeds used while developing): a drone that keeps moving (random motion
+  8 cm RMS at 0.3 Hz, gusts 4 cm RMS, the thesis Y move started in Prey with a slow yaw),
+  cameras 50 ms and 400 ms late with +-30 ms jitter, a 2 s occlusion during the Y move in
+  Prey.  Ours beside a baseline = the same code with the issue-11 features switched off
+  by config (fixed vision-age limits, grab on the mean error, no re-acquisition, old
+  fusion reliability; the Prey edge-following cannot be switched off).  Per condition:
+  catches against truth, time to catch, attempts, grabs, grabs where the strategy's
+  verdict disagrees with truth (each listed), losses re-acquired within 3 s, reliable
+  estimates more than 1 cm off truth.
 * **graph** (``--graph-runs`` runs of ``graph.yaml`` through the launcher, real processes on
   Zenoh): per-stage latency from the messages' traces (exposure → image → detection →
   estimate → setpoint → FRI command; the goal is image arrival → setpoint < 15 ms p99),
@@ -20,6 +30,8 @@ Two parts, each beside its baseline in the same run:
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -30,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from duav.bench.common import percentiles
+from duav.fusion import FusionConfig
 from duav.sim.drone import DroneConfig
 from duav.sim.mission import MissionConfig, run_mission
 from duav.strategy import StrategyConfig, catch_error
@@ -43,6 +56,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph-runs", type=int, default=2, help="runs of graph.yaml (0: none)")
     p.add_argument("--graph-duration", type=float, default=40.0, help="seconds per graph run")
     p.add_argument("--graph", default=str(REPO / "graph.yaml"))
+    p.add_argument("--cond-runs", type=int, default=10, help="seeds per condition (0: none)")
+    p.add_argument("--cond-baseline-runs", type=int, default=5,
+                   help="seeds per condition for the baseline")
+    p.add_argument("--cond-seed0", type=int, default=101,
+                   help="first seed (development used seeds < 10)")
+    p.add_argument("--conditions", default=",".join(CONDITIONS),
+                   help="comma-separated subset of " + ", ".join(CONDITIONS))
+    p.add_argument("--skip-catch", action="store_true", help="skip the gusting-hover part")
+    p.add_argument("--jobs", type=int, default=1, help="missions in parallel")
 
 
 def _hover(seed: int, gust_m: float) -> DroneConfig:
@@ -51,6 +73,125 @@ def _hover(seed: int, gust_m: float) -> DroneConfig:
                        waypoints=[(0, 1.30, 0.12, 0.52), (4, 1.30, 0.12, 0.52),
                                   (9, 0.76, 0.0, 0.45)],
                        gust_amplitude_m=gust_m, gust_bandwidth_hz=0.5)
+
+
+_APPROACH = [(0, 1.30, 0.12, 0.52), (4, 1.30, 0.12, 0.52), (9, 0.76, 0.0, 0.45)]
+
+#: issue 11 conditions: MissionConfig keyword updates (the drone is built per seed)
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "hover_gust_4mm": {"drone": {"gust_amplitude_m": 0.004}},
+    "random_8cm_0.3Hz": {"drone": {"gust_amplitude_m": 0.0, "overlay": ("random",),
+                                   "overlay_start_s": 0.0, "random_amplitude_m": 0.08,
+                                   "random_bandwidth_hz": 0.3}},
+    "gust_4cm": {"drone": {"gust_amplitude_m": 0.04}},
+    "y_move_in_prey_yaw": {"drone": {"gust_amplitude_m": 0.004, "overlay": ("y_move",),
+                                     "overlay_start_s": None, "y_move_hold_s": 1.0,
+                                     "yaw_amplitude_rad": 0.15, "yaw_period_s": 8.0},
+                           "overlay_on_prey": True},
+    "delay_50ms_jitter_30ms": {"drone": {"gust_amplitude_m": 0.004},
+                               "camera_delay_s": 0.05, "camera_jitter_s": 0.03},
+    "delay_400ms_jitter_30ms": {"drone": {"gust_amplitude_m": 0.004},
+                                "camera_delay_s": 0.40, "camera_jitter_s": 0.03},
+    "occluded_2s_during_y_move": {"drone": {"gust_amplitude_m": 0.004, "overlay": ("y_move",),
+                                            "overlay_start_s": None, "y_move_hold_s": 0.5,
+                                            "y_move_distance_m": 0.2},
+                                  "overlay_on_prey": True, "occlusions_s": [(6.5, 8.5)]},
+}
+
+#: the issue-11 features switched off by config (what main did before them)
+BASELINE_STRATEGY = {"vision_delay_adaptive": False, "grab_sigma_k": 0.0,
+                     "grab_tol_rad": 0.15, "reacquire": False, "lost_timeout_s": 1.0,
+                     "catch_outside_s": 0.0, "catch_max_marker_speed_mps": 0.15}
+BASELINE_FUSION = {"reliable_k": 0.0, "reinit_confirm_s": 0.0, "init_imu_chi2": 1e12,
+                   "tracking_age_s": 0.3}
+
+
+def condition_config(name: str, seed: int, baseline: bool) -> MissionConfig:
+    c = CONDITIONS[name]
+    drone = DroneConfig(motion="waypoints", seed=seed, waypoints=_APPROACH,
+                        gust_bandwidth_hz=0.5, **c["drone"])
+    st = {"d_stalk_m": 0.40, "d_prey_m": 0.25, "spot_position_m": (0.28, 0.0, 0.50)}
+    fu: dict[str, Any] = {"vision_cov_convention": "marker"}
+    if baseline:
+        st.update(BASELINE_STRATEGY)
+        fu.update(BASELINE_FUSION)
+    extra = {k: v for k, v in c.items() if k != "drone"}
+    return MissionConfig(seed=seed, duration_s=30.0, drone=drone,
+                         strategy=StrategyConfig(**st), fusion=FusionConfig(**fu), **extra)
+
+
+def _one_condition(job: tuple[str, int, bool]) -> dict[str, Any]:
+    name, seed, baseline = job
+    t0 = time.perf_counter()
+    r = run_mission(condition_config(name, seed, baseline))
+    out = r.summary()
+    out.update(condition=name, seed=seed, baseline=baseline, wall_s=time.perf_counter() - t0,
+               disagreement_list=r.disagreements,
+               reliable_over_1cm=int(np.sum(np.asarray(r.tracking_err_mm) > 10.0)),
+               reliable_samples=len(r.tracking_err_mm), strategy_counters=r.strategy_counters)
+    return out
+
+
+def _cond_row(name: str, label: str, res: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(res)
+    ok = [r for r in res if r["success"]]
+    grabs = sum(r["grabs"] for r in res)
+    dis = sum(r["disagreements"] for r in res)
+    losses = [x for r in res for x in r["losses"]]
+    re3 = [x for x in losses if x["reacquired"] and x["lost_for_s"] < 3.0]
+    rel = sum(r["reliable_samples"] for r in res)
+    return {
+        "part": "conditions", "condition": name, "variant": label, "runs": n,
+        "success_%": 100.0 * len(ok) / n if n else math.nan,
+        "time_to_catch_s_p50": float(np.median([r["time_to_catch_s"] for r in ok]))
+        if ok else math.nan,
+        "attempts_mean": float(np.mean([len(r["catches"]) for r in res])) if n else math.nan,
+        "grabs": grabs, "disagree": dis,
+        "agree_%": 100.0 * (grabs - dis) / grabs if grabs else math.nan,
+        "aborted": sum(1 for r in res for c in r["catches"] if not c["grabbed"]),
+        "losses": len(losses),
+        "reacq_3s_%": 100.0 * len(re3) / len(losses) if losses else math.nan,
+        "reliable_>1cm_%": 100.0 * sum(r["reliable_over_1cm"] for r in res) / rel
+        if rel else math.nan,
+    }
+
+
+def conditions_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    names = [c for c in args.conditions.split(",") if c]
+    for c in names:
+        if c not in CONDITIONS:
+            raise SystemExit(f"--conditions: unknown {c!r}; have {', '.join(CONDITIONS)}")
+    n_ours = 1 if args.smoke else args.cond_runs
+    n_base = (1 if args.smoke else args.cond_baseline_runs) if n_ours else 0
+    s0 = args.cond_seed0
+    # interleaved: every seed of every condition, ours and the baseline side by side
+    jobs = [(c, s0 + k, b) for k in range(max(n_ours, n_base)) for c in names
+            for b in (False, True) if k < (n_base if b else n_ours)]
+    load0 = os.getloadavg()
+    if args.jobs > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            results = pool.map(_one_condition, jobs, chunksize=1)
+    else:
+        results = [_one_condition(j) for j in jobs]
+    for r in results:
+        print(f"  {r['condition']} seed {r['seed']} {'baseline' if r['baseline'] else 'ours'}: "
+              f"success {r['success']} grabs {r['grabs']} disagree {r['disagreements']} "
+              f"losses {len(r['losses'])}", file=sys.stderr, flush=True)
+    rows = []
+    for c in names:
+        for b, label in ((False, "ours"), (True, "baseline (issue-11 features off)")):
+            res = [r for r in results if r["condition"] == c and r["baseline"] is b]
+            if res:
+                rows.append(_cond_row(c, label, res))
+    disagreements = [{"condition": r["condition"], "seed": r["seed"],
+                      "variant": "baseline" if r["baseline"] else "ours", **d}
+                     for r in results for d in r["disagreement_list"]]
+    detail = {"seeds": {"first": s0, "ours": n_ours, "baseline": n_base},
+              "loadavg_start": load0, "loadavg_end": os.getloadavg(),
+              "disagreements": disagreements, "runs": results}
+    return rows, detail
 
 
 def catch_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -73,7 +214,7 @@ def catch_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str
         ok = [r for r in results if r["success"]]
         # the grab each successful mission ended with (the operator stops after a grab it
         # believes in; earlier attempts of the same mission failed and were retried)
-        good = [next(c for c in r["catches"] if c["success"] and c["truth_pos_err_m"] <= 0.01)
+        good = [next(c for c in r["catches"] if c["success"] and c["truth_ok"])
                 for r in ok]
         errs = [c["truth_pos_err_m"] * 1e3 for r in results for c in r["catches"]
                 if c["success"]]
@@ -184,6 +325,8 @@ def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dic
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    rows, catch_detail = catch_part(args)
+    rows, catch_detail = catch_part(args) if not args.skip_catch else ([], {})
+    cond_rows, cond_detail = conditions_part(args) if args.cond_runs else ([], {})
     graph_rows, graph_detail = graph_part(args) if args.graph_runs else ([], [])
-    return {"rows": rows + graph_rows, "catch": catch_detail, "graph": graph_detail}
+    return {"rows": rows + cond_rows + graph_rows, "catch": catch_detail,
+            "conditions": cond_detail, "graph": graph_detail}
