@@ -1,0 +1,63 @@
+"""The launcher's mission summary reports the strategy's verdict AND the truth's for every
+grab (judged at the grab's own stamp, 1 cm / 5 deg) and lists every disagreement."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from duav.runtime.progress import Progress
+from duav.strategy.closed_loop import marker_pose
+from schemas import SimArm, SimDrone, StrategyState, encode
+
+
+class _Payload:
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+
+    def to_bytes(self) -> bytes:
+        return self.raw
+
+
+class _Sample:
+    def __init__(self, msg) -> None:
+        self.payload = _Payload(encode(msg))
+
+
+class _Sub:
+    def undeclare(self) -> None:
+        pass
+
+
+class _Session:
+    def declare_subscriber(self, key: str, callback) -> _Sub:
+        return _Sub()
+
+
+def _grab(p: Progress, offset_m: float, success: bool) -> None:
+    now = time.time_ns()
+    g_T_m = marker_pose([0.7, 0.0, 0.5])
+    g_T_h = g_T_m @ np.diag([1.0, -1.0, -1.0, 1.0])
+    g_T_h[1, 3] += offset_m
+    z = np.zeros(3)
+    p._on_truth(_Sample(SimDrone(stamp_ns=now, g_T_m=g_T_m, g_T_i=g_T_m, v_g=z, a_g=z,
+                                 omega_i=z)))
+    p._on_sim_arm(_Sample(SimArm(stamp_ns=now, g_T_h=g_T_h, joints=np.zeros(7), power=1,
+                                 fri_state=2, quality=3)))
+    p._on_strategy(_Sample(StrategyState(stamp_ns=now, strategy="catch", catch={
+        "success": success, "grabbed": True, "reason": "grabbed", "stamp_ns": now,
+        "duration_s": 0.8, "pos_err_m": 0.003})))
+
+
+def test_summary_lists_strategy_and_truth_verdicts_and_every_disagreement(capsys) -> None:
+    p = Progress(_Session(), "duav")
+    _grab(p, 0.003, True)  # agrees
+    _grab(p, 0.015, True)  # strategy SUCCESS, truth 15 mm: a disagreement
+    lines = p.summary()
+    text = "\n".join(lines)
+    assert text.count("catch (strategy) SUCCESS") == 2
+    assert "truth: SUCCESS (3.0 mm" in text and "truth: FAILED (15.0 mm" in text
+    assert "grabs: 2, strategy agrees with truth in 1/2; disagreements: strategy SUCCESS vs " \
+           "truth 15.0 mm" in text
+    p.close()
