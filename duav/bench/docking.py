@@ -172,13 +172,16 @@ def conditions_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dic
         import multiprocessing as mp
 
         with mp.get_context("spawn").Pool(args.jobs) as pool:
-            results = pool.map(_one_condition, jobs, chunksize=1)
+            results = list(pool.imap(_one_condition, jobs, chunksize=1))
     else:
-        results = [_one_condition(j) for j in jobs]
-    for r in results:
-        print(f"  {r['condition']} seed {r['seed']} {'baseline' if r['baseline'] else 'ours'}: "
-              f"success {r['success']} grabs {r['grabs']} disagree {r['disagreements']} "
-              f"losses {len(r['losses'])}", file=sys.stderr, flush=True)
+        results = []
+        for j in jobs:
+            results.append(_one_condition(j))
+            r = results[-1]
+            print(f"  {r['condition']} seed {r['seed']} "
+                  f"{'baseline' if r['baseline'] else 'ours'}: success {r['success']} grabs "
+                  f"{r['grabs']} disagree {r['disagreements']} losses {len(r['losses'])}",
+                  file=sys.stderr, flush=True)
     rows = []
     for c in names:
         for b, label in ((False, "ours"), (True, "baseline (issue-11 features off)")):
