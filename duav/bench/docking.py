@@ -168,20 +168,24 @@ def conditions_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dic
     jobs = [(c, s0 + k, b) for k in range(max(n_ours, n_base)) for c in names
             for b in (False, True) if k < (n_base if b else n_ours)]
     load0 = os.getloadavg()
+    results: list[dict[str, Any]] = []
+
+    def note(r: dict[str, Any]) -> None:
+        results.append(r)
+        print(f"  {r['condition']} seed {r['seed']} "
+              f"{'baseline' if r['baseline'] else 'ours'}: success {r['success']} grabs "
+              f"{r['grabs']} disagree {r['disagreements']} losses {len(r['losses'])}",
+              file=sys.stderr, flush=True)
+
     if args.jobs > 1:
         import multiprocessing as mp
 
         with mp.get_context("spawn").Pool(args.jobs) as pool:
-            results = list(pool.imap(_one_condition, jobs, chunksize=1))
+            for r in pool.imap(_one_condition, jobs, chunksize=1):
+                note(r)
     else:
-        results = []
         for j in jobs:
-            results.append(_one_condition(j))
-            r = results[-1]
-            print(f"  {r['condition']} seed {r['seed']} "
-                  f"{'baseline' if r['baseline'] else 'ours'}: success {r['success']} grabs "
-                  f"{r['grabs']} disagree {r['disagreements']} losses {len(r['losses'])}",
-                  file=sys.stderr, flush=True)
+            note(_one_condition(j))
     rows = []
     for c in names:
         for b, label in ((False, "ours"), (True, "baseline (issue-11 features off)")):
