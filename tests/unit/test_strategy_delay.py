@@ -55,6 +55,8 @@ def test_vision_limit_still_catches_a_real_outage() -> None:
     d.start()
     d.run(6.0, _sawtooth(0.25, 0.0), until=lambda o: o.strategy is Strategy.PREY)
     assert d.outs[-1].strategy is Strategy.PREY
-    ages = iter(np.arange(0.25, 10.0, 0.01))
-    d.run(3.0, lambda t: Est(NEAR, vision_age_s=float(next(ages))))
-    assert any("no vision for" in o.hold_reason for o in d.outs[-150:])
+    ages = iter(np.arange(0.25, 20.0, 0.01))
+    d.run(8.0, lambda t: Est(NEAR, vision_age_s=float(next(ages))),
+          until=lambda o: o.strategy is Strategy.SPOT)
+    assert d.outs[-1].strategy is Strategy.SPOT  # re-acquisition failed: back to Spot
+    assert "no vision for" in d.reasons()[-1]
