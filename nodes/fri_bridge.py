@@ -6,6 +6,11 @@ each cycle in ~1 us and never waits), and publishes the loop's arm-state ring as
 It declares the loop's liveliness token (``alive/<loop_node>``) while the loop's
 heartbeat is fresh, so the launcher sees both processes ready.  Control mode and the
 command/monitor request are params, changeable at runtime.
+
+Clock-safe across hosts: the stamp written for the loop's staleness check is the setpoint's
+stamp put on *this* host's clock with the measured offset of the strategy's host
+(``rx.local_ns``, :mod:`duav.runtime.clock`), so a skew between the hosts neither holds the
+arm nor lets a setpoint delayed in transit pass as fresh.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ class FriBridge(Node):
         self.ring: ArmRing | None = None
         self.loop_token = None
         self.last_sp: Setpoint | None = None
+        self.last_sp_local_ns = 0  # last_sp.stamp_ns on this host's clock
         self.last_trace: dict[str, int] = {}
         self.sp_seq = 0
         self.t_start = time.monotonic()
@@ -80,7 +86,8 @@ class FriBridge(Node):
         if sp is None:  # no setpoint yet: the loop monitors (mirrors the measured pose)
             g_T_h, stamp, req = (1.0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 1.0, 0), 0, "monitor"
         else:
-            g_T_h, stamp, req = tuple(sp.g_T_s[:3].ravel()), sp.stamp_ns, self.config.request
+            g_T_h, stamp, req = (tuple(sp.g_T_s[:3].ravel()), self.last_sp_local_ns,
+                                 self.config.request)
         self.sp_seq += 1
         self.shm.write_setpoint(g_T_h, stamp, self.sp_seq, mode=MODES[self.config.mode],
                                 request=KRL_REQUEST[req])
@@ -90,6 +97,8 @@ class FriBridge(Node):
             self.count("setpoint_nonfinite")  # the loop would reject it too; never forward
             return
         self.last_sp = msg
+        self.last_sp_local_ns = rx.local_ns(msg.stamp_ns)
+        self.extra_health["setpoint_age_at_rx_ms"] = (time.time_ns() - self.last_sp_local_ns) / 1e6
         self._write(msg)
         self.last_trace = {**msg.trace, "fri_command": time.time_ns()}  # in shm: next cycle
 

@@ -48,7 +48,7 @@ READ_RETRIES = 64
 # --------------------------------------------------------------------------- setpoint block
 
 SETPOINT_FIELDS: list[tuple[str, str, int]] = [
-    ("stamp_ns", "q", 1),  # time.time_ns() when the setpoint was produced
+    ("stamp_ns", "q", 1),  # when the setpoint was produced, on THIS host's time.time_ns() clock
     ("seq", "Q", 1),  # setpoint sequence number (message seq)
     ("mode", "i", 1),  # ControlMode code 10/20/30, 0 = keep the configured mode
     ("request", "i", 1),  # KrlRequest code: 0 none/10 monitor/20 command/30 close

@@ -18,8 +18,13 @@ A node module in ``nodes/`` defines a subclass and ends with ``run_node(NODE)``:
 
 Zenoh callbacks only enqueue raw payloads; decoding and every user callback run
 on the node's single event-loop thread, in arrival order, so node code needs no
-locks.  ``keep_last`` inputs (images) drop superseded messages instead of
-queueing them.  The runtime also provides timers, a clean stop (stop request,
+locks.  Every input's queue is bounded, so a slow node cannot grow without limit: a
+``keep_last`` input (images) holds one message (a newer one replaces it), any other input
+at most ``max_queue`` messages and ``max_queue_bytes`` bytes (the oldest is dropped);
+every drop is counted in health (``drops``).  Each input also measures its publisher's
+clock offset from the payloads' publish times (:mod:`duav.runtime.clock`), so a node can
+put a remote stamp on its own clock (``rx.local_ns(stamp)``).  The runtime also provides
+timers, a clean stop (stop request,
 SIGTERM, SIGINT), liveliness (``<prefix>/alive/<id>``), health at 1 Hz
 (``<prefix>/health/<id>``: rates, drops, decode errors, latency, memory) and the
 parameter queryable ``<prefix>/config/<id>`` (get current params; send a JSON
@@ -31,6 +36,7 @@ object to change some: validated against ``Config`` and applied by
 from __future__ import annotations
 
 import argparse
+import collections
 import heapq
 import itertools
 import json
@@ -49,9 +55,11 @@ import psutil
 import zenoh
 from pydantic import BaseModel, ValidationError
 
+from duav.runtime.clock import ClockOffset
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
 from schemas import DecodeError, Event, Health, decode_with_pub_ns, encode
+from schemas.codec import pub_ns_of
 from schemas.messages import ConfigReply
 
 M = TypeVar("M", bound=BaseModel)
@@ -63,11 +71,23 @@ class ConfigRejectedError(ValueError):
 
 @dataclass(slots=True)
 class Rx:
-    """Receipt facts of one message: when it arrived and when it was published."""
+    """Receipt facts of one message: when it arrived and when it was published.
+
+    ``recv_ns`` is this host's ``time.time_ns()`` at receipt, ``pub_ns`` the publisher's
+    ``time.time_ns()`` at publication (None for a payload without duav envelope) and
+    ``offset_ns`` the measured ``recv - pub`` minimum of this key (clock offset between the
+    hosts plus the minimum transport delay; None without a publish time).
+    """
 
     recv_ns: int
     pub_ns: int | None
     key: str
+    offset_ns: int | None = None
+
+    def local_ns(self, remote_ns: int) -> int:
+        """A stamp on the publisher's clock, on this host's clock (never after receipt when
+        ``remote_ns`` is the publish time; the receipt time if no offset is known)."""
+        return self.recv_ns if self.offset_ns is None else remote_ns + self.offset_ns
 
 
 @dataclass
@@ -77,15 +97,28 @@ class _Input:
     msg_type: type[BaseModel] | None
     callback: Callable[..., None]
     keep_last: bool
-    latest: int = 0
+    max_queue: int = 1024
+    max_queue_bytes: int = 64 * 2**20
     count: int = 0
-    drops: int = 0
+    drops: int = 0  # superseded (keep_last) or overflowed (bounded queue), never dispatched
+    overflow: int = 0  # of drops: the queue was full
     decode_errors: int = 0
     seq_gaps: int = 0  # messages lost upstream (transport, publisher), from seq numbers
     last_seq: dict[str, int] = field(default_factory=dict)
     window_count: int = 0
     lat_ms: list[float] = field(default_factory=list)
     subscriber: Any = None
+    # The input's queue: (payload, recv_ns, key) items; ``tokens`` entries for it wait in the
+    # node's event queue (one per item at most), so both stay bounded.  Guarded by ``lock``
+    # (Zenoh threads append, the event loop takes).
+    pending: collections.deque[tuple[bytes, int, str]] = field(
+        default_factory=collections.deque)
+    pending_bytes: int = 0
+    tokens: int = 0
+    dropped_since: int = 0  # drops since the last dispatch (not upstream seq gaps)
+    queue_max: int = 0  # high-water mark of ``pending``
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    clocks: dict[str, ClockOffset] = field(default_factory=dict)
 
 
 @dataclass
@@ -152,6 +185,9 @@ class Node:
     DRAIN_ON_STOP: ClassVar[bool] = False  # dispatch queued messages before on_stop()
     DRAIN_TIMEOUT_S: ClassVar[float] = 5.0  # at most this long (the launcher's SIGKILL: ~10 s)
     PRESTART_PERIOD_S: ClassVar[float] = 0.5
+    MAX_QUEUE: ClassVar[int] = 1024  # messages waiting per input (keep_last inputs: 1)
+    MAX_QUEUE_BYTES: ClassVar[int] = 64 * 2**20  # bytes waiting per input (>= one message)
+    CLOCK_WINDOW_S: ClassVar[float] = 4.0  # clock-offset minimum window (duav.runtime.clock)
 
     def prestart(self) -> None:
         """Called every ``PRESTART_PERIOD_S`` while waiting for the graph to start (e.g. to
@@ -166,7 +202,6 @@ class Node:
         self.session = session or open_session(
             spec.mode, spec.listen if spec.mode == "peer" else [], spec.connect, spec.zenoh)
         self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
-        self._arrival = itertools.count(1)
         self._inputs: dict[str, _Input] = {}
         self._sampled: dict[str, Sampled] = {}
         self._outputs: dict[str, _Output] = {}
@@ -208,23 +243,51 @@ class Node:
                            f"inputs: {sorted(self.spec.inputs)}") from None
 
     def subscribe(self, name: str, msg_type: type[M] | None, callback: Callable[..., None],
-                  keep_last: bool = False, key: str | None = None) -> None:
+                  keep_last: bool = False, key: str | None = None,
+                  max_queue: int | None = None, max_queue_bytes: int | None = None) -> None:
         """Subscribe input ``name`` (its key comes from the graph unless ``key`` is given).
 
         ``callback(msg, rx)`` runs on the event loop; ``msg_type=None`` passes raw bytes.
+        ``keep_last`` holds only the newest undelivered message; otherwise at most
+        ``max_queue`` messages / ``max_queue_bytes`` bytes wait (default
+        ``MAX_QUEUE`` / ``MAX_QUEUE_BYTES``) and the oldest is dropped beyond (counted).
         """
         rel = key if key is not None else self.input_key(name)
         full = self.key(rel)
-        inp = _Input(name, full, msg_type, callback, keep_last)
+        mq = self.MAX_QUEUE if max_queue is None else max_queue
+        mb = self.MAX_QUEUE_BYTES if max_queue_bytes is None else max_queue_bytes
+        if mq < 1 or mb < 1:
+            raise ValueError(f"node {self.id!r} input {name!r}: max_queue and max_queue_bytes "
+                             f"must be >= 1, got {mq!r} and {mb!r}")
+        inp = _Input(name, full, msg_type, callback, keep_last, 1 if keep_last else mq, mb)
 
         wildcard = "*" in full
+        put = self._q.put
+        token = ("msg", inp)
 
         def on_sample(sample: zenoh.Sample, inp: _Input = inp) -> None:
-            # Runs on a Zenoh thread holding the GIL: copy the bytes, enqueue, nothing more.
-            n = next(self._arrival)
-            inp.latest = n
-            self._q.put(("msg", inp, sample.payload.to_bytes(), time.time_ns(), n,
-                         str(sample.key_expr) if wildcard else full))
+            # Runs on a Zenoh thread: copy the bytes, queue them (bounded), wake the loop.
+            payload = sample.payload.to_bytes()
+            item = (payload, time.time_ns(), str(sample.key_expr) if wildcard else full)
+            with inp.lock:
+                q = inp.pending
+                q.append(item)
+                inp.pending_bytes += len(payload)
+                while len(q) > inp.max_queue or (inp.pending_bytes > inp.max_queue_bytes
+                                                 and len(q) > 1):
+                    old = q.popleft()
+                    inp.pending_bytes -= len(old[0])
+                    inp.drops += 1
+                    inp.dropped_since += 1
+                    if not inp.keep_last:
+                        inp.overflow += 1
+                if len(q) > inp.queue_max:
+                    inp.queue_max = len(q)
+                wake = inp.tokens < len(q)
+                if wake:
+                    inp.tokens += 1
+            if wake:
+                put(token)
 
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
         self._inputs[name] = inp
@@ -419,12 +482,16 @@ class Node:
     def _dispatch(self, item: tuple[Any, ...]) -> None:
         kind = item[0]
         if kind == "msg":
-            _, inp, payload, recv_ns, n, key = item
-            if inp.keep_last and inp.latest > n:
-                inp.drops += 1
-                return
+            inp = item[1]
+            with inp.lock:
+                inp.tokens -= 1
+                if not inp.pending:
+                    return
+                payload, recv_ns, key = inp.pending.popleft()
+                inp.pending_bytes -= len(payload)
+                dropped, inp.dropped_since = inp.dropped_since, 0
             if inp.msg_type is None:
-                msg, pub_ns = payload, None
+                msg, pub_ns = payload, pub_ns_of(payload)
             else:
                 try:
                     msg, pub_ns = decode_with_pub_ns(payload, inp.msg_type)
@@ -434,18 +501,24 @@ class Node:
                         print(f"[{self.id}] dropped bad message on {key}: {exc}",
                               file=sys.stderr, flush=True)
                     return
+            offset = None
+            if pub_ns is not None:
+                clock = inp.clocks.get(key)
+                if clock is None:
+                    clock = inp.clocks[key] = ClockOffset(self.CLOCK_WINDOW_S)
+                offset = clock.update(recv_ns, pub_ns)
             inp.count += 1
             inp.window_count += 1
             seq = getattr(msg, "seq", 0)
             if seq:
                 last = inp.last_seq.get(key, 0)
-                if last and seq > last + 1:
-                    inp.seq_gaps += seq - last - 1
+                if last and seq > last + 1:  # minus the ones our own queue dropped
+                    inp.seq_gaps += max(0, seq - last - 1 - dropped)
                 inp.last_seq[key] = seq
             stamp = getattr(msg, "stamp_ns", None)
             if stamp and len(inp.lat_ms) < 2000:
                 inp.lat_ms.append((recv_ns - stamp) / 1e6)
-            inp.callback(msg, Rx(recv_ns, pub_ns, key))
+            inp.callback(msg, Rx(recv_ns, pub_ns, key, offset))
         elif kind == "query":
             self._answer_config(item[1])
         elif kind == "params":
@@ -513,6 +586,13 @@ class Node:
         counts.update({f"sampled.{s.name}": s.count for s in self._sampled.values()})
         counts.update({f"out.{o.name}": o.count for o in self._outputs.values()})
         counts.update(self.counters)
+        # Overflow (bounded queue full) is part of drops; its share and the queue high-water
+        # mark are in counts so a slow node can be told from superseded images.
+        counts.update({f"overflow.{i.name}": i.overflow for i in self._inputs.values()
+                       if i.overflow})
+        counts.update({f"queue_max.{i.name}": i.queue_max for i in self._inputs.values()})
+        clock_ms = {k: c.offset_ns / 1e6 for i in self._inputs.values()
+                    for k, c in i.clocks.items() if c.offset_ns is not None}
         h = Health(
             stamp_ns=time.time_ns(), node=self.id, pid=os.getpid(),
             uptime_s=time.monotonic() - self._t0, rates_hz=rates, counts=counts,
@@ -521,7 +601,8 @@ class Node:
                    **{f"{i.name}.seq_gap": i.seq_gaps for i in self._inputs.values()
                       if i.seq_gaps}},
             latency_ms=lat, rss_mb=self._proc.memory_info().rss / 2**20,
-            cpu_pct=self._proc.cpu_percent(None), extra=_jsonable(self.extra_health),
+            cpu_pct=self._proc.cpu_percent(None),
+            extra=_jsonable({**self.extra_health, "clock_offset_ms": clock_ms}),
         )
         self.session.put(self.key(f"health/{self.id}"), encode(h))
 
