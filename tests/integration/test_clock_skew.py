@@ -78,7 +78,7 @@ def test_setpoint_staleness_survives_a_two_second_skew(
                       "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}")
     launcher_proc.append(lp)
     lp.wait_for("ready", timeout=40)
-    s = client_session(zport)
+    s = client_session(zport, user="duav-graph")  # graph.yaml has security on; we are a node
     log = ArmLog()
     sub = s.declare_subscriber("duav/arm/state", log.on_sample)
     pub = s.declare_publisher("duav/arm/setpoint")
