@@ -49,10 +49,7 @@ class RecorderConfig(BaseModel):
     warn_fraction: float = Field(default=0.8, gt=0, lt=1)
     chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
     compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
-    queue_max_messages: int = Field(
-        default=16384, ge=1, description="messages waiting per key pattern; beyond, the "
-        "oldest is dropped and counted (health drops)")
-    queue_max_mb: float = Field(default=256.0, gt=0, description="MiB waiting per key pattern")
+    queue_max_mb: float = Field(default=256.0, gt=0)  # waiting per key pattern, then drop oldest
 
 
 class Recorder(Node):
@@ -90,8 +87,7 @@ class Recorder(Node):
         self._excl = [f"{self.prefix}/{k}" for k in cfg.exclude]
         self._state = "ok"
         for i, pattern in enumerate(cfg.keys):
-            self.subscribe(f"keys{i}", None, self.on_payload, key=pattern,
-                           max_queue=cfg.queue_max_messages,
+            self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20))
         self.extra_health["path"] = str(path)
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
