@@ -27,6 +27,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -105,8 +106,9 @@ def _hist_percentiles(h0: dict[float, int], h1: dict[float, int], bin_us: float 
 class _View:
     """The view node as its own process, started like the launcher starts a node."""
 
-    def __init__(self, listen: str, ws_port: int, sets: list[str] = ()) -> None:  # type: ignore
-        g = load_graph(REPO / "graph.yaml")
+    def __init__(self, listen: str, ws_port: int, graph: Path,
+                 sets: list[str] = ()) -> None:  # type: ignore
+        g = load_graph(graph)
         spec = g.node("foxglove")
         spec.params = {**spec.params, "port": ws_port}
         for item in sets:
@@ -241,14 +243,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     zport, udp, ws = _free_port(), _free_port(socket.SOCK_DGRAM), _free_port()
     listen = f"tcp/127.0.0.1:{zport}"
     shm = f"duav_fri_bfox_{udp}"
+    # The view process is started here, outside the launcher, so it has no node credentials:
+    # the graph runs with security off (the view's cost and the FRI loop do not depend on it).
+    tmp = tempfile.TemporaryDirectory(prefix="duav-bench-foxglove-")
+    graph = Path(tmp.name) / "graph.yaml"
+    doc = yaml.safe_load((REPO / "graph.yaml").read_text())
+    doc.setdefault("security", {})["enabled"] = False
+    graph.write_text(yaml.safe_dump(doc, sort_keys=False))
     launcher = subprocess.Popen(
-        [sys.executable, str(REPO / "launcher.py"), str(REPO / "graph.yaml"), "--keep-running",
+        [sys.executable, str(REPO / "launcher.py"), str(graph), "--keep-running",
          "--no-record", "--listen", listen, "--status-period", "0", "--quiet",
          "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
          "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}"],
         cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True, start_new_session=True)
-    view = _View(listen, ws, args.view_set)
+    view = _View(listen, ws, graph, args.view_set)
     truth = _Truth()
     rows: list[dict[str, Any]] = []
     session = None
@@ -289,9 +298,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             except subprocess.TimeoutExpired:
                 os.killpg(launcher.pid, signal.SIGKILL)
                 launcher.wait(10)
+        tmp.cleanup()
     summary = _summary(rows)
     return {"rows": summary, "windows": rows,
-            "settings": {"rounds": args.rounds, "window_s": args.window,
+            "settings": {"rounds": args.rounds, "window_s": args.window, "security": False,
                          "settle_s": args.settle, "view_params": view.rt.params,
                          "view_cpu": view.rt.cpu},
             "command": "python -m duav.bench foxglove" + (" --smoke" if args.smoke else "")}
