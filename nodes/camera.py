@@ -33,7 +33,7 @@ class CameraNode(Node):
             print(f"[{self.id}] error: {exc}", file=sys.stderr, flush=True)
             raise SystemExit(2) from None
         self.event(f"camera {self.config.source}: {self.cam.stats.settings}")
-        self.advertise("image")
+        self.advertise("image", priority="bulk")
         self.link = Reconnector("camera", self.cam.connect, self.cam.disconnect,
                                 self.config.reconnect_period_s)
         self.timer(1.0, self._health)

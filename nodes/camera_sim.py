@@ -59,7 +59,7 @@ class CameraSim(Node):
         self.arm = PoseHistory(horizon_s=2.0, max_gap_s=0.1, max_extrapolation_s=0.05)
         self.occluded: list[tuple[int, bool]] = []
         self.rng = np.random.default_rng(c.render.seed + 1)
-        self.advertise("image")
+        self.advertise("image", priority="bulk")
         self.subscribe("drone", SimDrone, self.on_drone)
         self.subscribe("arm", SimArm, self.on_arm)
         self.timer(1.0 / c.fps, self.on_frame)

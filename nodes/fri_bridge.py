@@ -59,7 +59,7 @@ class FriBridge(Node):
         self.last_trace: dict[str, int] = {}
         self.sp_seq = 0
         self.t_start = time.monotonic()
-        self.advertise("state")
+        self.advertise("state", priority="control")
         self.subscribe("setpoint", Setpoint, self.on_setpoint)
         self.timer(1.0 / self.config.publish_hz, self.on_tick)
 

@@ -51,12 +51,16 @@ class Replay(Node):
         # first put loses the first messages while Zenoh sets up the routes.
         keys = [k for k in describe_recording(cfg.file).counts
                 if key_matches(k, [f"{self.prefix}/{p}" for p in cfg.keys])]
-        self._pubs: dict[str, object] = {k: self.session.declare_publisher(k) for k in keys}
+        self._pubs: dict[str, object] = {k: self._publisher(k) for k in keys}
         self._awaiting: tuple[int, int] | None = None  # lockstep: (frame stamp, pause start)
         self.count("published", 0)
         if cfg.lockstep is not None:
             self.subscribe("ack", None, self._on_ack, key=cfg.lockstep.until)
         self._schedule_next()
+
+    def _publisher(self, key: str) -> object:
+        # images at bulk priority, as the camera sends them, so they never crowd out the rest
+        return self.publisher(key, "bulk" if key.endswith("/image") else "data")
 
     def _open(self) -> None:
         c = self.config
@@ -81,7 +85,7 @@ class Replay(Node):
                 break
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(key)
+                pub = self._pubs[key] = self._publisher(key)
             if self.config.images == "bgr8":
                 try:
                     payload = raw_image_payload(payload)

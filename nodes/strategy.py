@@ -42,7 +42,7 @@ class StrategyNode(Node):
         self.last_reason = "start"
         self.last_catch: dict | None = None
         self._clock_offset_ns = 0  # data clock: input stamp - receipt time
-        self.advertise("setpoint")
+        self.advertise("setpoint", priority="control")
         self.advertise("state")
         self.subscribe("estimate", Estimate, self.on_estimate)
         self.subscribe("arm", ArmState, self.on_arm)

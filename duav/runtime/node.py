@@ -121,6 +121,16 @@ class _Input:
     clocks: dict[str, ClockOffset] = field(default_factory=dict)
 
 
+#: Zenoh priority of an output.  Every link keeps one queue per priority, and a congested
+#: queue drops only its own messages, so bulk data (camera images, megabytes each) must not
+#: share a queue with the small control and state messages behind it.
+PRIORITIES: dict[str, zenoh.Priority] = {
+    "control": zenoh.Priority.DATA_HIGH,  # arm setpoints and state: the control loop
+    "data": zenoh.Priority.DATA,  # estimates, truth, events, health (the default)
+    "bulk": zenoh.Priority.DATA_LOW,  # images and other large payloads
+}
+
+
 @dataclass
 class _Output:
     name: str
@@ -304,14 +314,29 @@ class Node:
         self._sampled[name] = slot
         return slot
 
-    def advertise(self, name: str, key: str | None = None, express: bool = False) -> None:
+    def advertise(self, name: str, key: str | None = None, express: bool = False,
+                  priority: str = "data") -> None:
+        """Declare output ``name``'s publisher; ``priority`` is one of :data:`PRIORITIES`
+        (``"bulk"`` for images, ``"control"`` for the arm's setpoint and state)."""
+        if priority not in PRIORITIES:
+            raise ValueError(f"node {self.id!r} output {name!r}: priority {priority!r} is not "
+                             f"one of {sorted(PRIORITIES)}")
         rel = key if key is not None else self.spec.outputs.get(name)
         if rel is None:
             raise KeyError(f"node {self.id!r} has no output {name!r} in the graph; declared "
                            f"outputs: {sorted(self.spec.outputs)}")
         full = self.key(rel)
-        pub = self.session.declare_publisher(full, express=express)
+        pub = self.session.declare_publisher(full, express=express,
+                                             priority=PRIORITIES[priority])
         self._outputs[name] = _Output(name, full, pub)
+
+    def publisher(self, full_key: str, priority: str = "data") -> Any:
+        """A raw publisher on ``full_key`` (``.put(bytes)``), for nodes that forward payloads
+        they do not decode (the replay); ``priority`` as in :meth:`advertise`."""
+        if priority not in PRIORITIES:
+            raise ValueError(f"node {self.id!r} key {full_key!r}: priority {priority!r} is "
+                             f"not one of {sorted(PRIORITIES)}")
+        return self.session.declare_publisher(full_key, priority=PRIORITIES[priority])
 
     def publish(self, name: str, msg: BaseModel) -> None:
         """Publish ``msg`` on output ``name``; sets its ``seq``."""

@@ -500,6 +500,27 @@ def _iter_piece(p: Path, pats: list[str] | None,
         f.close()
 
 
+def seq_losses(path: str | Path, keys: Iterable[str] | None = None) -> dict[str, int]:
+    """Messages missing from a recording, per key, from the publishers' ``seq`` numbers.
+
+    A ``seq`` that does not grow starts a new count (the publisher restarted); payloads that
+    are not duav messages are skipped.  ``{key: 0}`` for a key recorded without a gap.
+    """
+    last: dict[str, int] = {}
+    lost: dict[str, int] = {}
+    for key, _log, _pub, payload in iter_recording(path, keys):
+        try:
+            seq = int(decode_header(payload)[0].get("seq", 0))
+        except DecodeError:
+            continue
+        prev = last.get(key)
+        lost.setdefault(key, 0)
+        if prev is not None and seq > prev:
+            lost[key] += seq - prev - 1
+        last[key] = seq
+    return lost
+
+
 def check_replay_source(path: str | Path, keys: Iterable[str], who: str = "replay") -> \
         RecordingInfo:
     """Refuse a recording that cannot stand in for a node's outputs.

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from duav.bench.docking import analyse_graph_run
-from duav.runtime.recording import RecordingStats, iter_recording
+from duav.runtime.recording import RecordingStats, iter_recording, seq_losses
 from schemas import SimArm, decode
 from tests.conftest import REPO, free_port, run_launcher
 
@@ -52,13 +52,14 @@ def test_default_graph_runs_the_mission(tmp_path: Path) -> None:
               "fusion/estimate", "arm/setpoint", "arm/state", "strategy/state"):
         assert f"duav/{k}" in keys, k
     run = analyse_graph_run(rec)
-    # The live timeline above is exact.  The recording follows it in order; a short state
-    # (Stalk lasts ~0.8 s) may be missing from it: with security on every message crosses the
-    # router, and under image congestion Zenoh drops (a known recorder-loss defect, seen in
-    # 1 of 3 quiet runs; issues 15/17 stay open).
-    it = iter(reached)
-    assert all(s in it for s in run["strategies"]), (run["strategies"], reached)
-    assert {"spot", "prey", "catch"} <= set(run["strategies"]), run["strategies"]
+    # The recording holds every state of the live timeline and lost nothing: images travel
+    # at bulk priority, so their congestion through the router cannot drop the small
+    # messages behind them (it did, before: a 0.8 s Stalk state went missing).
+    assert run["strategies"][:4] == ["spot", "watch", "stalk", "prey"], run["strategies"]
+    lost = seq_losses(rec)
+    assert not {k: n for k, n in lost.items() if n and not k.endswith("/image")}, lost
+    n_img = sum(1 for _ in iter_recording(rec, ["duav/camera/image"]))
+    assert lost["duav/camera/image"] <= 0.01 * n_img, (lost, n_img)  # bulk: dropped first
     assert "catch" in run["strategies"]
     # The catch against truth: the simulated flange on the simulated marker at the grab's
     # time, within the grabber's tolerance (1 cm, 5 deg), and the strategy said SUCCESS.

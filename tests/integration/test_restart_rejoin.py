@@ -22,7 +22,7 @@ import pytest
 
 from duav.bench.docking import analyse_graph_run
 from duav.fri.codec import FriState
-from duav.runtime.recording import iter_recording
+from duav.runtime.recording import iter_recording, seq_losses
 from schemas import SimArm, decode
 from tests.conftest import REPO, LauncherProc, free_port
 
@@ -64,7 +64,9 @@ def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
     assert np.degrees(grabs[0]["truth_ang_err_rad"]) <= 5.0, run["catches"]
 
     # The arm's truth never jumps (a restarted KRC starts where the brakes held the arm),
-    # and the KRC never tripped (re-synchronising made no commanded step).
+    # and the KRC never tripped (re-synchronising made no commanded step).  Consecutive
+    # recorded samples are 10 ms apart: the recording lost none of them.
+    assert seq_losses(rec, ["duav/sim/arm"])["duav/sim/arm"] == 0
     arms = [decode(p, SimArm) for _k, _l, _p, p in iter_recording(rec, ["duav/sim/arm"])]
     pos = np.array([a.g_T_h[:3, 3] for a in arms])
     jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1)

@@ -20,6 +20,7 @@ from duav.runtime.recording import (
     describe_recording,
     iter_recording,
     recording_pieces,
+    seq_losses,
 )
 from duav.sim.camera import RenderConfig, Renderer
 from duav.vision import CameraModel, load_marker
@@ -172,3 +173,25 @@ def test_a_damaged_piece_is_read_up_to_the_damage(tmp_path: Path) -> None:
     assert stats.truncated and last.name in stats.error
     assert got == list(range(len(got))) and 0 < len(got) < 300
     assert describe_recording(first).counts["k"] >= len(got) - 50
+
+
+def test_seq_losses_counts_the_gaps_of_each_key_and_restarts_a_restarted_publisher(
+        tmp_path: Path) -> None:
+    rng = np.random.default_rng(7)
+    first = tmp_path / "gaps.mcap"
+    rec = SplitRecorder(first, split_mb=None, budget_mb=100, reserve_mb=0,
+                        metadata={"prefix": "t", "decimate": "{}"})
+    seqs = {"t/a": [1, 2, 3, 7, 8, 12], "t/b": [5, 6, 7, 1, 2, 4], "t/c": [1, 2, 3]}
+    truth = {"t/a": 3 + 3, "t/b": 1, "t/c": 0}  # t/b's publisher restarted at 7 -> 1
+    t = 1
+    for key, ss in seqs.items():
+        for s in ss:
+            ev = Event(stamp_ns=t, node="x", text="e")
+            object.__setattr__(ev, "seq", s)
+            rec.write(key, encode(ev, pub_ns=t), t, t)
+            t += 1
+    rec.write("t/raw", rng.bytes(64), t, t)  # not a duav message: skipped, not an error
+    rec.close()
+    lost = seq_losses(first)
+    assert {k: lost[k] for k in truth} == truth
+    assert "t/raw" not in lost
