@@ -13,7 +13,7 @@ Two parts, each beside its baseline in the same run:
 * **conditions** (issue 11, in-process, ``--cond-runs`` seeds each from ``--cond-seed0`` on,
   disjoint from the seeds used while developing): a drone that keeps moving (random motion
   8 cm RMS at 0.3 Hz, gusts 4 cm RMS, the thesis Y move started in Prey with a slow yaw),
-  cameras 50 ms and 400 ms late with +-30 ms jitter, a 2 s occlusion during the Y move in
+  cameras 50 ms and 400 ms late with +-30 ms jitter, a 2 s occlusion during the Y move (the thesis experiment 4.2.2: 20 cm from A to B and back, once) in
   Prey.  Ours beside a baseline = the same code with the issue-11 features switched off
   by config (fixed vision-age limits, grab on the mean error, no re-acquisition, old
   fusion reliability; the Prey edge-following cannot be switched off).  Per condition:
@@ -94,7 +94,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
                                 "camera_delay_s": 0.40, "camera_jitter_s": 0.03},
     "occluded_2s_during_y_move": {"drone": {"gust_amplitude_m": 0.004, "overlay": ("y_move",),
                                             "overlay_start_s": None, "y_move_hold_s": 0.5,
-                                            "y_move_distance_m": 0.2},
+                                            "y_move_distance_m": 0.2,
+                                            "y_move_count": 2},
                                   "overlay_on_prey": True, "occlusions_s": [(6.5, 8.5)]},
 }
 

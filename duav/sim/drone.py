@@ -13,7 +13,8 @@ Motions (``DroneConfig.motion``):
 ``hover``      hover at ``center_g`` with gusts: band-limited (filtered) random displacement
                of RMS ``gust_amplitude_m`` and bandwidth ``gust_bandwidth_hz``;
 ``y_move``     the thesis experiment 4.2.2: hold at A, move to B (``y_move_distance_m``
-               along +y of g) with a minimum-jerk profile, hold, move back, repeat;
+               along +y of g) with a minimum-jerk profile, hold, move back, repeat (or
+               stop after ``y_move_count`` moves);
 ``waypoints``  minimum-jerk segments through ``waypoints`` ``[(t_s, x, y, z), ...]``;
 ``random``     seeded random smooth motion (band-limited, RMS ``random_amplitude_m``).
 
@@ -73,6 +74,9 @@ class DroneConfig(BaseModel):
     y_move_distance_m: float = Field(0.25, ge=0.0, le=1.5)
     y_move_duration_s: float = Field(1.5, gt=0.1)
     y_move_hold_s: float = Field(3.0, ge=0.0)
+    y_move_count: int | None = Field(
+        None, ge=1, description="moves made (A->B is one, back is two), then a hover where "
+        "the last ended; None: repeat for ever")
     waypoints: list[tuple[float, float, float, float]] = Field(default_factory=list)
     random_amplitude_m: float = Field(0.08, ge=0.0, le=1.0)
     random_bandwidth_hz: float = Field(0.3, gt=0.0, le=5.0)
@@ -221,6 +225,8 @@ class DroneSim:
         """Displacement of the thesis Y move from A: hold, A -> B (+y), hold, back, repeat."""
         c = self.config
         d, T, H = c.y_move_distance_m, c.y_move_duration_s, c.y_move_hold_s
+        if c.y_move_count is not None and t >= c.y_move_count * (H + T):
+            return d * (c.y_move_count % 2) * _E_Y, np.zeros(3), np.zeros(3)
         period = 2.0 * (H + T)
         tm = t % period if t >= 0 else 0.0
         if tm < H + T:

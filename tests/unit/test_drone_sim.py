@@ -71,6 +71,22 @@ def test_y_move_and_marker_frame():
     assert tr.g_T_m[:3, 2] @ np.array([-1.0, 0.0, 0.0]) > 0.99  # marker faces the arm
 
 
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_y_move_count_stops_where_the_last_move_ended(count: int) -> None:
+    H, T, d = 0.5, 1.5, 0.2
+    c = DroneConfig(motion="y_move", gust_amplitude_m=0.0, y_move_hold_s=H,
+                    y_move_duration_s=T, y_move_distance_m=d, y_move_count=count)
+    sim = DroneSim(c, T0)
+    a = sim.truth(T0).g_T_i[1, 3]
+    end = count * (H + T)
+    # still moving just before the end of the last move, then at rest for good
+    assert abs(sim.truth(T0 + int((end - 0.5 * T) * 1e9)).v_g[1]) > 0.05
+    for s in (end, end + 0.7, end + 10.0):
+        tr = sim.truth(T0 + int(s * 1e9))
+        assert tr.g_T_i[1, 3] - a == pytest.approx(d * (count % 2), abs=1e-9)
+        assert np.allclose(tr.v_g, 0.0, atol=1e-12)
+
+
 def test_waypoints_pass_through():
     c = DroneConfig(motion="waypoints", gust_amplitude_m=0.0,
                     waypoints=[(0.0, 0.9, 0.0, 0.5), (2.0, 0.9, 0.1, 0.5), (4.0, 1.0, 0.1, 0.6)])
