@@ -21,7 +21,6 @@ JSON-like values).  Errors: every way a payload can be wrong raises
 
 from __future__ import annotations
 
-import math
 import struct
 import time
 from typing import Any, TypeVar
@@ -29,6 +28,8 @@ from typing import Any, TypeVar
 import msgpack
 import numpy as np
 import pydantic
+
+from schemas.compiled import Slow, compiled
 
 _PREFIX = struct.Struct(">BBIBQ")  # fixarray(4), uint32 header length, uint64 publish time
 _HEAD0 = _PREFIX.size
@@ -60,25 +61,40 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_FIELDS: dict[type, tuple[str, ...]] = {}
+_PLAIN_TYPES = frozenset((int, float, str, bool, type(None), dict, list))
+_SMALL_ARRAY = 4096  # bytes: smaller arrays are copied (cheaper than a memoryview)
+
+
 def encode(msg: pydantic.BaseModel, pub_ns: int | None = None) -> bytes:
     """Encode a registered message model into one payload (see module doc)."""
-    arrays: list[memoryview] = []
+    cls = type(msg)
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(cls.model_fields)
+    values = msg.__dict__
+    arrays: list[bytes | memoryview] = []
     offset = 0
     header: dict[str, Any] = {}
     nd: list[str] = []
-    for k in type(msg).model_fields:
-        v = getattr(msg, k)
+    for k in names:
+        v = values[k]
         if isinstance(v, np.ndarray):
-            a = np.ascontiguousarray(v)
-            header[k] = [a.dtype.str, a.shape, offset]
+            if not v.flags.c_contiguous:
+                v = np.ascontiguousarray(v)
+            header[k] = [v.dtype.str, v.shape, offset]
             nd.append(k)
-            if a.nbytes:
-                arrays.append(memoryview(a.reshape(-1).view(np.uint8)))
-            offset += a.nbytes
+            nb = v.nbytes
+            if nb:
+                arrays.append(v.tobytes() if nb <= _SMALL_ARRAY
+                              else memoryview(v.reshape(-1).view(np.uint8)))
+            offset += nb
+        elif type(v) in _PLAIN_TYPES:
+            header[k] = v
         else:
             header[k] = _plain(v)
-    header["_t"] = type(msg).__name__
-    header["_v"] = getattr(msg, "SCHEMA_VERSION", 1)
+    header["_t"] = cls.__name__
+    header["_v"] = getattr(cls, "SCHEMA_VERSION", 1)
     header["_nd"] = nd
     head = msgpack.packb(header, use_bin_type=True)
     stamp = time.time_ns() if pub_ns is None else pub_ns
@@ -120,9 +136,10 @@ def decode_header(payload: bytes | bytearray | memoryview) -> tuple[dict[str, An
     return header, base
 
 
-def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:
+def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None,
+           pydantic_only: bool = False) -> M:
     """Decode one payload into its message model (see :func:`decode_with_pub_ns`)."""
-    return decode_with_pub_ns(payload, expected)[0]
+    return decode_with_pub_ns(payload, expected, pydantic_only)[0]
 
 
 def _dtype(s: str) -> np.dtype:
@@ -135,7 +152,8 @@ def _dtype(s: str) -> np.dtype:
 
 
 def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
-                       expected: type[M] | None = None) -> tuple[M, int | None]:
+                       expected: type[M] | None = None,
+                       pydantic_only: bool = False) -> tuple[M, int | None]:
     """Decode one payload into ``(message, publish time in ns or None)``.
 
     Parameters
@@ -144,6 +162,9 @@ def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
         The bytes of one message.
     expected
         If given, the payload must be of this model type and its schema version.
+    pydantic_only
+        Skip the compiled checks (:mod:`schemas.compiled`, which accept exactly what the model
+        accepts) and validate with the model itself: the reference path, for comparisons.
 
     Raises
     ------
@@ -169,11 +190,20 @@ def decode_with_pub_ns(payload: bytes | bytearray | memoryview,
     try:
         for k in nd:
             dtype, shape, off = header[k]
-            shape = tuple(shape)
-            header[k] = np.frombuffer(buf, dtype=_dtype(dtype), count=math.prod(shape),
-                                      offset=base + off).reshape(shape)
+            # A read-only view of the payload; numpy checks that it lies inside the buffer.
+            header[k] = np.ndarray(shape, _dtype(dtype), buf, base + off)
     except (KeyError, TypeError, ValueError) as exc:
         raise DecodeError(f"bad array field: {exc}") from exc
+    if not pydantic_only:
+        # Our compiled checks first (same acceptance, microseconds); pydantic for the rest.
+        try:
+            msg = compiled(cls).build(header)  # type: ignore[arg-type]
+        except Slow:
+            msg = None
+    else:
+        msg = None
+    if msg is not None:
+        return msg, pub_ns if isinstance(pub_ns, int) else None  # type: ignore[return-value]
     try:
         msg = cls.model_validate(header)  # type: ignore[attr-defined]
     except pydantic.ValidationError as exc:

@@ -43,6 +43,7 @@ def _array(dtype: Any, shape: tuple[int | None, ...]) -> Any:
             raise ValueError(f"array of shape {a.shape}, expected {shape}")
         return a
 
+    check.duav_array = (dt, shape)  # type: ignore[attr-defined]  # for schemas.compiled
     return Annotated[np.ndarray, BeforeValidator(check)]
 
 

@@ -11,15 +11,15 @@ Two parts, each beside its baseline in the same run:
   entering Catch to the grab, ``attempts_mean`` catch attempts per mission (a failed one is
   retreated from and retried).
 * **conditions** (issue 11, in-process, ``--cond-runs`` seeds each from ``--cond-seed0`` on,
-  disjoint from the seeds used while developing): a drone that keeps moving (random motion
-  8 cm RMS at 0.3 Hz, gusts 4 cm RMS, the thesis Y move started in Prey with a slow yaw),
-  cameras 50 ms and 400 ms late with +-30 ms jitter, a 2 s occlusion during the Y move (the thesis experiment 4.2.2: 20 cm from A to B and back, once) in
-  Prey.  Ours beside a baseline = the same code with the issue-11 features switched off
-  by config (fixed vision-age limits, grab on the mean error, no re-acquisition, old
-  fusion reliability; the Prey edge-following cannot be switched off).  Per condition:
-  catches against truth, time to catch, attempts, grabs, grabs where the strategy's
-  verdict disagrees with truth (each listed), losses re-acquired within 3 s, reliable
-  estimates more than 1 cm off truth.
+  disjoint from the seeds used while developing): a drone that keeps moving (random motion 8
+  cm RMS at 0.3 Hz, gusts 4 cm RMS, the thesis Y move started in Prey with a slow yaw),
+  cameras 50 ms and 400 ms late with +-30 ms jitter, a 2 s occlusion during the Y move in
+  Prey (the thesis experiment 4.2.2: 20 cm from A to B and back, once, then a hover). Ours
+  beside a baseline = the same code with the issue-11 features switched off by config (fixed
+  vision-age limits, grab on the mean error, no re-acquisition, old fusion reliability; the
+  Prey edge-following cannot be switched off).  Per condition: catches against truth, time
+  to catch, attempts, grabs, grabs where the strategy's verdict disagrees with truth (each
+  listed), losses re-acquired within 3 s, reliable estimates more than 1 cm off truth.
 * **graph** (``--graph-runs`` runs of ``graph.yaml`` through the launcher, real processes on
   Zenoh): per-stage latency from the messages' traces (exposure → image → detection →
   estimate → setpoint → FRI command; the goal is image arrival → setpoint < 15 ms p99),

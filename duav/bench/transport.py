@@ -3,7 +3,8 @@
 (a) round trip of a ~500 B Estimate, ping -> pong -> ping between two OS processes, RTT
 reported (not halved); ours = both ends duav Nodes (Zenoh callback -> queue -> event loop ->
 decode -> callback -> encode -> publish), raw = zenoh-python callbacks putting bytes; plus a
-diagnostic variant ``node-bytes`` (event loop, no codec) that splits the overhead.
+diagnostic variant ``node-bytes`` (event loop, no codec) that splits the overhead, and
+``node-pydantic`` (decode validated by the model itself, the path before the compiled checks).
 (b) 1280x720x3 uint8 frames at 30 Hz: stamp -> receipt after decode, CPU % of each side,
 drops, Zenoh shared memory on (default config) vs off, ours beside raw.
 
@@ -34,7 +35,8 @@ from duav.runtime.zsession import open_session
 
 REPO = Path(__file__).resolve().parents[2]
 PING_VARIANTS = {"raw": ("raw-pong", "raw-ping"), "node": ("node-pong", "node-ping"),
-                 "node-bytes": ("nodeb-pong", "nodeb-ping")}
+                 "node-bytes": ("nodeb-pong", "nodeb-ping"),
+                 "node-pydantic": ("nodep-pong", "nodep-ping")}
 IMG_VARIANTS = {"raw": ("raw-img-rx", "raw-img-tx"), "node": ("node-img-rx", "node-img-tx")}
 
 
@@ -51,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-seconds", type=float, default=20.0,
                         help="measured seconds of 30 Hz frames per configuration")
     parser.add_argument("--rate-hz", type=float, default=30.0)
-    parser.add_argument("--skip", nargs="*", default=[], choices=("a", "b", "node-bytes"),
+    parser.add_argument("--skip", nargs="*", default=[],
+                        choices=("a", "b", "node-bytes", "node-pydantic"),
                         help="leave out an experiment or the diagnostic variant")
 
 
@@ -119,8 +122,8 @@ def _ping_round(variant: str, opt: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_pings(router: str, args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict]:
-    variants = ["raw", "node"] + ([] if args.smoke or "node-bytes" in args.skip
-                                  else ["node-bytes"])
+    variants = ["raw", "node"] + [v for v in ("node-bytes", "node-pydantic")
+                                  if not args.smoke and v not in args.skip]
     n, warm, rounds = (300, 100, 1) if args.smoke else (args.pings, args.warm_pings, args.rounds)
     opt = {"router": router, "n": n, "warm": warm, "setup_timeout_s": 10.0}
     acc: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}

@@ -9,6 +9,8 @@
 ``node-ping``      a duav Node pinging with Estimate messages from its event loop
 ``nodeb-pong``     a duav Node with ``msg_type=None`` (event-loop hop, no codec)
 ``nodeb-ping``     its pinger (bytes through the event loop, no codec)
+``nodep-pong``     as node-pong, decoding with the model's own validation (pydantic only)
+``nodep-ping``     its pinger (the reference decode path)
 ``raw-img-rx``     zenoh-python image receiver (to_bytes + frombuffer in the callback)
 ``raw-img-tx``     zenoh-python 30 Hz image sender (stamp in the attachment)
 ``node-img-rx``    duav Node: subscribe(Image, keep_last) -> decode on the loop
@@ -39,7 +41,7 @@ from pydantic import BaseModel, ConfigDict
 
 from duav.runtime.node import Node, NodeRuntimeSpec, Rx
 from duav.runtime.zsession import make_config
-from schemas import Estimate, Image, encode
+from schemas import Estimate, Image, decode, encode
 
 PREFIX = "duavbench"
 ATT = struct.Struct("<qqB")  # seq, stamp_ns, warm-up flag (raw images)
@@ -217,7 +219,10 @@ class _NodePong(Node):
         self.loop_us: list[float] = []  # zenoh callback enqueue -> user callback (after decode)
         self.codec = not self.opt.get("bytes", False)
         self.advertise("pong")
-        if self.codec:
+        if self.opt.get("pydantic_only"):  # the reference decode path (model_validate)
+            self.subscribe("ping", None, lambda p, rx: self.on_ping(
+                decode(p, Estimate, pydantic_only=True), rx))
+        elif self.codec:
             self.subscribe("ping", Estimate, self.on_ping)
         else:
             self.raw_pub = self.session.declare_publisher(self.key("pong"))
@@ -247,7 +252,10 @@ class _NodePing(Node):
         self.body = encode(self.template)
         self.last = -1
         self.advertise("ping")
-        if self.codec:
+        if o.get("pydantic_only"):
+            self.subscribe("pong", None, lambda p, rx: self.on_pong(
+                decode(p, Estimate, pydantic_only=True), rx))
+        elif self.codec:
             self.subscribe("pong", Estimate, self.on_pong)
         else:
             self.raw_pub = self.session.declare_publisher(self.key("ping"))
@@ -513,6 +521,8 @@ ROLES = {
     "node-pong": node_pong, "node-ping": node_ping,
     "nodeb-pong": lambda o: node_pong({**o, "bytes": True}),
     "nodeb-ping": lambda o: node_ping({**o, "bytes": True}),
+    "nodep-pong": lambda o: node_pong({**o, "pydantic_only": True}),
+    "nodep-ping": lambda o: node_ping({**o, "pydantic_only": True}),
     "raw-img-rx": raw_img_rx, "raw-img-tx": raw_img_tx,
     "node-img-rx": node_img_rx, "node-img-tx": node_img_tx,
 }
