@@ -52,6 +52,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=20, help="seeded in-process missions per variant")
+    p.add_argument("--seed0", type=int, default=201,
+                   help="first seed of the catch part and the graph runs (development used "
+                        "seeds < 10; the record declares the seeds)")
     p.add_argument("--gust-m", type=float, default=0.01, help="gust RMS per horizontal axis")
     p.add_argument("--graph-runs", type=int, default=2, help="runs of graph.yaml (0: none)")
     p.add_argument("--graph-duration", type=float, default=40.0, help="seconds per graph run")
@@ -178,15 +181,8 @@ def conditions_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dic
               f"{r['grabs']} disagree {r['disagreements']} losses {len(r['losses'])}",
               file=sys.stderr, flush=True)
 
-    if args.jobs > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(args.jobs) as pool:
-            for r in pool.imap(_one_condition, jobs, chunksize=1):
-                note(r)
-    else:
-        for j in jobs:
-            note(_one_condition(j))
+    for r in _pool_map(_one_condition, jobs, args.jobs):
+        note(r)
     rows = []
     for c in names:
         for b, label in ((False, "ours"), (True, "baseline (issue-11 features off)")):
@@ -202,23 +198,46 @@ def conditions_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dic
     return rows, detail
 
 
+def _one_catch(job: tuple[str, int, float, bool]) -> dict[str, Any]:
+    aim, seed, gust_m, smoke = job
+    cfg = MissionConfig(seed=seed, duration_s=12.0 if smoke else 30.0,
+                        drone=_hover(seed, gust_m),
+                        strategy=StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
+                                                spot_position_m=(0.28, 0.0, 0.50),
+                                                catch_aim=aim))
+    out = run_mission(cfg).summary()
+    out.update(aim=aim, seed=seed)
+    return out
+
+
+def _pool_map(fn: Any, jobs: list[Any], n_jobs: int) -> Any:
+    """``fn`` over ``jobs`` in order, on ``n_jobs`` spawned processes (1: in this one)."""
+    if n_jobs > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(n_jobs) as pool:
+            yield from pool.imap(fn, jobs, chunksize=1)
+    else:
+        for j in jobs:
+            yield fn(j)
+
+
 def catch_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     variants = {"ours (predicted, tracked)": "tracked", "thesis (saved pose)": "saved"}
     rows, detail = [], {}
     n = 1 if args.smoke else args.runs
+    seeds = list(range(args.seed0, args.seed0 + n))
+    # interleaved: each seed for both variants side by side
+    jobs = [(aim, seed, args.gust_m, args.smoke) for seed in seeds for aim in variants.values()]
+    t0 = time.perf_counter()
+    by_aim: dict[str, list[dict[str, Any]]] = {aim: [] for aim in variants.values()}
+    for r in _pool_map(_one_catch, jobs, args.jobs):
+        by_aim[r["aim"]].append(r)
+        print(f"  {r['aim']} seed {r['seed']}: success {r['success']} "
+              f"t {r['time_to_catch_s']:.1f} s", file=sys.stderr, flush=True)
+    detail["seeds"] = seeds
     for label, aim in variants.items():
-        results = []
-        t0 = time.perf_counter()
-        for seed in range(1, n + 1):
-            cfg = MissionConfig(seed=seed, duration_s=12.0 if args.smoke else 30.0,
-                                drone=_hover(seed, args.gust_m),
-                                strategy=StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
-                                                        spot_position_m=(0.28, 0.0, 0.50),
-                                                        catch_aim=aim))
-            r = run_mission(cfg).summary()
-            results.append(r)
-            print(f"  {label} seed {seed}: success {r['success']} "
-                  f"t {r['time_to_catch_s']:.1f} s", file=sys.stderr, flush=True)
+        results = by_aim[aim]
         ok = [r for r in results if r["success"]]
         # the grab each successful mission ended with (the operator stops after a grab it
         # believes in; earlier attempts of the same mission failed and were retried)
@@ -312,8 +331,8 @@ def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dic
             dur = 25.0 if args.smoke else args.graph_duration
             cmd = [sys.executable, str(REPO / "launcher.py"), args.graph, "--duration",
                    str(dur), "--record", str(rec), "--status-period", "5", "--quiet",
-                   "--set", f"drone_sim.drone.seed={i + 1}",
-                   "--set", f"drone_sim.imu.seed={i + 1}"]
+                   "--set", f"drone_sim.drone.seed={args.seed0 + i}",
+                   "--set", f"drone_sim.imu.seed={args.seed0 + i}"]
             t0 = time.perf_counter()
             p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                                timeout=dur + 120)
