@@ -5,15 +5,15 @@ Publishes arm truth and its own statistics on ``truth`` (``sim/arm``).  Restart 
 KRL program after a safety trip with a query on ``<prefix>/sim/krc/command``:
 ``{"cmd": "restart"}``.
 
-The arm outlives its controller: the joints are saved to ``state_file`` at 10 Hz, and a
-krc_sim restarted by the launcher starts from them (a real KRC that reboots finds the
-arm where its brakes held it), not from the configured start pose.
+The arm outlives its controller: the joints are kept in ``state_file`` every cycle
+(:class:`duav.sim.arm_state.ArmStateFile`, memory-mapped), and a krc_sim restarted by the
+launcher starts from them (a real KRC that reboots finds the arm where its brakes held
+it), not from the configured start pose.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -21,6 +21,7 @@ from pathlib import Path
 from pydantic import Field
 
 from duav.runtime.node import Node, run_node
+from duav.sim.arm_state import ArmStateFile
 from duav.sim.krc import KrcConfig, KrcSim, run_krc
 from schemas import SimArm
 
@@ -28,7 +29,7 @@ from schemas import SimArm
 class KrcSimNodeConfig(KrcConfig):
     truth_rate_hz: float = Field(default=250.0, gt=0, le=1000)
     state_file: str = Field(default="", description="where the arm's joints are kept for a "
-                            "restart (default: <tmp>/duav-krc-<prefix>-<remote_port>.json)")
+                            "restart (default: <tmp>/duav-krc-<prefix>-<remote_port>.arm)")
     resume_max_age_s: float = Field(default=60.0, gt=0, le=3600,
                                     description="a saved state older than this is ignored")
 
@@ -45,8 +46,9 @@ class KrcSimNode(Node):
     def setup(self) -> None:
         c = self.config
         self.state_path = Path(c.state_file or Path(tempfile.gettempdir()) /
-                               f"duav-krc-{self.prefix}-{c.remote_port}.json")
+                               f"duav-krc-{self.prefix}-{c.remote_port}.arm")
         kcfg = KrcConfig.model_validate(c.model_dump(exclude=_NODE_FIELDS))
+        self.arm_state = ArmStateFile(self.state_path)
         q = self._saved_joints() if self.spec.restarts else None
         if q is not None:
             kcfg = kcfg.model_copy(update={"start_q_rad": q})
@@ -60,7 +62,11 @@ class KrcSimNode(Node):
     def main(self) -> None:
         # The 1 kHz deadline loop owns the thread; events and timers run between periods.
         run_krc(self.sim.cfg, stop=lambda: self.stopping, sim=self.sim,
-                on_period=lambda _sim: self.spin_once())
+                on_period=self._on_period)
+
+    def _on_period(self, sim: KrcSim) -> None:
+        self.arm_state.write(time.time_ns(), sim.q)  # where the brakes would hold the arm
+        self.spin_once()
 
     def on_command(self, raw: bytes) -> bytes:
         try:
@@ -74,28 +80,19 @@ class KrcSimNode(Node):
         return json.dumps({"ok": False, "reason": "allowed: {\"cmd\": \"restart\"}"}).encode()
 
     def _saved_joints(self) -> tuple[float, ...] | None:
-        try:
-            doc = json.loads(self.state_path.read_text())
-            q = tuple(float(x) for x in doc["q_rad"])
-            age = (time.time_ns() - int(doc["stamp_ns"])) * 1e-9
-        except (OSError, ValueError, KeyError, TypeError):
+        saved = self.arm_state.read()
+        if saved is None:
             return None
-        return q if len(q) == 7 and age <= self.config.resume_max_age_s else None
-
-    def _save_joints(self) -> None:
-        tmp = self.state_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"stamp_ns": time.time_ns(),
-                                   "q_rad": [float(x) for x in self.sim.q]}))
-        os.replace(tmp, self.state_path)  # atomic: a kill never leaves half a file
+        stamp_ns, q = saved
+        age = (time.time_ns() - stamp_ns) * 1e-9
+        return tuple(float(x) for x in q) if age <= self.config.resume_max_age_s else None
 
     def on_stop(self) -> None:
         # A clean stop ends the run: the next start is a fresh one from the start pose.
-        self.state_path.unlink(missing_ok=True)
+        self.arm_state.close(remove=True)
 
     def publish_truth(self) -> None:
         self._n_truth += 1
-        if self._n_truth % max(1, round(self.config.truth_rate_hz / 10)) == 0:
-            self._save_joints()
         st = self.sim.stats()
         counters = {k: int(v) for k, v in vars(st).items() if isinstance(v, int)}
         bin_us = self.sim.cfg.hist_bin_us

@@ -90,6 +90,11 @@ class Rx:
         return self.recv_ns if self.offset_ns is None else remote_ns + self.offset_ns
 
 
+#: payloads this large (camera images) are "bulk": over an input's byte bound they are
+#: dropped before any smaller message, so a queue full of frames never costs a setpoint
+BULK_BYTES = 256 * 1024
+
+
 @dataclass
 class _Input:
     name: str
@@ -114,11 +119,63 @@ class _Input:
     pending: collections.deque[tuple[bytes, int, str]] = field(
         default_factory=collections.deque)
     pending_bytes: int = 0
+    pending_bulk: int = 0  # items of >= BULK_BYTES in ``pending``
     tokens: int = 0
     dropped_since: int = 0  # drops since the last dispatch (not upstream seq gaps)
     queue_max: int = 0  # high-water mark of ``pending``
     lock: threading.Lock = field(default_factory=threading.Lock)
     clocks: dict[str, ClockOffset] = field(default_factory=dict)
+
+    def push(self, payload: bytes, recv_ns: int, key: str) -> bool:
+        """Queue one received payload (a Zenoh thread), dropping beyond the bounds: over
+        ``max_queue`` the oldest, over ``max_queue_bytes`` the oldest bulk payload if any.
+        True when the event loop needs one more wake-up token for this input."""
+        with self.lock:
+            q = self.pending
+            q.append((payload, recv_ns, key))
+            self.pending_bytes += len(payload)
+            if len(payload) >= BULK_BYTES:
+                self.pending_bulk += 1
+            while len(q) > self.max_queue or (self.pending_bytes > self.max_queue_bytes
+                                              and len(q) > 1):
+                old = self._drop_one(by_bytes=len(q) <= self.max_queue)
+                self.pending_bytes -= len(old[0])
+                self.drops += 1
+                self.dropped_since += 1
+                if not self.keep_last:
+                    self.overflow += 1
+            if len(q) > self.queue_max:
+                self.queue_max = len(q)
+            wake = self.tokens < len(q)
+            if wake:
+                self.tokens += 1
+            return wake
+
+    def _drop_one(self, by_bytes: bool) -> tuple[bytes, int, str]:
+        q = self.pending
+        if by_bytes and self.pending_bulk:
+            for i, item in enumerate(q):
+                if len(item[0]) >= BULK_BYTES:
+                    del q[i]
+                    self.pending_bulk -= 1
+                    return item
+        item = q.popleft()
+        if len(item[0]) >= BULK_BYTES:
+            self.pending_bulk -= 1
+        return item
+
+    def pop(self) -> tuple[tuple[bytes, int, str] | None, int]:
+        """``(oldest item or None, drops since the previous pop)``; spends one token."""
+        with self.lock:
+            self.tokens -= 1
+            if not self.pending:
+                return None, 0
+            item = self.pending.popleft()
+            self.pending_bytes -= len(item[0])
+            if len(item[0]) >= BULK_BYTES:
+                self.pending_bulk -= 1
+            dropped, self.dropped_since = self.dropped_since, 0
+            return item, dropped
 
 
 #: Zenoh priority of an output.  Every link keeps one queue per priority, and a congested
@@ -278,25 +335,7 @@ class Node:
         def on_sample(sample: zenoh.Sample, inp: _Input = inp) -> None:
             # Runs on a Zenoh thread: copy the bytes, queue them (bounded), wake the loop.
             payload = sample.payload.to_bytes()
-            item = (payload, time.time_ns(), str(sample.key_expr) if wildcard else full)
-            with inp.lock:
-                q = inp.pending
-                q.append(item)
-                inp.pending_bytes += len(payload)
-                while len(q) > inp.max_queue or (inp.pending_bytes > inp.max_queue_bytes
-                                                 and len(q) > 1):
-                    old = q.popleft()
-                    inp.pending_bytes -= len(old[0])
-                    inp.drops += 1
-                    inp.dropped_since += 1
-                    if not inp.keep_last:
-                        inp.overflow += 1
-                if len(q) > inp.queue_max:
-                    inp.queue_max = len(q)
-                wake = inp.tokens < len(q)
-                if wake:
-                    inp.tokens += 1
-            if wake:
+            if inp.push(payload, time.time_ns(), str(sample.key_expr) if wildcard else full):
                 put(token)
 
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
@@ -508,13 +547,10 @@ class Node:
         kind = item[0]
         if kind == "msg":
             inp = item[1]
-            with inp.lock:
-                inp.tokens -= 1
-                if not inp.pending:
-                    return
-                payload, recv_ns, key = inp.pending.popleft()
-                inp.pending_bytes -= len(payload)
-                dropped, inp.dropped_since = inp.dropped_since, 0
+            got, dropped = inp.pop()
+            if got is None:
+                return
+            payload, recv_ns, key = got
             if inp.msg_type is None:
                 msg, pub_ns = payload, pub_ns_of(payload)
             else:

@@ -29,12 +29,7 @@ from tests.conftest import REPO, LauncherProc, free_port
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-@pytest.mark.parametrize("node", [
-    pytest.param("krc_sim", marks=pytest.mark.xfail(
-        strict=False, reason="known defect (issue 11 item 6 open): the restarted KRC's arm "
-        "truth can step past the 1 cm bound at the restart (10.3 mm on a quiet machine, "
-        "141 mm under load)")),
-    "fusion"])
+@pytest.mark.parametrize("node", ["krc_sim", "fusion"])
 def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
         tmp_path: Path, launcher_proc: list[LauncherProc], node: str) -> None:
     rec = tmp_path / "mission.mcap"
