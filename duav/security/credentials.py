@@ -21,7 +21,7 @@ from pathlib import Path
 
 import yaml
 
-from duav.security.policy import SecurityError, SecuritySpec
+from duav.security.policy import ROUTER_CN, SecurityError, SecuritySpec
 
 ENV_DIR = "DUAV_SECURITY_DIR"
 CREDENTIALS = "credentials.yaml"
@@ -112,9 +112,13 @@ class InitReport:
     directory: Path
     created_users: list[str]
     created_certs: list[str]
+    no_ca_key: bool = False  # a copy without the CA's key: certificates are issued elsewhere
 
     def lines(self) -> list[str]:
         out = []
+        if self.no_ca_key:
+            out.append(f"{tls_files(self.directory).ca_key} is not here (a copy from the "
+                       "machine that holds the CA): no certificate issued on this machine")
         if self.created_users:
             out.append(f"created passwords for {', '.join(self.created_users)} in "
                        f"{self.directory / CREDENTIALS}")
@@ -144,6 +148,10 @@ def ensure(spec: SecuritySpec, d: Path, extra_names: list[str] | None = None,
         save_users(d, users)
     tf = tls_files(d)
     made: list[str] = []
+    if not force and tf.ca.exists() and not tf.ca_key.exists():
+        # A second launcher host or a laptop got a copy without the CA's key: a new CA
+        # here would no longer trust the other machines' certificates.
+        return InitReport(d, created, made, no_ca_key=True)
     if force or not (tf.ca.exists() and tf.ca_key.exists()):
         ca_cert, ca_key = certs.make_ca("duav graph CA")
         write_private(tf.ca, ca_cert)
@@ -153,7 +161,7 @@ def ensure(spec: SecuritySpec, d: Path, extra_names: list[str] | None = None,
     names = sorted({"localhost", "127.0.0.1", "::1", socket.gethostname(),
                     *spec.tls.names, *(extra_names or [])})
     if force or not tf.have("router"):
-        cert, key = certs.issue(tf.ca.read_bytes(), tf.ca_key.read_bytes(), "duav-router",
+        cert, key = certs.issue(tf.ca.read_bytes(), tf.ca_key.read_bytes(), ROUTER_CN,
                                 names, server=True)
         write_private(tf.cert("router"), cert)
         write_private(tf.key("router"), key)

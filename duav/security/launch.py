@@ -65,26 +65,37 @@ def plan(spec: SecuritySpec, prefix: str, source: str, here: dict[str, list[str]
     check_endpoints(listen, connect, source)
     d = security_dir(spec, directory)
     report = ensure(spec, d)
-    notes = [ln for ln in report.lines() if report.created_users or report.created_certs]
+    notes = [ln for ln in report.lines()
+             if report.created_users or report.created_certs or report.no_ca_key]
     users = load_users(d)
     missing = [u for u in spec.users() if u not in users]
     if missing:
         raise SecurityError(f"{d}: no password for {missing}; run python -m duav.security init")
-    node_pw = {NODE_USER_PREFIX + n: new_password() for n in here}
-    tmp = Path(tempfile.mkdtemp(prefix="duav-sec-"))
-    dict_file = tmp / "usrpwd.txt"
-    write_private(dict_file, dictionary_text({**users, **node_pw}).encode())
     tf = tls_files(d)
     mtls = spec.tls.mtls
     uses_tls = [e for e in [*listen, *connect] if e.startswith("tls/")]
     graph_user = spec.roles["graph"].users[0]
+    listen_tls = any(e.startswith("tls/") for e in listen)
+    connect_tls = any(e.startswith("tls/") for e in connect)
+    need = [tf.ca] if uses_tls else []
+    if listen_tls:
+        need += [tf.cert("router"), tf.key("router")]
+    if connect_tls and mtls:
+        need += [tf.cert(graph_user), tf.key(graph_user)]
+    lacking = [str(f) for f in need if not f.exists()]
+    if lacking:
+        raise SecurityError(f"{source}: TLS needs {', '.join(lacking)}: copy them from "
+                            "the machine where python -m duav.security init made the "
+                            "graph's CA (see docs/security.md, two machines)")
+    node_pw = {NODE_USER_PREFIX + n: new_password() for n in here}
+    tmp = Path(tempfile.mkdtemp(prefix="duav-sec-"))
+    dict_file = tmp / "usrpwd.txt"
+    write_private(dict_file, dictionary_text({**users, **node_pw}).encode())
     parts: list[dict[str, Any]] = [usrpwd(dictionary_file=str(dict_file))]
     if connect:  # another machine's router checks us as its "graph" role
         parts.append(usrpwd(graph_user, users[graph_user]))
         parts.append(fail_fast())
     if uses_tls:
-        listen_tls = any(e.startswith("tls/") for e in listen)
-        connect_tls = any(e.startswith("tls/") for e in connect)
         parts.append(tls_section(
             ca=str(tf.ca),
             listen_cert=str(tf.cert("router")) if listen_tls else None,
@@ -92,9 +103,8 @@ def plan(spec: SecuritySpec, prefix: str, source: str, here: dict[str, list[str]
             connect_cert=str(tf.cert(graph_user)) if connect_tls and mtls else None,
             connect_key=str(tf.key(graph_user)) if connect_tls and mtls else None,
             mtls=mtls))
-    parts.append({"access_control": build_acl(prefix, here, spec,
-                                              sorted({k for v in elsewhere.values() for k in v}),
-                                              mtls)})
+    parts.append({"access_control": build_acl(prefix, here, spec, elsewhere, mtls,
+                                              upstream=bool(connect))})
     # Nodes connect to a router that is already up: a generous timeout for loaded machines.
     nodes = {n: merge(usrpwd(NODE_USER_PREFIX + n, pw), fail_fast(15_000))
              for n, pw in ((k[len(NODE_USER_PREFIX):], v) for k, v in node_pw.items())}

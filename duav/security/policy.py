@@ -136,13 +136,19 @@ def is_loopback(endpoint: str) -> bool:
 
 
 def check_endpoints(listen: list[str], connect: list[str], source: str) -> None:
-    """With security on: plain TCP only on loopback; every other listener/link is TLS."""
+    """With security on: plain TCP only on loopback; every other listener is TLS, and so is
+    every link to another machine's router (``zenoh.connect``), even on loopback."""
     for field, eps in (("zenoh.listen", listen), ("zenoh.connect", connect)):
         for e in eps:
             proto, _ = endpoint_host(e)
             if proto not in ("tcp", "tls", "unixsock-stream"):
                 raise SecurityError(f"{source}: field '{field}' = {e!r}: with security on, "
                                     "allowed: tls/HOST:PORT, or tcp/127.0.0.1:PORT (loopback)")
+            if field == "zenoh.connect" and proto != "tls":
+                raise SecurityError(
+                    f"{source}: field '{field}' = {e!r}: with security on, another machine's "
+                    "router is reached over TLS only (it is recognised by its certificate): "
+                    f"tls/{e.split('/', 1)[-1]} (see docs/security.md, two machines)")
             if proto == "tcp" and not is_loopback(e):
                 raise SecurityError(
                     f"{source}: field '{field}' = {e!r}: with security on, plain TCP is only "
@@ -157,8 +163,12 @@ def _rule(rid: str, messages: list[str], flow: str, keys: list[str]) -> dict[str
             "key_exprs": sorted(set(keys))}
 
 
+ROUTER_CN = "duav-router"  # the common name of every launcher router's TLS certificate
+
+
 def build_acl(prefix: str, node_outputs: dict[str, list[str]], spec: SecuritySpec,
-              remote_outputs: list[str], mtls: bool) -> dict[str, Any]:
+              remote: dict[str, list[str]], mtls: bool,
+              upstream: bool = False) -> dict[str, Any]:
     """The router's ``access_control`` section (default deny).
 
     Parameters
@@ -167,9 +177,15 @@ def build_acl(prefix: str, node_outputs: dict[str, list[str]], spec: SecuritySpe
     node_outputs : node id -> the keys (relative to the prefix) it may publish; the node
         authenticates as ``node-<id>``.
     spec : the security section (who holds which role).
-    remote_outputs : keys the nodes of other machines publish (role ``graph``).
+    remote : node id -> output keys of the graph's nodes that run on other machines; the
+        other machines' launchers may publish exactly these (and those nodes'
+        ``events/<id>``, ``health/<id>``).
     mtls : TLS clients present certificates: a role's TLS subject then needs both its
         user and one of its certificate names.
+    upstream : this router connects to another machine's router (``zenoh.connect``).
+        User/password authenticates only the side that opens a link, so that router is
+        known here by the certificate it presents as a TLS server (common name
+        :data:`ROUTER_CN`, signed by the graph's CA): the subject ``router_upstream``.
     """
     p = prefix
     every = [f"{p}/**"]
@@ -216,13 +232,27 @@ def build_acl(prefix: str, node_outputs: dict[str, list[str]], spec: SecuritySpe
     policies.append({"rules": ["observe_in", "observe_out", "read_params_in",
                                "read_params_out"], "subjects": mon + op})
     policies.append({"rules": ["operate_in", "operate_out"], "subjects": op})
-    if remote_outputs:
+    # Router to router (the graph split over machines): each side's router lets the other
+    # publish only the outputs of the nodes that run there, announce their liveliness
+    # and queryables, and forward the queries its own monitors and operators were allowed
+    # (that router's access control checked their role).
+    if upstream:
+        subjects.append({"id": "router_upstream", "cert_common_names": [ROUTER_CN],
+                         "link_protocols": ["tls"]})
+        gr = [*gr, "router_upstream"]
+    link_rules = ["observe_in", "observe_out", "read_params_in", "read_params_out",
+                  "operate_in", "operate_out", "serve_in", "serve_out", "alive_in"]
+    if remote:
         rules.append(_rule("publish_remote", ["put", "delete"], "ingress",
-                           [f"{p}/{k}" for k in remote_outputs]
-                           + [f"{p}/events/*", f"{p}/health/*"]))
-        policies.append({"rules": [*node_rules, "publish_remote"], "subjects": gr})
-    else:
-        policies.append({"rules": ["observe_in", "observe_out"], "subjects": gr})
+                           [f"{p}/{k}" for outs in remote.values() for k in outs]
+                           + [f"{p}/{kind}/{n}" for n in remote for kind in
+                              ("events", "health")]))
+        link_rules.append("publish_remote")
+    # Without it the other side never learns of this side's queryables (parameters and
+    # commands of the nodes here could not be reached from there).
+    rules.append(_rule("link_out", ["declare_queryable"], "egress", every))
+    link_rules.append("link_out")
+    policies.append({"rules": link_rules, "subjects": gr})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

@@ -1,17 +1,23 @@
 """Two machines, one graph: each launcher runs its own nodes; Zenoh routes between them.
 
-Both launchers run here on loopback with different endpoints, as two hosts would.
+Both launchers run here on loopback with different endpoints, as two hosts would (with
+security on, the link between the two routers is TLS, as it is between two machines).
 """
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-from tests.conftest import LauncherProc, free_port
+from duav.security.credentials import load_users, save_users
+from tests.conftest import REPO, LauncherProc, free_port, launcher_cmd
 
 pytestmark = pytest.mark.integration
 
@@ -42,3 +48,73 @@ def test_two_launchers_share_one_graph(tmp_path: Path,
     assert "started b " in main.output and "started a " not in main.output
     m = re.search(r"\bb\s+stopped\s+exit=0\s+restarts=0 .*echo=(\d+)", main.output)
     assert m and int(m.group(1)) >= 50, main.output  # b heard a across the two routers
+
+
+def _graph_with_security(path: Path, p1: int, t1: int) -> Path:
+    path.write_text(yaml.safe_dump({
+        "name": "two-sec", "prefix": "t2s", "recording": {"enabled": False},
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{p1}", f"tls/127.0.0.1:{t1}"]},
+        "security": {"enabled": True},
+        "nodes": [
+            {"id": "a", "run": "ticker", "host": "robot-pc", "outputs": {"tick": "a/tick"},
+             "params": {"rate_hz": 50}},
+            {"id": "b", "run": "ticker", "inputs": {"echo_in": "a/tick"},
+             "outputs": {"tick": "b/tick", "echo": "b/echo"}, "params": {"rate_hz": 50}},
+            {"id": "c", "run": "ticker", "host": "robot-pc", "inputs": {"echo_in": "b/tick"},
+             "outputs": {"tick": "c/tick", "echo": "c/echo"}, "params": {"rate_hz": 50}},
+        ]}))
+    return path
+
+
+def _monitor(ep: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "duav.monitor", "--connect", ep, "--prefix",
+                           "t2s", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=REPO, stdin=subprocess.DEVNULL)
+
+
+def test_two_hosts_with_security_authenticate_and_exchange_data(
+        tmp_path: Path, security_dir: Path, launcher_proc: list[LauncherProc]) -> None:
+    """The robot PC's launcher authenticates to the main PC's router as the ``graph`` role
+    over mutual TLS (and knows that router by its certificate); data crosses both ways,
+    parameters of a node on the other host are read and changed through either router,
+    and a robot PC without the right password is refused."""
+    p1, t1, p2 = free_port(), free_port(), free_port()
+    g = _graph_with_security(tmp_path / "two.yaml", p1, t1)
+    main = LauncherProc(str(g), "--status-period", "0", "--quiet")
+    launcher_proc.append(main)
+    main.wait_for("ready in", timeout=60)
+    robot_args = ("--host", "robot-pc", "--listen", f"tcp/127.0.0.1:{p2}", "--connect",
+                  f"tls/127.0.0.1:{t1}", "--status-period", "0", "--quiet")
+    # The second host with a copy of the credentials whose graph password is wrong.
+    wrong = tmp_path / "wrong-sec"
+    shutil.copytree(security_dir, wrong)
+    users = load_users(wrong)
+    users["duav-graph"] = "not-the-password"
+    save_users(wrong, users)
+    r = subprocess.run(launcher_cmd(str(g), *robot_args, "--duration", "1"), cwd=REPO,
+                       capture_output=True, text=True, timeout=90, stdin=subprocess.DEVNULL,
+                       env={**os.environ, "DUAV_SECURITY_DIR": str(wrong)})
+    assert r.returncode != 0, r.stdout + r.stderr
+    err = r.stdout + r.stderr
+    assert "refused the session for user 'duav-graph'" in err, err
+    assert "started a " not in err  # no node runs without the link
+    # The same host with the graph's credentials (the copied security directory).
+    robot = LauncherProc(str(g), *robot_args)
+    launcher_proc.append(robot)
+    robot.wait_for("ready in", timeout=60)
+    main_ep, robot_ep = f"tcp/127.0.0.1:{p1}", f"tcp/127.0.0.1:{p2}"
+    got = _monitor(main_ep, "--user", "monitor", "get", "c")  # c runs on the robot PC
+    assert got.returncode == 0 and "rate_hz: 50.0" in got.stdout, got.stdout + got.stderr
+    denied = _monitor(main_ep, "--user", "monitor", "--timeout", "2", "set", "c.label", "m")
+    assert denied.returncode == 3 and "operator role" in denied.stderr, denied.stderr
+    ok = _monitor(main_ep, "--user", "operator", "set", "c.label", "from-main")
+    assert ok.returncode == 0 and 'ok: c.label = "from-main"' in ok.stdout, ok.stderr
+    seen = _monitor(robot_ep, "--user", "monitor", "get", "c")  # read on the robot's router
+    assert seen.returncode == 0 and "label: from-main" in seen.stdout, seen.stderr
+    assert robot.stop() == 0, robot.output
+    assert main.stop() == 0, main.output
+    assert "started a " in robot.output and "started b " not in robot.output
+    m = re.search(r"\bb\s+stopped\s+exit=0\s+restarts=0 .*echo=(\d+)", main.output)
+    assert m and int(m.group(1)) >= 50, main.output  # b (main PC) heard a (robot PC)
+    m = re.search(r"\bc\s+stopped\s+exit=0\s+restarts=0 .*echo=(\d+)", robot.output)
+    assert m and int(m.group(1)) >= 50, robot.output  # c (robot PC) heard b (main PC)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import shutil
 import stat
 import subprocess
 import sys
@@ -10,11 +11,18 @@ from pathlib import Path
 
 import pytest
 from cryptography import x509
+from cryptography.x509.oid import NameOID
 
 from duav.runtime.graph import GraphError, parse_graph
 from duav.security.credentials import ensure, load_users, tls_files
 from duav.security.launch import client_config, plan
-from duav.security.policy import SecurityError, SecuritySpec, build_acl, check_endpoints
+from duav.security.policy import (
+    ROUTER_CN,
+    SecurityError,
+    SecuritySpec,
+    build_acl,
+    check_endpoints,
+)
 from tests.conftest import REPO
 
 
@@ -47,7 +55,7 @@ def _allowed(acl: dict, subject_ids: set[str], message: str, flow: str) -> set[s
 def test_acl_only_the_strategy_publishes_setpoints_and_only_operators_change() -> None:
     spec = SecuritySpec(enabled=True)
     acl = build_acl("duav", {"strategy": ["arm/setpoint", "strategy/state"],
-                             "fri_bridge": ["arm/state"]}, spec, [], mtls=True)
+                             "fri_bridge": ["arm/state"]}, spec, {}, mtls=True)
     assert acl["default_permission"] == "deny"
     puts = {s: _allowed(acl, {s}, "put", "ingress")
             for s in ("node_strategy", "node_fri_bridge", "monitor_local", "monitor_tls",
@@ -67,10 +75,37 @@ def test_acl_only_the_strategy_publishes_setpoints_and_only_operators_change() -
 
 
 def test_acl_graph_role_publishes_the_other_machines_outputs() -> None:
-    acl = build_acl("p", {"a": ["a/x"]}, SecuritySpec(enabled=True), ["b/y"], mtls=False)
-    assert "p/b/y" in _allowed(acl, {"graph_tls"}, "put", "ingress")
-    assert "p/a/x" not in _allowed(acl, {"graph_tls"}, "put", "ingress")
+    acl = build_acl("p", {"a": ["a/x"]}, SecuritySpec(enabled=True), {"b": ["b/y"]},
+                    mtls=False)
+    assert _allowed(acl, {"graph_tls"}, "put", "ingress") == {
+        "p/b/y", "p/events/b", "p/health/b"}
     assert "cert_common_names" not in {k for s in acl["subjects"] for k in s}
+    assert "router_upstream" not in {s["id"] for s in acl["subjects"]}
+    # Queries its monitors and operators were allowed are forwarded; the queryables of
+    # this side's nodes are announced to it.
+    assert _allowed(acl, {"graph_tls"}, "query", "ingress") == {
+        "p/params/*", "p/config/*", "p/strategy/command"}
+    assert _allowed(acl, {"graph_tls"}, "declare_queryable", "egress") == {"p/**"}
+    assert not _allowed(acl, {"monitor_tls", "operator_tls"}, "declare_queryable", "egress")
+
+
+def test_acl_knows_the_upstream_router_by_its_certificate() -> None:
+    """User/password authenticates only the side that opens a link: the launcher that
+    connects to another machine's router recognises it by its TLS server certificate."""
+    acl = build_acl("p", {"a": ["a/x"]}, SecuritySpec(enabled=True), {"b": ["b/y", "b/z"]},
+                    mtls=True, upstream=True)
+    subj = {s["id"]: s for s in acl["subjects"]}
+    assert subj["router_upstream"] == {"id": "router_upstream",
+                                       "cert_common_names": [ROUTER_CN],
+                                       "link_protocols": ["tls"]}
+    puts = _allowed(acl, {"router_upstream"}, "put", "ingress")
+    assert puts == {"p/b/y", "p/b/z", "p/events/b", "p/health/b"}  # never this side's a/x
+    assert _allowed(acl, {"router_upstream"}, "put", "egress") == {"p/**"}
+
+
+def test_a_link_to_another_router_must_be_tls() -> None:
+    with pytest.raises(SecurityError, match=r"'zenoh.connect' = 'tcp/127.0.0.1:7447'.*TLS"):
+        check_endpoints(["tcp/127.0.0.1:7448"], ["tcp/127.0.0.1:7447"], "g.yaml")
 
 
 def test_graph_security_section_is_validated() -> None:
@@ -101,6 +136,8 @@ def test_ensure_creates_private_credentials_and_a_working_ca(tmp_path: Path) -> 
     ca = x509.load_pem_x509_certificate(tf.ca.read_bytes())
     router = x509.load_pem_x509_certificate(tf.cert("router").read_bytes())
     router.verify_directly_issued_by(ca)
+    # Another machine's launcher recognises this router by that name (router_upstream).
+    assert router.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == ROUTER_CN
     names = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "robot-pc" in names.get_values_for_type(x509.DNSName)
     assert "10.0.0.5" in [str(a) for a in names.get_values_for_type(x509.IPAddress)]
@@ -133,6 +170,31 @@ def test_plan_gives_each_node_its_own_credentials_and_forgets_the_dictionary(
     assert not dict_file.exists()
     with pytest.raises(SecurityError, match="plain TCP is only"):
         plan(spec, "duav", "g.yaml", {}, {}, ["tcp/0.0.0.0:1"], [], str(tmp_path))
+
+
+def test_a_second_host_with_a_copy_keeps_the_graphs_ca(tmp_path: Path) -> None:
+    """The robot PC gets the security directory without the CA's key: its launcher must
+    not make a CA of its own (the main PC would no longer trust its certificate), and a
+    missing certificate is named."""
+    spec = SecuritySpec(enabled=True)
+    ensure(spec, tmp_path / "main")
+    copy = tmp_path / "robot"
+    shutil.copytree(tmp_path / "main", copy)
+    tf = tls_files(copy)
+    tf.ca_key.unlink()
+    ca_before = tf.ca.read_bytes()
+    p = plan(spec, "duav", "g.yaml", {"a": []}, {"b": ["b/y"]}, ["tcp/127.0.0.1:1"],
+             ["tls/main-pc:7448"], str(copy))
+    p.forget_dictionary()
+    assert tf.ca.read_bytes() == ca_before and not tf.ca_key.exists()
+    assert any("no certificate issued on this machine" in n for n in p.notes)
+    tls = p.router["transport"]["link"]["tls"]
+    assert tls["connect_certificate"] == str(tf.cert("duav-graph"))
+    assert p.router["transport"]["auth"]["usrpwd"]["user"] == "duav-graph"
+    tf.cert("duav-graph").unlink()
+    with pytest.raises(SecurityError, match=r"TLS needs .*duav-graph.pem: copy them"):
+        plan(spec, "duav", "g.yaml", {"a": []}, {}, ["tcp/127.0.0.1:1"],
+             ["tls/main-pc:7448"], str(copy))
 
 
 def test_client_config_needs_cert_and_key_together() -> None:
