@@ -4,6 +4,11 @@ or vision only), publishing the estimate for *now* at IMU rate.
 The smoother update runs on the event loop right after each vision result (30 Hz,
 ~2 ms); the IMU-rate prediction is a few microseconds.  ``docs/fusion.md`` has the
 measured GIL stall that decided against a worker thread.
+
+Clock-safe across hosts: the estimator runs on the sensors' clock (IMU and camera stamps:
+one host, or chrony/PTP); arm stamps (the FRI host) are mapped into it when the two
+publishers' measured offsets differ (``duav.runtime.clock``), and the backlog check puts
+the IMU stamp on this host's clock first.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import time
 
 from duav.fusion import FusionConfig, make_estimator
+from duav.runtime.clock import ClockMapping
 from duav.runtime.node import Node, Rx, run_node
 from schemas import ArmState, Estimate, ImuSample, MarkerDetection
 
@@ -29,6 +35,9 @@ class FusionNode(Node):
         self.f = make_estimator(self.config)
         self.vision_trace: dict[str, int] = {}
         self.last_pub_ns = 0
+        self.arm_clock, self.imu_clock = ClockMapping(), ClockMapping()
+        # The sensors' host as the IMU input (else the marker input) measures it.
+        self.sensor_offset_ns: dict[str, int | None] = {"imu": None, "marker": None}
         self.advertise("estimate")
         self.subscribe("arm", ArmState, self.on_arm)
         self.subscribe("imu", ImuSample, self.on_imu)
@@ -42,9 +51,17 @@ class FusionNode(Node):
         self.event(f"estimator re-created ({new.estimator})")
 
     def on_arm(self, m: ArmState, rx: Rx) -> None:
-        self.f.on_arm_state(m.stamp_ns, m.g_T_h)
+        ref = self.sensor_offset_ns["imu"]
+        ref = self.sensor_offset_ns["marker"] if ref is None else ref
+        if ref is None or rx.offset_ns is None:
+            self.count("arm_before_sensors")  # the sensors' clock is not known yet
+            return
+        shift = self.arm_clock.shift_ns(rx.offset_ns - ref)
+        self.extra_health["arm_clock_shift_ms"] = shift / 1e6
+        self.f.on_arm_state(m.stamp_ns + shift, m.g_T_h)
 
     def on_marker(self, m: MarkerDetection, rx: Rx) -> None:
+        self.sensor_offset_ns["marker"] = rx.offset_ns
         self.f.on_vision(m.stamp_ns, m.ok, m.c_T_m, m.cov, m.reason)
         t0 = time.perf_counter_ns()
         self.f.update()
@@ -53,10 +70,11 @@ class FusionNode(Node):
             self.vision_trace = {**m.trace, "fusion_rx": rx.recv_ns}
 
     def on_imu(self, m: ImuSample, rx: Rx) -> None:
+        self.sensor_offset_ns["imu"] = rx.offset_ns
         est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
         if est is None:
             return
-        now = time.time_ns()
+        now = time.time_ns() - self.imu_clock.shift_ns(rx.offset_ns)  # on the IMU's clock
         # The estimate is for the sample's stamp: behind a backlog (a slow update, a loaded
         # core) publishing every old sample only keeps the node behind; integrate them all
         # but publish the estimate of now (and at least one every BACKLOG_NS).

@@ -3,6 +3,8 @@
 Commands (force Idle, start, allow/disallow a strategy) arrive as JSON queries on
 ``<prefix>/strategy/command`` and are answered ``{"ok": ..., "reason": ...}``;
 parameters change through the usual ``<prefix>/config/strategy`` queryable.
+Clock-safe across hosts: estimate and arm stamps are put on this host's clock with their
+publishers' measured offsets (``duav.runtime.clock``; docs/architecture.md, clocks).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from duav.runtime.clock import ClockMapping
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
 from schemas import ArmState, Estimate, Setpoint, StrategyState
@@ -42,6 +45,8 @@ class StrategyNode(Node):
         self.last_reason = "start"
         self.last_catch: dict | None = None
         self._clock_offset_ns = 0  # data clock: input stamp - receipt time
+        # Wall clock: remote stamps shifted onto ours once the skew is significant.
+        self.clocks = {"estimate": ClockMapping(), "arm": ClockMapping()}
         self.advertise("setpoint", priority="control")
         self.advertise("state")
         self.subscribe("estimate", Estimate, self.on_estimate)
@@ -83,13 +88,20 @@ class StrategyNode(Node):
     def _now(self) -> int:
         return time.time_ns() + self._clock_offset_ns
 
-    def on_estimate(self, m: Estimate, rx: Rx) -> None:
+    def _stamp(self, name: str, stamp_ns: int, rx: Rx) -> int:
+        """An input's stamp on the operator's clock (data mode: as it is)."""
         if self.config.clock == "data":
-            self._clock_offset_ns = m.stamp_ns - rx.recv_ns
+            self._clock_offset_ns = stamp_ns - rx.recv_ns
             if self._start_pending:  # start on the data's clock, not the wall's
                 self._start()
-        ok, _why = self.op.on_estimate(m.stamp_ns, m.g_T_m, m.v_g, m.cov, m.reliable,
-                                       m.vision_age_s)
+            return stamp_ns
+        shift = self.clocks[name].shift_ns(rx.offset_ns)
+        self.extra_health[f"{name}_clock_shift_ms"] = shift / 1e6
+        return stamp_ns + shift
+
+    def on_estimate(self, m: Estimate, rx: Rx) -> None:
+        ok, _why = self.op.on_estimate(self._stamp("estimate", m.stamp_ns, rx), m.g_T_m,
+                                       m.v_g, m.cov, m.reliable, m.vision_age_s)
         if not ok:
             self.count("estimates_refused")
             return
@@ -99,11 +111,7 @@ class StrategyNode(Node):
             self.on_step()  # a new camera frame is in the estimate: act on it now
 
     def on_arm(self, m: ArmState, rx: Rx) -> None:
-        if self.config.clock == "data":
-            self._clock_offset_ns = m.stamp_ns - rx.recv_ns
-            if self._start_pending:
-                self._start()
-        self.op.on_arm_state(m.stamp_ns, m.g_T_h)
+        self.op.on_arm_state(self._stamp("arm", m.stamp_ns, rx), m.g_T_h)
 
     def on_step(self) -> None:
         now = self._now()

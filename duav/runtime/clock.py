@@ -75,3 +75,30 @@ class ClockOffset:
         """
         off = self.offset_ns
         return recv_ns if off is None else remote_ns + off
+
+
+@dataclass(slots=True)
+class ClockMapping:
+    """Whether two clocks differ enough to map stamps between them, with hysteresis.
+
+    :meth:`shift_ns` returns the measured difference once its size exceeds ``enter_ms``
+    and until it falls below ``leave_ms``, else 0.  On one host the difference is only the
+    minimum transport delay (~0.1-1 ms; tens of ms for a starved process on a loaded
+    machine), and stamps are used exactly as without mapping; across skewed hosts they
+    are mapped.
+    """
+
+    enter_ms: float = 50.0
+    leave_ms: float = 25.0
+    active: bool = False
+
+    def shift_ns(self, diff_ns: int | None) -> int:
+        """``diff_ns`` (e.g. :attr:`ClockOffset.offset_ns`) if mapping, else 0."""
+        if diff_ns is None:
+            return 0
+        a = abs(diff_ns)
+        if self.active and a < self.leave_ms * 1e6:
+            self.active = False
+        elif not self.active and a > self.enter_ms * 1e6:
+            self.active = True
+        return diff_ns if self.active else 0

@@ -29,7 +29,7 @@ class ArmLog:
     """Arm states as they arrive: (local monotonic time, KRC seq, stale cycles, cmd pose)."""
 
     def __init__(self) -> None:
-        self.lock = threading.Lock()
+        self.lock = threading.Condition()
         self.rows: list[tuple[float, int, int, np.ndarray, str]] = []
         self.got = threading.Event()
 
@@ -38,7 +38,15 @@ class ArmLog:
         with self.lock:
             self.rows.append((time.monotonic(), m.krc_seq, m.counters["stale_cycles"],
                               m.g_T_h_cmd.copy(), m.remote_state))
+            self.lock.notify_all()
         self.got.set()
+
+    def wait_past(self, t: float, timeout: float = 10.0) -> None:
+        """Block until an arm state arrived at or after monotonic time ``t`` (bounded)."""
+        with self.lock:
+            ok = self.lock.wait_for(lambda: bool(self.rows) and self.rows[-1][0] >= t,
+                                    timeout=max(0.0, t - time.monotonic()) + timeout)
+        assert ok, f"no arm state after t={t:.3f} within {timeout} s of it"
 
     def at(self, t: float) -> tuple[float, int, int, np.ndarray, str]:
         with self.lock:
@@ -102,7 +110,7 @@ def test_setpoint_staleness_survives_a_two_second_skew(
             np.testing.assert_allclose(log.at(t_end)[3][:3, 3], near(9.0)[:3, 3], atol=1e-3)
             # The strategy stops: stale within a few hundred ms (the loop's stale_ms is 100);
             # on the old comparison +2 s stayed fresh for 2 s.
-            time.sleep(1.0)
+            log.wait_past(t_end + 1.0)
             assert log.stale_fraction(t_end + 0.5, t_end + 1.0) > 0.9, skew
 
         # Setpoints delayed 0.5 s in transit (stamped and published 0.5 s before they arrive,
@@ -116,7 +124,7 @@ def test_setpoint_staleness_survives_a_two_second_skew(
 
         t0 = time.monotonic()
         t1 = _stream(pub, far, SKEW_NS - 500_000_000, 1.5)
-        time.sleep(0.3)
+        log.wait_past(t1 + 0.3)
         assert log.stale_fraction(t0 + 0.3, t1) > 0.9
         cmd = log.at(t1 + 0.3)[3]
         assert abs(cmd[2, 3] - held[2, 3]) < 0.003, (cmd[2, 3], held[2, 3])

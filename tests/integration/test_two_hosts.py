@@ -73,7 +73,8 @@ def _monitor(ep: str, *args: str, timeout: float = 60) -> subprocess.CompletedPr
 
 
 def test_two_hosts_with_security_authenticate_and_exchange_data(
-        tmp_path: Path, security_dir: Path, launcher_proc: list[LauncherProc]) -> None:
+        tmp_path: Path, security_dir: Path, launcher_proc: list[LauncherProc],
+        monkeypatch: pytest.MonkeyPatch) -> None:
     """The robot PC's launcher authenticates to the main PC's router as the ``graph`` role
     over mutual TLS (and knows that router by its certificate); data crosses both ways,
     parameters of a node on the other host are read and changed through either router,
@@ -85,9 +86,14 @@ def test_two_hosts_with_security_authenticate_and_exchange_data(
     main.wait_for("ready in", timeout=60)
     robot_args = ("--host", "robot-pc", "--listen", f"tcp/127.0.0.1:{p2}", "--connect",
                   f"tls/127.0.0.1:{t1}", "--status-period", "0", "--quiet")
-    # The second host with a copy of the credentials whose graph password is wrong.
+    # The robot PC gets a copy of the security directory without the CA's key
+    # (docs/security.md, two machines)...
+    robot_dir = tmp_path / "robot-sec"
+    shutil.copytree(security_dir, robot_dir)
+    (robot_dir / "tls" / "ca-key.pem").unlink()
+    # ...first one whose graph password is wrong.
     wrong = tmp_path / "wrong-sec"
-    shutil.copytree(security_dir, wrong)
+    shutil.copytree(robot_dir, wrong)
     users = load_users(wrong)
     users["duav-graph"] = "not-the-password"
     save_users(wrong, users)
@@ -98,7 +104,8 @@ def test_two_hosts_with_security_authenticate_and_exchange_data(
     err = r.stdout + r.stderr
     assert "refused the session for user 'duav-graph'" in err, err
     assert "started a " not in err  # no node runs without the link
-    # The same host with the graph's credentials (the copied security directory).
+    # The same host with the graph's credentials.
+    monkeypatch.setenv("DUAV_SECURITY_DIR", str(robot_dir))
     robot = LauncherProc(str(g), *robot_args)
     launcher_proc.append(robot)
     robot.wait_for("ready in", timeout=60)
