@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from schemas import ArmState, Setpoint, decode, encode
+from schemas import ArmState, Estimate, Setpoint, StrategyState, decode, encode
 from tests.conftest import REPO, LauncherProc, client_session, free_port
 
 pytestmark = pytest.mark.integration
@@ -131,5 +131,83 @@ def test_setpoint_staleness_survives_a_two_second_skew(
     finally:
         sub.undeclare()
         pub.undeclare()
+        s.close()
+    assert lp.stop() == 0, lp.output
+
+
+class StateLog:
+    """The strategy's counters as its state messages arrive: (monotonic time, counters)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Condition()
+        self.rows: list[tuple[float, dict[str, int]]] = []
+
+    def on_sample(self, sample: Any) -> None:
+        m = decode(sample.payload.to_bytes(), StrategyState)
+        with self.lock:
+            self.rows.append((time.monotonic(), dict(m.counters)))
+            self.lock.notify_all()
+
+    def wait_past(self, t: float, timeout: float = 10.0) -> None:
+        with self.lock:
+            ok = self.lock.wait_for(lambda: bool(self.rows) and self.rows[-1][0] >= t,
+                                    timeout=max(0.0, t - time.monotonic()) + timeout)
+        assert ok, f"no strategy state after t={t:.3f} within {timeout} s of it"
+
+    def stale_share(self, t0: float, t1: float, counter: str) -> float:
+        """Share of the strategy's steps between t0 and t1 that found ``counter`` stale."""
+        with self.lock:
+            a = [c for t, c in self.rows if t <= t0][-1]
+            b = [c for t, c in self.rows if t <= t1][-1]
+        steps = b["steps"] - a["steps"]
+        assert steps > 10, (a, b)  # the strategy ran (100 Hz)
+        return (b[counter] - a[counter]) / steps
+
+
+def test_strategy_judges_estimate_and_arm_age_across_a_two_second_skew(
+        launcher_proc: list[LauncherProc]) -> None:
+    """The strategy in its own process; this test is the fusion host and the FRI host,
+    publishing estimates and arm states from a clock skewed by -2 s, then +2 s.  While they
+    stream, the strategy finds them fresh (compared as they are, -2 s was stale on every
+    step); once they stop, stale within a few hundred ms (+2 s stayed fresh for 2 s)."""
+    zport = free_port()
+    lp = LauncherProc(str(REPO / "graph.yaml"), "--only", "strategy", "--no-record",
+                      "--listen", f"tcp/127.0.0.1:{zport}", "--status-period", "0",
+                      "--set", "strategy.state_period_s=0.05")
+    launcher_proc.append(lp)
+    lp.wait_for("ready", timeout=40)
+    s = client_session(zport, user="duav-graph")  # the other hosts' launcher role
+    log = StateLog()
+    sub = s.declare_subscriber("duav/strategy/state", log.on_sample)
+    est_pub = s.declare_publisher("duav/fusion/estimate")
+    arm_pub = s.declare_publisher("duav/arm/state")
+    T = np.eye(4)
+    T[:3, 3] = [0.9, 0.1, 0.5]
+    try:
+        for skew in (-SKEW_NS, +SKEW_NS):
+            t0 = time.monotonic()
+            n = 0
+            while time.monotonic() - t0 < 2.5:
+                now = time.time_ns() + skew
+                est_pub.put(encode(Estimate(
+                    stamp_ns=now - 2_000_000, estimator="gtsam", g_T_m=T, v_g=np.zeros(3),
+                    cov=np.eye(6) * 1e-8, reliable=True, vision_age_s=0.02), pub_ns=now))
+                arm_pub.put(encode(ArmState(
+                    stamp_ns=now - 1_000_000, g_T_h=T, g_T_h_cmd=T, joints=np.zeros(7),
+                    fri_state=2, quality=3, remote_state="CMD"), pub_ns=now))
+                n += 1
+                time.sleep(max(0.0, t0 + n / 100.0 - time.monotonic()))
+            t_end = time.monotonic()
+            log.wait_past(t_end + 1.0)
+            fresh = (1 - log.stale_share(t0 + 1.0, t_end, "estimates_stale_steps"),
+                     1 - log.stale_share(t0 + 1.0, t_end, "arm_stale_steps"))
+            assert min(fresh) > 0.9, (skew, fresh)
+            stale = (log.stale_share(t_end + 0.5, t_end + 1.0, "estimates_stale_steps"),
+                     log.stale_share(t_end + 0.5, t_end + 1.0, "arm_stale_steps"))
+            assert min(stale) > 0.9, (skew, stale)
+    finally:
+        sub.undeclare()
+        est_pub.undeclare()
+        arm_pub.undeclare()
         s.close()
     assert lp.stop() == 0, lp.output
