@@ -146,6 +146,8 @@ def test_operator_changes_and_commands_but_cannot_forge_setpoints(arm: Arm) -> N
     seen = result(watcher)
     assert forged["put"] > 30 and overlap_s(forged, seen) > 1.0, (forged, seen)
     assert seen["setpoint_strategies"].get("forged", 0) == 0, seen
+    # The monitor role (the watcher) also sees the events family: the accepted change's.
+    assert seen["families"].get("events"), seen
     assert get_param(arm, "strategy", "d_prey_m") == 0.27  # read by the monitor role
     r = monitor(arm.ep, *creds(arm, "operator"), "command", "disallow", "warp")
     assert r.returncode == 1 and "refused" in r.stdout  # answered by the strategy itself
@@ -171,6 +173,13 @@ def test_mutual_tls_with_the_graph_certificates(arm: Arm, tmp_path: Path) -> Non
                   str(tmp_path / "c.pem"), "--key", str(tmp_path / "k.pem"), "get", "strategy")
     assert bad.returncode == 2
     assert "refused the session" in bad.stderr and "client certificate" in bad.stderr
+    # A monitor that does not trust the router's certificate (another CA) is refused too.
+    (tmp_path / "ca.pem").write_bytes(ca)
+    untrusted = monitor(arm.tls_ep, *creds(arm, "operator"), "--ca", str(tmp_path / "ca.pem"),
+                        "--cert", str(tf.cert("operator")), "--key", str(tf.key("operator")),
+                        "get", "strategy")
+    assert untrusted.returncode == 2
+    assert "refused the session" in untrusted.stderr and "CA certificate" in untrusted.stderr
     # Over TLS the operator's user needs the operator's certificate: the monitor's
     # certificate with the operator's password gets no operator rights.
     mixed = monitor(arm.tls_ep, *creds(arm, "operator"), "--ca", str(tf.ca), "--cert",
