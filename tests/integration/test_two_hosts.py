@@ -125,3 +125,38 @@ def test_two_hosts_with_security_authenticate_and_exchange_data(
     assert m and int(m.group(1)) >= 50, main.output  # b (main PC) heard a (robot PC)
     m = re.search(r"\bc\s+stopped\s+exit=0\s+restarts=0 .*echo=(\d+)", robot.output)
     assert m and int(m.group(1)) >= 50, robot.output  # c (robot PC) heard b (main PC)
+
+
+def test_default_graph_split_over_two_hosts_with_security_docks(
+        tmp_path: Path, security_dir: Path, launcher_proc: list[LauncherProc],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The default graph (security on) split as docs/security.md describes: the FRI side
+    (krc_sim, fri, fri_bridge) on the robot PC, the rest on the main PC, the routers linked
+    over mutual TLS.  Camera renders need the robot's flange (sim/arm), the strategy's
+    setpoints cross to the bridge and the arm state crosses back: the drone is docked."""
+    p1, t1, p2, udp = free_port(), free_port(), free_port(), free_port()
+    shm = f"duav_fri_2h_{udp}"
+    sets = ["--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
+            "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}"]
+    graph = str(REPO / "graph.yaml")
+    main = LauncherProc(graph, "--only", "drone_sim", "camera_sim", "vision", "fusion",
+                        "strategy", "--no-record", "--listen", f"tcp/127.0.0.1:{p1}",
+                        "--listen", f"tls/127.0.0.1:{t1}", "--status-period", "0", "--quiet",
+                        "--duration", "60", *sets)
+    launcher_proc.append(main)
+    main.wait_for("ready in", timeout=60)
+    robot_dir = tmp_path / "robot-sec"
+    shutil.copytree(security_dir, robot_dir)
+    (robot_dir / "tls" / "ca-key.pem").unlink()
+    monkeypatch.setenv("DUAV_SECURITY_DIR", str(robot_dir))
+    robot = LauncherProc(graph, "--only", "krc_sim", "fri", "fri_bridge", "--no-record",
+                         "--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tls/127.0.0.1:{t1}",
+                         "--status-period", "0", "--quiet", *sets)
+    launcher_proc.append(robot)
+    assert main.wait(timeout=120) == 0, main.output[-4000:]
+    # The robot PC's launcher follows the same mission and ends after the catch too.
+    assert robot.wait(timeout=60) == 0, robot.output[-4000:]
+    assert "mission complete: caught and retreated" in main.output, main.output[-4000:]
+    assert re.search(r"catch \(strategy\) SUCCESS: .*truth: SUCCESS", main.output), \
+        main.output[-3000:]
+    assert "started fri " in robot.output and "started strategy " not in robot.output
