@@ -88,16 +88,18 @@ def test_seqlock_under_concurrent_writer(seg) -> None:
     th.start()
     sp = S.Setpoint()
     good = 0
-    t_end = time.monotonic() + 0.5
+    # bounded by successful reads, not by a 0.5 s window (a loaded machine may give the
+    # reader no time slice in it); the 20 s bound only catches a reader that never succeeds
+    t_end = time.monotonic() + 20.0
     try:
-        while time.monotonic() < t_end:
+        while good < 200 and time.monotonic() < t_end:
             if seg.read_setpoint(sp):
                 assert len(set(sp.g_T_h)) == 1 and sp.g_T_h[0] == float(sp.seq)
                 good += 1
     finally:
         stop.set()
         th.join(2)
-    assert good > 100
+    assert good == 200
 
 
 def test_layout_mismatch_rejected(seg) -> None:
