@@ -252,7 +252,10 @@ def build_acl(prefix: str, node_outputs: dict[str, list[str]], spec: SecuritySpe
     # commands of the nodes here could not be reached from there).
     rules.append(_rule("link_out", ["declare_queryable"], "egress", every))
     link_rules.append("link_out")
-    policies.append({"rules": link_rules, "subjects": gr})
+    if remote or upstream:
+        policies.append({"rules": link_rules, "subjects": gr})
+    else:  # the whole graph runs here: another launcher may only watch
+        policies.append({"rules": ["observe_in", "observe_out"], "subjects": gr})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

@@ -63,6 +63,8 @@ def test_acl_only_the_strategy_publishes_setpoints_and_only_operators_change() -
     assert "duav/arm/setpoint" in puts["node_strategy"]
     assert [s for s, k in puts.items() if "duav/arm/setpoint" in k] == ["node_strategy"]
     assert not puts["monitor_local"] and not puts["operator_tls"] and not puts["graph_tls"]
+    # The whole graph runs here: another launcher (graph role) may only watch.
+    assert not _allowed(acl, {"graph_local", "graph_tls"}, "query", "ingress")
     for s in ("monitor_local", "monitor_tls"):
         assert _allowed(acl, {s}, "query", "ingress") == {"duav/params/*"}
     assert _allowed(acl, {"operator_tls"}, "query", "ingress") == {
