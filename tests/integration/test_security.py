@@ -146,9 +146,13 @@ def test_operator_changes_and_commands_but_cannot_forge_setpoints(arm: Arm) -> N
     seen = result(watcher)
     assert forged["put"] > 30 and overlap_s(forged, seen) > 1.0, (forged, seen)
     assert seen["setpoint_strategies"].get("forged", 0) == 0, seen
-    # The monitor role (the watcher) also sees the events family: the accepted change's.
-    assert seen["families"].get("events"), seen
     assert get_param(arm, "strategy", "d_prey_m") == 0.27  # read by the monitor role
+    # The monitor role also sees the events family: an accepted change's event.
+    ev = zclient(arm.ep, *creds(arm, "monitor"), "--until", "events", "keys", "duav", "60")
+    assert ev.stdout is not None and "ready" in ev.stdout.readline()  # it has subscribed
+    r = monitor(arm.ep, *creds(arm, "operator"), "set", "strategy.d_prey_m", "0.28")
+    assert r.returncode == 0, r.stderr
+    assert result(ev)["families"].get("events"), "the monitor role saw no event"
     r = monitor(arm.ep, *creds(arm, "operator"), "command", "disallow", "warp")
     assert r.returncode == 1 and "refused" in r.stdout  # answered by the strategy itself
     r = monitor(arm.ep, *creds(arm, "operator"), "command", "disallow", "catch")
