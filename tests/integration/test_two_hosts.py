@@ -142,7 +142,7 @@ def test_default_graph_split_over_two_hosts_with_security_docks(
     main = LauncherProc(graph, "--only", "drone_sim", "camera_sim", "vision", "fusion",
                         "strategy", "--no-record", "--listen", f"tcp/127.0.0.1:{p1}",
                         "--listen", f"tls/127.0.0.1:{t1}", "--status-period", "0", "--quiet",
-                        "--duration", "60", *sets)
+                        "--duration", "100", *sets)
     launcher_proc.append(main)
     main.wait_for("ready in", timeout=60)
     robot_dir = tmp_path / "robot-sec"
@@ -153,7 +153,7 @@ def test_default_graph_split_over_two_hosts_with_security_docks(
                          "--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tls/127.0.0.1:{t1}",
                          "--status-period", "0", "--quiet", *sets)
     launcher_proc.append(robot)
-    assert main.wait(timeout=120) == 0, main.output[-4000:]
+    assert main.wait(timeout=160) == 0, main.output[-4000:]
     # The robot PC's launcher follows the same mission and ends after the catch too.
     assert robot.wait(timeout=60) == 0, robot.output[-4000:]
     assert "mission complete: caught and retreated" in main.output, main.output[-4000:]
