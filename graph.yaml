@@ -10,7 +10,10 @@ zenoh:
 recording:
   enabled: true
   dir: runs
-stop_after_catch: true   # the quick start ends with the summary once the drone is docked
+# The quick start ends with the summary once the drone is docked (one catch cycle).
+# --repeat N (or mission: {repeat: N}) waits for N cycles: catch, hold 2 s, release, the drone
+# flies off to a seeded far point and back by a seeded path, Spot, ...; --keep-running: forever.
+mission: {repeat: 1}
 # Only those allowed reach the arm (docs/security.md): every session authenticates, the
 # router denies by default, the monitor role only watches, the operator role may change
 # parameters and command the strategy, and only the strategy publishes arm/setpoint.
@@ -36,6 +39,9 @@ nodes:
     run: drone_sim
     realtime: {policy: rr, priority: 30}
     cpu: [1]
+    # The grabber's physics: the drone is held once the TRUE flange is within 1 cm of the
+    # TRUE marker while the grabber is engaged; released, it flies off and returns.
+    inputs: {arm: sim/arm, grabber: arm/grabber}
     outputs: {imu: imu, truth: sim/drone}
     params:
       drone:
@@ -93,13 +99,14 @@ nodes:
     realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {estimate: fusion/estimate, arm: arm/state}
-    outputs: {setpoint: arm/setpoint, state: strategy/state}
+    outputs: {setpoint: arm/setpoint, state: strategy/state, grabber: arm/grabber}
     # Spot: a pose the LWR4+ reaches (IK within its joint limits; 0.28/0.50 was not: joint 4
     # ends on its limit and the arm stops 15 cm too high, the hovering marker cut off), high
     # and tilted 20 deg down so the whole marker is in view both far away and at the docking
     # hover point -- a lost track falls back here (tests/unit/test_graph_spot.py).
+    # After a catch: hold the drone 2 s, release it, back to Spot for the next catch.
     params: {d_stalk_m: 0.40, d_prey_m: 0.25, spot_position_m: [0.38, 0.0, 0.70],
-             spot_rpy_rad: [-1.9208, 0.0, -1.5708]}
+             spot_rpy_rad: [-1.9208, 0.0, -1.5708], after_catch: spot, release_after_s: 2.0}
 
   - id: fri_bridge
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}

@@ -1,8 +1,9 @@
 """Strategy operator: Idle/Spot/Watch/Stalk/Prey/Catch, setpoint and path generator.
 
-Commands (force Idle, start, allow/disallow a strategy) arrive as JSON queries on
+Commands (force Idle, start, allow/disallow a strategy, release) arrive as JSON queries on
 ``<prefix>/strategy/command`` and are answered ``{"ok": ..., "reason": ...}``;
-parameters change through the usual ``<prefix>/config/strategy`` queryable.
+parameters change through the usual ``<prefix>/config/strategy`` queryable.  The grabber
+command goes out on ``grabber`` (if the graph wires it) on every change and with the state.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pydantic import Field
 
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
-from schemas import ArmState, Estimate, Setpoint, StrategyState
+from schemas import ArmState, Estimate, GrabberCommand, Setpoint, StrategyState
 
 _NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s", "clock"}
 
@@ -34,7 +35,7 @@ class StrategyNode(Node):
 
     Config = StrategyNodeConfig
     INPUTS = ("estimate", "arm")
-    OUTPUTS = ("setpoint", "state")
+    OUTPUTS = ("setpoint", "state")  # optional: grabber (arm/grabber)
 
     def setup(self) -> None:
         self.op = StrategyOperator(self._algo_cfg(self.config))
@@ -44,6 +45,10 @@ class StrategyNode(Node):
         self._clock_offset_ns = 0  # data clock: input stamp - receipt time
         self.advertise("setpoint", priority="control")
         self.advertise("state")
+        self.grabber = "grabber" in self.spec.outputs
+        self.grabber_reason = "engaged at start"
+        if self.grabber:
+            self.advertise("grabber")
         self.subscribe("estimate", Estimate, self.on_estimate)
         self.subscribe("arm", ArmState, self.on_arm)
         self.queryable("strategy/command", self.on_command)
@@ -111,13 +116,15 @@ class StrategyNode(Node):
         for ev in out.events:
             self.last_reason = ev.reason
             self.event(f"{ev.from_strategy} -> {ev.to_strategy}: {ev.reason}")
+        for stamp, engaged, why in out.grabber_events:
+            self.grabber_reason = why
+            self.event(f"grabber {'engaged' if engaged else 'released'}: {why}",
+                       engaged=engaged, stamp_ns=stamp)
+        if out.grabber_events:
+            self.publish_grabber()
         if out.catch_outcome is not None:
             c = out.catch_outcome
-            self.last_catch = {"success": bool(c.success), "reason": c.reason,
-                               "stamp_ns": int(c.stamp_ns), "duration_s": float(c.duration_s),
-                               "pos_err_m": float(c.pos_err_m), "ang_err_rad": float(c.ang_err_rad),
-                               "reference": c.reference, "grabbed": bool(c.grabbed),
-                               "sigma_pos_m": float(c.sigma_pos_m)}
+            self.last_catch = c.summary()
             self.event(f"catch {'SUCCESS' if c.success else 'FAILED'}: {c.reason}",
                        **self.last_catch)
         if out.events or out.catch_outcome is not None:
@@ -126,9 +133,14 @@ class StrategyNode(Node):
             trace = {**self.last_est_trace, "setpoint": now}
             self.publish("setpoint", Setpoint(stamp_ns=now, trace=trace, g_T_s=out.g_T_s,
                                               strategy=str(out.strategy), twist=out.twist_b))
-        self.extra_health["strategy"] = str(out.strategy)
-        self.extra_health["hold_reason"] = out.hold_reason
-        self.extra_health["vision_delay_s"] = out.vision_delay_s
+        self.extra_health.update(strategy=str(out.strategy), hold_reason=out.hold_reason,
+                                 vision_delay_s=out.vision_delay_s)
+
+    def publish_grabber(self) -> None:
+        if self.grabber:
+            self.publish("grabber", GrabberCommand(stamp_ns=time.time_ns(),
+                                                   engaged=self.op.grabber_engaged,
+                                                   reason=self.grabber_reason))
 
     def publish_state(self, out: StrategyOutput | None = None) -> None:
         strat = str(out.strategy) if out is not None else str(self.op.strategy)
@@ -138,6 +150,8 @@ class StrategyNode(Node):
             stamp_ns=time.time_ns(), strategy=strat, reason=self.last_reason,
             allowed=[str(s) for s in self.op.cfg.allowed_strategies],
             catch=self.last_catch, counters=counters))
+        if out is None:
+            self.publish_grabber()
 
 
 NODE = StrategyNode

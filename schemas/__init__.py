@@ -7,6 +7,7 @@ from schemas.messages import (
     ArmState,
     Estimate,
     Event,
+    GrabberCommand,
     Health,
     Image,
     ImuSample,
@@ -19,7 +20,8 @@ from schemas.messages import (
 )
 
 __all__ = [
-    "ALL_MESSAGES", "ArmState", "DecodeError", "Estimate", "Event", "Health", "Image",
-    "ImageCodecError", "ImuSample", "MarkerDetection", "Message", "Setpoint", "SimArm", "SimDrone",
+    "ALL_MESSAGES", "ArmState", "DecodeError", "Estimate", "Event", "GrabberCommand", "Health",
+    "Image", "ImageCodecError", "ImuSample", "MarkerDetection", "Message", "Setpoint", "SimArm",
+    "SimDrone",
     "StrategyState", "decode", "decode_with_pub_ns", "encode", "registry",
 ]

@@ -224,14 +224,34 @@ class Health(Message):
 
 @register
 class SimDrone(Message):
-    """Simulation truth of the drone (OptiTrack of the thesis). Never read by operators."""
+    """Simulation truth of the drone (OptiTrack of the thesis). Never read by operators.
 
+    ``attached``: the drone is held by the grabber (it moves with the flange);
+    ``releases``: how many times it has been released so far (its return flights).
+    """
+
+    SCHEMA_VERSION: ClassVar[int] = 2
     g_T_m: Pose
     g_T_i: Pose
     v_g: Vec3
     a_g: Vec3
     omega_i: Vec3
     occluded: bool = False
+    attached: bool = False
+    releases: int = Field(default=0, ge=0)
+
+
+@register
+class GrabberCommand(Message):
+    """The grabber at the flange (the thesis's magnetic grabber), commanded by the strategy.
+
+    ``engaged``: magnet on -- a marker brought within the grabber's tolerance is held;
+    False: released -- whatever it holds falls free, nothing is grabbed.  Published on every
+    change and periodically, so a late subscriber learns the state.
+    """
+
+    engaged: bool
+    reason: str = ""
 
 
 @register
@@ -271,4 +291,4 @@ class ConfigReply(BaseModel):
 
 
 ALL_MESSAGES = (Image, ImuSample, MarkerDetection, ArmState, Estimate, Setpoint, StrategyState,
-                Health, SimDrone, SimArm, Event)
+                Health, SimDrone, SimArm, Event, GrabberCommand)

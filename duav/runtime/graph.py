@@ -115,6 +115,18 @@ class RecordingSpec(_Strict):
     keys: list[str] = Field(default_factory=lambda: ["**"])
 
 
+class MissionSpec(_Strict):
+    """How many catch cycles the launcher waits for before it stops the graph.
+
+    A cycle ends when the strategy leaves Catch after a successful catch (and, in a
+    repeating mission, holds, releases and goes back to Spot for the next one).
+    ``repeat: N`` stops after N cycles; ``repeat: 0`` (default) never stops for cycles.
+    ``stop_after_catch: true`` is ``repeat: 1``.
+    """
+
+    repeat: int = Field(default=0, ge=0, le=100_000)
+
+
 class Graph(_Strict):
     name: str
     prefix: str = "duav"
@@ -123,7 +135,14 @@ class Graph(_Strict):
     security: SecuritySpec = Field(default_factory=SecuritySpec)
     nodes: list[NodeSpec]
     stop_after_catch: bool = Field(
-        default=False, description="stop the graph once a catch succeeded and the arm is back")
+        default=False, description="stop the graph once a catch succeeded and the arm is back "
+        "(the same as mission: {repeat: 1})")
+    mission: MissionSpec = Field(default_factory=MissionSpec)
+    @property
+    def stop_after_cycles(self) -> int:
+        """Cycles after which the launcher stops the graph (0: never)."""
+        return self.mission.repeat or (1 if self.stop_after_catch else 0)
+
     # Where this graph came from (set by load_graph; not a YAML field).
     source: str = Field(default="<memory>", exclude=True)
 

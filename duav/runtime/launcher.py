@@ -115,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between status lines (0: none)")
     p.add_argument("--quiet", action="store_true", help="do not echo node output")
     p.add_argument("--keep-running", action="store_true",
-                   help="ignore the graph's stop_after_catch (e.g. to use the graph as load)")
+                   help="ignore the graph's stop_after_catch / mission.repeat (e.g. to use the "
+                   "graph as load)")
+    p.add_argument("--repeat", type=int, default=None, metavar="N",
+                   help="stop after N catch cycles (overrides the graph's mission.repeat; "
+                   "0: never)")
     p.add_argument("--check", action="store_true",
                    help="validate the graph and every node's params, then exit")
     p.add_argument("--stop-timeout", type=float, default=5.0, metavar="S",
@@ -133,6 +137,11 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
     base_dir = Path(args.graph).resolve().parent
     apply_replacements(graph, args.replace)
     apply_overrides(graph, args.set)
+    if args.repeat is not None:
+        if args.repeat < 0:
+            raise GraphError(f"--repeat {args.repeat}: must be >= 0 (0: never stop for cycles)")
+        graph.mission.repeat = args.repeat
+        graph.stop_after_catch = False
     apply_enables(graph, args.enable)
     configure_recording(graph, args)
     if args.only:
@@ -392,9 +401,10 @@ class Launcher:
                 return
             if self.progress is not None:
                 self.progress.tick()
-                if (self.graph.stop_after_catch and not self.args.keep_running
-                        and self.progress.mission_complete):
-                    log("mission complete: caught and retreated (stop_after_catch)")
+                n = self.graph.stop_after_cycles
+                done = len(self.progress.cycles.cycles)
+                if n and not self.args.keep_running and done >= n:
+                    log(f"mission complete: {done} catch cycle(s) (caught and retreated)")
                     return
             if now >= next_status:
                 self._status()

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from duav.sim.cycles import CycleLog
 from duav.strategy.catch import catch_error
 from schemas import ArmState, DecodeError, Estimate, SimArm, SimDrone, StrategyState, decode
 
@@ -52,6 +53,7 @@ class Progress:
         self._truth_hist: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=500)
         self._arm_hist: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=500)
         self.mission_complete = False
+        self.cycles = CycleLog()
         self._n_printed = 0
 
     def close(self) -> None:
@@ -69,6 +71,13 @@ class Progress:
                 if (m.strategy in ("idle", "spot") and self.strategy == "catch"
                         and "success" in m.reason):
                     self.mission_complete = True
+            truth, arm = self.truth, self.sim_arm
+            judged = None
+            if truth is not None and arm is not None:
+                judged = {"attached": truth.attached,
+                          "pos_err_m": catch_error(arm.g_T_h, truth.g_T_m)[0]}
+            self.cycles.on_state(time.monotonic() - self._t0, m.strategy, m.reason, m.catch,
+                                 judged)
             self.strategy, self.reason = m.strategy, m.reason
             if m.catch and not any(c.get("stamp_ns") == m.catch.get("stamp_ns")
                                    for c in self.catches):
@@ -82,7 +91,9 @@ class Progress:
                     pe, ae = catch_error(arm.g_T_h, truth.g_T_m)
                     c["truth_pos_err_mm"] = round(pe * 1e3, 2)
                     c["truth_ang_err_deg"] = round(float(np.degrees(ae)), 2)
-                    c["truth_success"] = bool(pe <= TRUTH_TOL_M and ae <= TRUTH_TOL_RAD)
+                    c["truth_success"] = bool(truth.attached or (pe <= TRUTH_TOL_M
+                                                                 and ae <= TRUTH_TOL_RAD))
+                    c["truth_attached"] = bool(truth.attached)
                 self.catches.append(c)
                 print(f"[mission] catch {'SUCCESS' if c.get('success') else 'FAILED'}: "
                       f"{c.get('reason')}"
@@ -176,8 +187,10 @@ class Progress:
                 return ""
             err = f"err {np.median(self.err_mm[-50:]):.1f}mm" if self.err_mm else "err -"
             q = {-1: "?", 0: "UNACC", 1: "BAD", 2: "OK", 3: "PERFECT"}.get(self.quality, "?")
+            cyc = self.cycles.line()
             return (f"{self.strategy or '-'} {err} {'rel' if self.reliable else 'unrel'} "
-                    f"FRI {self.remote_state}/{q} miss {self.misses}")
+                    f"FRI {self.remote_state}/{q} miss {self.misses}"
+                    + (f" | {cyc}" if cyc else ""))
 
     def summary(self) -> list[str]:
         with self._lock:
@@ -211,6 +224,7 @@ class Progress:
                                for c in bad)))
             if not self.catches:
                 out.append("no catch attempted")
+            out.extend(self.cycles.summary())
             if self.remote_state:
                 out.append(f"FRI: {self.remote_state}, quality {self.quality}, counters "
                            f"{self.fri_counters}")

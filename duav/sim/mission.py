@@ -3,7 +3,10 @@
 Chains the same algorithm objects the nodes use — drone + IMU model, camera renderer
 with the 150 ms delivery delay, marker detector, fusion, strategy, FRI remote and the
 KRC simulator speaking FRI 1.0 datagrams through the real codec — deterministically and
-faster than real time.  Tests use it as the known-truth scenario of the whole chain and
+faster than real time.  The drone lives in :class:`~duav.sim.grabber.DockedDrone`: the
+strategy's grabber commands and the flange truth decide grabs and releases, so with
+``repeat: N`` the mission runs N catch cycles (catch, hold, release, the drone flies off and
+returns, Spot, ...).  Tests use it as the known-truth scenario of the whole chain and
 ``python -m duav.bench docking --inprocess`` for many seeded runs; the real graph
 (``graph.yaml``) runs the same objects as processes on Zenoh.
 """
@@ -24,7 +27,9 @@ from duav.fri.shm import Setpoint as ShmSetpoint
 from duav.fusion import FusionConfig, make_estimator
 from duav.geometry import inv, make_T
 from duav.sim.camera import ImageRect, RenderConfig, Renderer
-from duav.sim.drone import DroneConfig, DroneSim
+from duav.sim.cycles import CycleLog
+from duav.sim.drone import DroneConfig
+from duav.sim.grabber import DockedDrone, GrabberConfig, ReturnFlightConfig
 from duav.sim.imu import ImuConfig, ImuSim
 from duav.sim.krc import KrcConfig, KrcSim
 from duav.strategy import StrategyConfig, StrategyOperator, catch_error
@@ -48,13 +53,18 @@ class MissionConfig(BaseModel):
     seed: int = 1
     duration_s: float = Field(default=40.0, gt=0)
     stop_after_catch: bool = True
+    #: with stop_after_catch: stop after this many catch cycles
+    repeat: int = Field(default=1, ge=1, le=10_000)
+    grabber: GrabberConfig = Field(default_factory=GrabberConfig)
+    flight: ReturnFlightConfig = Field(default_factory=ReturnFlightConfig)
     drone: DroneConfig = Field(default_factory=default_drone)
     imu: ImuConfig = Field(default_factory=ImuConfig)
     fusion: FusionConfig = Field(
         default_factory=lambda: FusionConfig(vision_cov_convention="marker"))
     strategy: StrategyConfig = Field(
         default_factory=lambda: StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25,
-                                               spot_position_m=(0.28, 0.0, 0.50)))
+                                               spot_position_m=(0.28, 0.0, 0.50),
+                                               after_catch="spot", release_after_s=2.0))
     vision: VisionConfig = Field(
         default_factory=lambda: VisionConfig(min_range_m=0.20))  # thesis: unreliable < 20 cm
     render: RenderConfig = Field(default_factory=RenderConfig)
@@ -82,6 +92,9 @@ class MissionResult:
     vision: collections.Counter[str] = field(default_factory=collections.Counter)
     fri: dict[str, int] = field(default_factory=dict)
     t_end_s: float = 0.0
+    cycles: CycleLog = field(default_factory=CycleLog)
+    #: (t_s, "grab" | "release") of the simulated drone
+    grabber: list[tuple[float, str]] = field(default_factory=list)
     #: lost tracks: {"t_s", "lost_for_s", "reacquired" (back in a following strategy, not
     #: given up to Spot)}; lost_for_s is nan for a loss still open at the end
     losses: list[dict[str, Any]] = field(default_factory=list)
@@ -119,14 +132,16 @@ class MissionResult:
                 "disagreements": len(self.disagreements),
                 "tracking_err_mm_p50": float(np.nanmedian(e)),
                 "tracking_err_mm_p95": float(np.nanpercentile(e, 95)),
-                "vision": dict(self.vision), "fri": self.fri, "t_end_s": self.t_end_s}
+                "vision": dict(self.vision), "fri": self.fri, "t_end_s": self.t_end_s,
+                "cycles": self.cycles.cycles, "grabber": self.grabber}
 
 
 def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
     """Run one seeded mission on a simulated clock; see :class:`MissionResult`."""
     cfg = cfg or MissionConfig()
     res = MissionResult()
-    drone = DroneSim(cfg.drone.model_copy(update={"seed": cfg.seed}), t0_ns=T0_NS)
+    drone = DockedDrone(cfg.drone.model_copy(update={"seed": cfg.seed}), cfg.grabber, cfg.flight,
+                        t0_ns=T0_NS)
     imu = ImuSim(cfg.imu.model_copy(update={"seed": cfg.seed}))
     krc = KrcSim(KrcConfig(sample_time_s=cfg.fri_sample_s))
     remote = FriRemote(FriConfig(krc_host=KRC_ADDR[0]))
@@ -161,6 +176,7 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
         krc.step_dynamics(cfg.fri_sample_s)
         g_T_h = krc.g_T_h
         if t >= next_arm:
+            drone.on_flange(t, g_T_h)  # the flange truth the grabber's physics needs
             fusion.on_arm_state(t, g_T_h)
             strat.on_arm_state(t, g_T_h)
             next_arm += 4_000_000
@@ -211,19 +227,31 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 loss["lost_for_s"] = t_rel - loss["t_s"]
                 loss["reacquired"] = out.strategy.value in ("watch", "stalk", "prey", "catch")
             if cfg.overlay_on_prey and out.strategy.value == "prey":
-                drone.start_overlay(t)
+                drone.free.start_overlay(t)
             for ev in out.events:
                 res.transitions.append(((ev.stamp_ns - T0_NS) / 1e9, str(ev.from_strategy),
                                         str(ev.to_strategy), ev.reason))
+            for _stamp, engaged, _why in out.grabber_events:
+                drone.command(engaged, t)
+            while drone.events:
+                stamp, what, _ = drone.events.popleft()
+                res.grabber.append(((stamp - T0_NS) / 1e9, what))
+            caught: dict[str, Any] | None = None
             if out.catch_outcome is not None:
                 c = out.catch_outcome
-                tr = drone.truth(c.stamp_ns)
+                drone.truth(c.stamp_ns)  # the grabber's physics decides the grab first
+                # judged against the marker where the drone's own flight puts it (the pose the
+                # estimate tracked): once held, the magnet has already seated it on the flange
+                tr = drone.free.truth(c.stamp_ns)
                 pe, ae = catch_error(c.g_T_h, tr.g_T_m)
+                caught = {"attached": drone.attached, "pos_err_m": pe}
                 # where the error comes from: the reference marker pose (the estimate of
                 # now at the grab) against truth
                 ref_err = (float(np.linalg.norm(c.g_T_m_ref[:3, 3] - tr.g_T_m[:3, 3]))
                            if c.g_T_m_ref is not None else math.nan)
                 res.catches.append({"t_s": (c.stamp_ns - T0_NS) / 1e9, "success": c.success,
+                                    "truth_attached": drone.attached,
+                                    "truth_caught": drone.attached or pe <= 0.01,
                                     "grabbed": bool(c.grabbed),
                                     "reason": c.reason, "duration_s": float(c.duration_s),
                                     "est_pos_err_m": float(c.pos_err_m),
@@ -240,10 +268,20 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 sp.mode = 20
                 sp.g_T_h[:] = out.g_T_s[:3].ravel().tolist()
             next_step += 10_000_000
-            # stop once the machine is done with catching: after a grab it believes in, or
-            # when it gave up (a failed attempt is followed by Prey -> Catch again)
-            if (cfg.stop_after_catch and res.catches and str(out.strategy) != "catch"
-                    and (res.catches[-1]["success"] or str(out.strategy) in ("idle", "spot"))):
+            oc = out.catch_outcome
+            res.cycles.on_state(t_rel, str(out.strategy),
+                                out.events[-1].reason if out.events else "",
+                                None if oc is None else {"stamp_ns": oc.stamp_ns,
+                                                         "success": oc.success,
+                                                         "reason": oc.reason,
+                                                         "duration_s": oc.duration_s},
+                                caught)
+            # stop after `repeat` catch cycles, or when the machine gave up (a failed
+            # attempt is followed by Prey -> Catch again)
+            if cfg.stop_after_catch and res.catches and str(out.strategy) != "catch" and (
+                    len(res.cycles.cycles) >= cfg.repeat
+                    or (cfg.repeat == 1 and not res.catches[-1]["success"]
+                        and str(out.strategy) in ("idle", "spot"))):
                 break
         t += dt_ns
     st = krc.stats()

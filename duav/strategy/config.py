@@ -78,6 +78,11 @@ class StrategyConfig(BaseModel):
     #: most max_catch_attempts consecutive attempts), "idle"/"spot" give up at once
     after_failed_catch: Literal["prey", "idle", "spot"] = "prey"
     max_catch_attempts: int = Field(5, ge=1, le=100)
+    #: after a successful catch and its retreat the machine holds the drone (Idle) for this
+    #: long, then opens the grabber -- the drone flies off -- and goes on as ``after_catch``
+    #: says ("spot": the next catch of a repeating mission).  None: hold the drone until the
+    #: user's ``{"cmd": "release"}``; after_catch applies at the retreat's end
+    release_after_s: float | None = Field(None, ge=0.0, le=3600.0)
 
     # --- follow distances (thesis 2.2.2) and the frame each strategy follows in
     d_stalk_m: float = Field(0.6, gt=0.05, le=3.0)

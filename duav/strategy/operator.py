@@ -86,6 +86,11 @@ class StrategyOperator:
         self._resume_at_arm = False  # Spot holds the measured pose (a restarted operator)
         self._resume_T: np.ndarray | None = None
         self._lost_silent = False  # the current loss began with a silent estimator
+        #: the grabber at the flange: engaged (magnet on) unless released; re-engaged when a
+        #: catch starts.  ``_hold_until_ns``: a caught drone is released then (release_after_s)
+        self.grabber_engaged = True
+        self._hold_until_ns: int | None = None
+        self._grabber_events: list[tuple[int, bool, str]] = []
         self._vis_exp_ns: int | None = None  # exposure of the newest vision seen in estimates
         self._vis_delays: collections.deque[float] = collections.deque(
             maxlen=self.cfg.vision_delay_window)
@@ -134,7 +139,9 @@ class StrategyOperator:
 
         Commands: ``{"cmd": "start"}`` (Idle -> Spot), ``{"cmd": "idle"}`` (force Idle),
         ``{"cmd": "allow", "strategy": name}``, ``{"cmd": "disallow", "strategy": name}``,
-        ``{"cmd": "config", "params": {...}}`` (same as :meth:`update_config`).
+        ``{"cmd": "config", "params": {...}}`` (same as :meth:`update_config`),
+        ``{"cmd": "release"}`` (open the grabber: a held drone is let go; while holding a
+        caught drone the machine then continues as after ``release_after_s``).
         Transitions caused by a request appear in the next step's ``events``.
         """
         ok, reason = self._request(cmd, now_ns)
@@ -172,7 +179,8 @@ class StrategyOperator:
         stamp = now_ns if isinstance(now_ns, int) else self._last_now_ns
         name = cmd["cmd"]
         expected = {"start": {"cmd"}, "idle": {"cmd"}, "allow": {"cmd", "strategy"},
-                    "disallow": {"cmd", "strategy"}, "config": {"cmd", "params"}}
+                    "disallow": {"cmd", "strategy"}, "config": {"cmd", "params"},
+                    "release": {"cmd"}}
         if name not in expected:
             return False, f"unknown cmd {name!r}; expected one of {sorted(expected)}"
         if set(cmd) != expected[name]:
@@ -191,6 +199,14 @@ class StrategyOperator:
             self._abort_catch(stamp, "aborted: forced idle by user")
             self._go(Strategy.IDLE, stamp, "forced idle by user")
             return True, "forced idle"
+        if name == "release":
+            if self.strategy is Strategy.CATCH and self._catch is not None \
+                    and self._catch.phase == "approach":
+                return False, "catching: the grabber stays engaged until the attempt ends"
+            if not self.grabber_engaged:
+                return True, "already released"
+            self._release(stamp, "released by user")
+            return True, "released"
         if name == "config":
             if not isinstance(cmd["params"], dict):
                 return False, "'params' must be a dict"
@@ -482,10 +498,35 @@ class StrategyOperator:
         self._demote_since_ns = None
         if to is not Strategy.CATCH:
             self._catch = None
+        else:
+            self._set_grabber(True, now_ns, "catch: grabber engaged")
         if to is not Strategy.SPOT:
             self._resume_at_arm = False
+        if to is not Strategy.IDLE:
+            self._hold_until_ns = None
         if to in (Strategy.SPOT, Strategy.IDLE):
             self._lost_since_ns = None
+
+    def _set_grabber(self, engaged: bool, now_ns: int | None, reason: str) -> None:
+        if engaged != self.grabber_engaged:
+            self.grabber_engaged = engaged
+            self._grabber_events.append((int(now_ns or 0), engaged, reason))
+            if not engaged:
+                self._n["releases"] += 1
+
+    def _release(self, now_ns: int | None, reason: str) -> None:
+        """Open the grabber; a pending hold of a caught drone ends now (-> after_catch)."""
+        self._set_grabber(False, now_ns, reason)
+        if self._hold_until_ns is not None and self.strategy is Strategy.IDLE:
+            self._hold_until_ns = None
+            to = self._after_release()
+            if to is not Strategy.IDLE:
+                self._go(to, now_ns, f"drone released ({reason}); next catch")
+
+    def _after_release(self) -> Strategy:
+        if self.cfg.after_catch == "spot" and self.cfg.is_allowed(Strategy.SPOT):
+            return Strategy.SPOT
+        return Strategy.IDLE
 
     def _next_up(self, s: Strategy) -> Strategy | None:
         if s not in CHAIN:
@@ -536,6 +577,8 @@ class StrategyOperator:
             frozen_array(g_T_h), frozen_array(g_T_m_ref), grabbed, sigma_pos, sigma_ang)
         self._n["catches_success" if success else "catches_failure"] += 1
         self._catch_failures = 0 if success else self._catch_failures + 1
+        if not success:  # never carry a drone the machine does not believe it holds
+            self._set_grabber(False, now_ns, f"catch failed ({reason}): grabber opened")
         c.phase = "retreat"
         c.success = success
         c.retreat_start_ns = now_ns
@@ -567,6 +610,10 @@ class StrategyOperator:
                   and (now_ns - self._arm_ns) * 1e-9 <= self.cfg.arm_state_max_age_s)
         if not arm_ok:
             self._n["arm_stale_steps"] += 1
+
+        # A caught drone held for release_after_s is released (a step of the mission).
+        if self._hold_until_ns is not None and now_ns >= self._hold_until_ns:
+            self._release(now_ns, f"held {self.cfg.release_after_s:g} s")
 
         # A strategy the user just disallowed is left at once.
         if not self.cfg.is_allowed(self.strategy):
@@ -866,6 +913,11 @@ class StrategyOperator:
         dp = float(np.linalg.norm(g_T_h[:3, 3] - c.retreat_target[:3, 3]))
         if dp <= cfg.retreat_tol_m or (now_ns - c.retreat_start_ns) * 1e-9 > cfg.retreat_timeout_s:
             how = "retreat complete" if dp <= cfg.retreat_tol_m else "retreat timed out"
+            if c.success and cfg.release_after_s is not None:
+                self._go(Strategy.IDLE, now_ns, f"catch {res}; {how}; holding the drone "
+                         f"{cfg.release_after_s:g} s before the release")
+                self._hold_until_ns = now_ns + int(cfg.release_after_s * 1e9)
+                return None, "", "holding the caught drone", self._lim_follow
             self._go(done_to, now_ns, f"catch {res}; {how}{then}")
             if done_to is Strategy.SPOT:
                 return self.cfg.g_T_spot(), "spot", "", self._lim_follow
@@ -926,6 +978,8 @@ class StrategyOperator:
             self._n["hold_steps"] += 1
         events = tuple(self._events)
         self._events.clear()
+        grabber_events = tuple(self._grabber_events)
+        self._grabber_events.clear()
         outcome, self._outcome = self._outcome, None
         c = self._catch
         return StrategyOutput(
@@ -944,6 +998,8 @@ class StrategyOperator:
             events=events,
             catch_outcome=outcome,
             counters=StrategyCounters(**self._n),
+            grabber_engaged=self.grabber_engaged,
+            grabber_events=grabber_events,
             vision_delay_s=math.nan if self.vision_delay_s is None else self.vision_delay_s,
             lost_s=(math.nan if self._lost_since_ns is None
                     else (now_ns - self._lost_since_ns) * 1e-9),

@@ -89,6 +89,14 @@ class CatchOutcome:
     sigma_pos_m: float = float("nan")
     sigma_ang_rad: float = float("nan")
 
+    def summary(self) -> dict[str, object]:
+        """The outcome as plain JSON values (strategy state, events, the launcher's summary)."""
+        return {"success": bool(self.success), "reason": self.reason,
+                "stamp_ns": int(self.stamp_ns), "duration_s": float(self.duration_s),
+                "pos_err_m": float(self.pos_err_m), "ang_err_rad": float(self.ang_err_rad),
+                "reference": self.reference, "grabbed": bool(self.grabbed),
+                "sigma_pos_m": float(self.sigma_pos_m)}
+
 
 @dataclass(frozen=True)
 class StrategyCounters:
@@ -116,6 +124,7 @@ class StrategyCounters:
     catches_success: int = 0
     catches_failure: int = 0
     bad_clock_steps: int = 0
+    releases: int = 0  # grabber opened (a held drone let go, or after a failed attempt)
     grabs_aborted: int = 0  # the trigger was reached but the predicted error was too large
     tracks_lost: int = 0  # a following strategy lost a usable pose
     tracks_reacquired: int = 0  # ... and got it back before lost_timeout_s
@@ -147,6 +156,8 @@ class StrategyOutput:
     events : transitions made during this step (and user requests since the last step).
     catch_outcome : set on the step that finished a catch attempt, else None.
     counters : counters after this step.
+    grabber_engaged : the grabber command after this step (True: magnet on).
+    grabber_events : grabber changes since the last step: (stamp_ns, engaged, reason).
     """
 
     stamp_ns: int
@@ -164,6 +175,8 @@ class StrategyOutput:
     events: tuple[StrategyEvent, ...]
     catch_outcome: CatchOutcome | None
     counters: StrategyCounters
+    grabber_engaged: bool = True
+    grabber_events: tuple[tuple[int, bool, str], ...] = ()
     #: camera delay measured from the estimates' vision ages (p90, s), nan until measured
     vision_delay_s: float = float("nan")
     #: how long the current track has been lost (s), nan while tracking

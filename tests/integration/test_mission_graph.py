@@ -39,7 +39,8 @@ def test_default_graph_runs_the_mission(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-4000:]
     assert "all 9 node(s) ready" in r.stderr
     # it ended by itself because the drone was docked, not at the duration bound
-    assert "mission complete: caught and retreated" in r.stderr, r.stderr[-4000:]
+    assert "mission complete: 1 catch cycle(s) (caught and retreated)" in r.stderr, \
+        r.stderr[-4000:]
     timeline = re.search(r"strategy timeline: (.*)", r.stderr)
     assert timeline, r.stderr[-3000:]
     reached = re.findall(r"(\w+)@", timeline.group(1))

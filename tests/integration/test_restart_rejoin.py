@@ -54,7 +54,7 @@ def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
     code = lp.wait(timeout=150)
     out = lp.output
     assert code == 0, out[-4000:]
-    assert "mission complete: caught and retreated" in out, out[-4000:]
+    assert "mission complete: 1 catch cycle(s) (caught and retreated)" in out, out[-4000:]
     assert re.search(rf"{node}\s+stopped\s+exit=-9,0\s+restarts=1", out), out[-3000:]
 
     run = analyse_graph_run(rec)

@@ -1,0 +1,319 @@
+"""soak: the repeating mission on the real graph for ``--minutes``, reported per window.
+
+``graph.yaml`` runs through the launcher with ``--repeat 0`` (catch, hold 2 s, release, the
+drone flies off to a seeded far point and back, Spot, ... until the end), recorded to a
+temporary MCAP, with its own Zenoh port, FRI port and shared-memory name.  A read-only
+observer (:class:`duav.runtime.observe.GraphObserver`) collects, and every ``--window-min``
+window reports:
+
+* catch attempts caught / failed **against truth** (the simulated drone held by the grabber)
+  and the time of each completed cycle;
+* FRI missed cycles per minute of the graph's loop (the KRC simulator's miss counter) beside
+  the machine **floor measured in the same window**: the minimal responder of
+  :mod:`duav.bench.fri` (recvfrom -> sendto, CPU 1, FIFO 80) against its own KRC for
+  ``--floor-s`` seconds, while the graph runs;
+* each node's resident memory (mean, max) and its slope in the window, and over the whole run
+  after the first window (warm-up);
+* the recording's size and the messages lost (recorder drops and decode errors, sequence gaps
+  seen by the observer; at the end: published vs recorded per key);
+* vision (image arrival -> detection) and fusion (vision arrival -> estimate) timing
+  percentiles; the load average at the window's end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from duav.bench.common import percentiles
+from duav.bench.fri import _ENV
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--minutes", type=float, default=30.0, help="length of the soak")
+    p.add_argument("--window-min", type=float, default=5.0, help="report window")
+    p.add_argument("--floor-s", type=float, default=20.0,
+                   help="seconds of floor measurement in each window (0: none)")
+    p.add_argument("--graph", default=str(REPO / "graph.yaml"))
+    p.add_argument("--keep-recording", action="store_true",
+                   help="keep the MCAP (default: deleted after the run)")
+    p.add_argument("--inprocess", type=int, default=0, metavar="N",
+                   help="instead: N cycles of the in-process mission on a simulated clock "
+                   "(duav.sim.mission: the same algorithms, no transport, load-independent)")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _floor(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
+    """The machine floor of :mod:`duav.bench.fri` (its minimal responder, CPU 1, FIFO 80,
+    against its own simulated KRC, CPU 0, FIFO 70) for ``duration_s``; the KRC starts only
+    once the responder answers a probe (a loaded machine can take seconds to start Python)."""
+    import socket
+
+    port = _free_port()
+    py = sys.executable
+    resp = subprocess.Popen([py, "-c", "from duav.bench.fri import responder_main; "
+                             f"responder_main({port}, {duration_s + 60.0}, [1], 80)"],
+                            cwd=REPO, env=_ENV)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.settimeout(0.25)
+            deadline = time.monotonic() + 60.0
+            while True:
+                if time.monotonic() > deadline or resp.poll() is not None:
+                    return {"config": name, "error": "floor responder did not answer"}
+                probe.sendto(b"\x00\x00", ("127.0.0.1", port))
+                try:
+                    probe.recvfrom(2048)
+                    break
+                except TimeoutError:
+                    continue
+        out = str(tmp / f"{name}.krc.json")
+        spec = {"T": 0.001, "port": port, "duration": duration_s, "out": out, "cpu": [0],
+                "fifo": 70}
+        krc = subprocess.run([py, "-c", "from duav.bench.fri import krc_main; "
+                              f"krc_main({json.dumps(json.dumps(spec))})"], cwd=REPO, env=_ENV,
+                             timeout=duration_s + 120)
+        if krc.returncode != 0:
+            return {"config": name, "error": f"krc exit {krc.returncode}"}
+        res = json.loads(Path(out).read_text())
+        return {"config": name, "duration": duration_s, "stats": res["stats"],
+                "trips": res["trips"], "krc_warnings": res["warnings"]}
+    finally:
+        resp.terminate()
+        try:
+            resp.wait(10)
+        except subprocess.TimeoutExpired:
+            resp.kill()
+            resp.wait(5)
+
+
+def _slope_mb_per_min(ts: list[float], mb: list[float]) -> float:
+    if len(ts) < 3 or ts[-1] - ts[0] < 10.0:
+        return float("nan")
+    return float(np.polyfit(np.asarray(ts) / 60.0, np.asarray(mb), 1)[0])
+
+
+def _rec_bytes(path: str | None) -> int:
+    """Bytes of the recording (its split parts too: every file beside it with its stem)."""
+    if not path:
+        return 0
+    p = Path(path)
+    if p.is_dir():
+        return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+    stem = p.name.split(".")[0]
+    return sum(f.stat().st_size for f in p.parent.glob(f"{stem}*") if f.is_file())
+
+
+def _window_row(snap: dict[str, Any], lo: float, hi: float, floor: dict[str, Any] | None,
+                prev: dict[str, Any]) -> dict[str, Any]:
+    att = [a for a in snap["attempts"] if lo <= a["t_s"] < hi]
+    cyc = [c for c in snap["cycles"] if lo <= c["end_s"] < hi]
+    caught = sum(bool(a.get("truth_success", a["success"])) for a in att)
+    row: dict[str, Any] = {"window": f"{lo / 60:.0f}-{hi / 60:.0f} min", "attempts": len(att),
+                           "caught": caught, "failed": len(att) - caught,
+                           "catch_%": 100.0 * caught / len(att) if att else float("nan"),
+                           "false_grabs": sum(a["success"] and not a.get("truth_success", True)
+                                              for a in att),
+                           "cycles": len(cyc)}
+    ct = [c["cycle_s"] for c in cyc]
+    row["cycle_s_p50"] = float(np.median(ct)) if ct else float("nan")
+    row["cycle_s_max"] = float(np.max(ct)) if ct else float("nan")
+    # FRI: the KRC simulator's miss counter (health extra "missed") at the window's ends
+    krc = [(t, e.get("missed")) for t, _m, _b, e, _c in snap["health"].get("krc_sim", [])
+           if lo <= t < hi and isinstance(e.get("missed"), int)]
+    if len(krc) >= 2 and krc[-1][0] > krc[0][0]:
+        row["fri_miss_per_min"] = (krc[-1][1] - krc[0][1]) / ((krc[-1][0] - krc[0][0]) / 60.0)
+    else:
+        row["fri_miss_per_min"] = float("nan")
+    if floor is not None and "stats" in floor:
+        row["floor_miss_per_min"] = floor["stats"]["missed"] / (floor["duration"] / 60.0)
+    else:
+        row["floor_miss_per_min"] = float("nan")
+    mem: dict[str, dict[str, float]] = {}
+    for node, hs in snap["health"].items():
+        pts = [(t, m) for t, m, _b, _e, _c in hs if lo <= t < hi and m > 0]
+        if pts:
+            ts, mb = [p[0] for p in pts], [p[1] for p in pts]
+            mem[node] = {"mean_mb": float(np.mean(mb)), "max_mb": float(np.max(mb)),
+                         "slope_mb_per_min": _slope_mb_per_min(ts, mb)}
+    row["rss_total_mb"] = float(sum(v["mean_mb"] for v in mem.values()))
+    slopes = [v["slope_mb_per_min"] for v in mem.values() if np.isfinite(v["slope_mb_per_min"])]
+    row["rss_slope_max_mb_min"] = float(max(slopes)) if slopes else float("nan")
+    rec = [(t, b, e) for t, _m, b, e, _c in snap["health"].get("recorder", []) if lo <= t < hi]
+    if rec:
+        row["rec_mb"] = _rec_bytes(rec[-1][2].get("path")) / 2**20
+        row["rec_msgs"] = int(rec[-1][2].get("messages", 0))
+        row["rec_lost"] = int(rec[-1][1]) - int(prev.get("rec_bad", 0))
+        prev["rec_bad"] = int(rec[-1][1])
+    gaps = sum(snap["seq_gaps"].values())
+    row["seq_gaps"] = gaps - int(prev.get("gaps", 0))
+    prev["gaps"] = gaps
+    vis = [d for t, d, _p in snap["vision_ms"] if lo <= t < hi]
+    fus = [d for t, d in snap["fusion_ms"] if lo <= t < hi]
+    pv, pf = percentiles(vis, (50, 99)), percentiles(fus, (50, 99))
+    row["vision_ms_p50"], row["vision_ms_p99"] = pv.get("p50", np.nan), pv.get("p99", np.nan)
+    row["fusion_ms_p50"], row["fusion_ms_p99"] = pf.get("p50", np.nan), pf.get("p99", np.nan)
+    row["loadavg_1m"] = os.getloadavg()[0]
+    row["_memory"] = mem
+    return row
+
+
+def _published_vs_recorded(rec_path: Path, health: dict[str, Any], graph: Any
+                           ) -> dict[str, dict[str, int]]:
+    """Per key: published (the publisher's last health count, a lower bound at the stop) and
+    recorded (the recorder's counts file); keys the recorder decimates are left out."""
+    counts_file = Path(str(rec_path) + ".counts.json")
+    if not counts_file.exists():
+        return {}
+    recorded = json.loads(counts_file.read_text())["counts"]
+    rec_node = next((n for n in graph.nodes if n.run.split(":")[0] == "recorder"), None)
+    decimated = set((rec_node.params.get("decimate") or {}) if rec_node else {})
+    out = {}
+    for n in graph.nodes:
+        last = health.get(n.id)
+        if not last:
+            continue
+        for name, rel in n.outputs.items():
+            if rel in decimated:
+                continue
+            pub = int(last[-1][4].get(f"out.{name}", -1))
+            key = f"{graph.prefix}/{rel}"
+            if key in recorded and pub >= 0:
+                # the last health is up to ~1 s before the stop: recorded >= published there
+                # unless messages were lost
+                out[rel] = {"recorded": int(recorded[key]), "published_last_health": pub,
+                            "lost_at_least": max(0, pub - int(recorded[key]))}
+    return out
+
+
+def run_inprocess(n: int, seed: int = 1) -> dict[str, Any]:
+    """``n`` catch cycles of the default mission on a simulated clock, judged on truth."""
+    from duav.sim.mission import MissionConfig, run_mission
+
+    t0 = time.perf_counter()
+    res = run_mission(MissionConfig(seed=seed, repeat=n, duration_s=60.0 * n))
+    att = res.catches
+    caught = sum(bool(c["truth_caught"]) for c in att)
+    ct = res.cycles.cycle_times_s()
+    row = {"window": f"in-process, {n} cycles", "attempts": len(att), "caught": caught,
+           "failed": len(att) - caught,
+           "catch_%": 100.0 * caught / len(att) if att else float("nan"),
+           "false_grabs": sum(c["success"] and not c["truth_caught"] for c in att),
+           "cycles": len(res.cycles.cycles),
+           "cycle_s_p50": float(np.median(ct)) if ct else float("nan"),
+           "cycle_s_max": float(np.max(ct)) if ct else float("nan"),
+           "sim_s": res.t_end_s, "wall_s": time.perf_counter() - t0,
+           "fri_missed": res.fri.get("missed"), "loadavg_1m": os.getloadavg()[0]}
+    return {"rows": [row], "catches": att, "cycles": res.cycles.cycles,
+            "transitions": res.transitions, "grabber": res.grabber}
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    if args.inprocess:
+        return run_inprocess(1 if args.smoke else args.inprocess)
+    from duav.runtime.graph import load_graph
+    from duav.runtime.observe import GraphObserver
+    from duav.runtime.zsession import ZenohStartError
+
+    minutes = 1.5 if args.smoke else args.minutes
+    window_s = (0.75 if args.smoke else args.window_min) * 60.0
+    floor_s = min(args.floor_s, 10.0) if args.smoke else args.floor_s
+    tmp = Path(tempfile.mkdtemp(prefix="duav-soak-"))
+    rec = tmp / "soak.mcap"
+    zport, udp = _free_port(), _free_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    shm = f"duav_fri_soak_{udp}"
+    cmd = [sys.executable, str(REPO / "launcher.py"), args.graph, "--repeat", "0",
+           "--duration", str(minutes * 60.0), "--record", str(rec), "--listen", ep,
+           "--status-period", "30", "--quiet",
+           "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
+           "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}"]
+    log = open(tmp / "launcher.log", "w")  # noqa: SIM115 -- closed below
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    obs = None
+    rows: list[dict[str, Any]] = []
+    floors: list[dict[str, Any]] = []
+    try:
+        t_end = time.monotonic() + 120.0
+        while obs is None and time.monotonic() < t_end and proc.poll() is None:
+            try:
+                obs = GraphObserver(ep)
+            except ZenohStartError as exc:  # the router is not up yet: retry (bounded)
+                print(f"  observer: {exc}; retrying", file=sys.stderr)
+                time.sleep(1.0)
+        if obs is None:
+            raise RuntimeError("could not connect an observer to the graph")
+        prev: dict[str, Any] = {}
+        n_win = max(1, int(round(minutes * 60.0 / window_s)))
+        for w in range(n_win):
+            lo, hi = w * window_s, (w + 1) * window_s
+            # floor in the middle of the window, while the graph runs
+            while obs.now() < lo + 0.5 * (window_s - floor_s) and proc.poll() is None:
+                time.sleep(1.0)
+            floor = None
+            if floor_s > 0 and proc.poll() is None:
+                floor = _floor(f"floor{w}", floor_s, tmp)
+                floors.append(floor)
+            while obs.now() < hi and proc.poll() is None:
+                time.sleep(1.0)
+            row = _window_row(obs.snapshot(), lo, hi, floor, prev)
+            rows.append(row)
+            print("  " + json.dumps({k: v for k, v in row.items() if k != "_memory"},
+                                    default=float), file=sys.stderr, flush=True)
+            if proc.poll() is not None:
+                break
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 15)
+            proc.wait(30)
+        log.close()
+    snap = obs.snapshot() if obs is not None else {"health": {}, "attempts": [], "cycles": []}
+    if obs is not None:
+        obs.close()
+    graph = load_graph(args.graph)
+    lost = _published_vs_recorded(rec, snap["health"], graph)
+    # memory over the whole run after the first window (warm-up)
+    mem_run = {}
+    for node, hs in snap["health"].items():
+        pts = [(t, m) for t, m, _b, _e, _c in hs if t >= window_s and m > 0]
+        if pts:
+            mem_run[node] = {"slope_mb_per_min": _slope_mb_per_min([p[0] for p in pts],
+                                                                   [p[1] for p in pts]),
+                             "first_mb": pts[0][1], "last_mb": pts[-1][1]}
+    att = snap["attempts"]
+    caught = sum(bool(a.get("truth_success", a["success"])) for a in att)
+    total = {"attempts": len(att), "caught": caught,
+             "catch_%": 100.0 * caught / len(att) if att else float("nan"),
+             "cycles": len(snap["cycles"]),
+             "cycle_s": percentiles([c["cycle_s"] for c in snap["cycles"]], (50, 90))}
+    tail = (tmp / "launcher.log").read_text().splitlines()[-40:]
+    rec_size = _rec_bytes(str(rec))
+    if not args.keep_recording:
+        shutil.rmtree(tmp, ignore_errors=True)
+    table = [{k: v for k, v in r.items() if k != "_memory"} for r in rows]
+    return {"rows": table, "windows": rows, "total": total, "memory_after_warmup": mem_run,
+            "published_vs_recorded": lost, "recording_bytes": rec_size, "floors": floors,
+            "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
+            "launcher_tail": tail, "command": cmd, "minutes": minutes,
+            "window_s": window_s, "floor_s": floor_s}

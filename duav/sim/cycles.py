@@ -1,0 +1,90 @@
+"""Catch cycles of a (repeating) mission, counted for the launcher's status line and summary.
+
+A *cycle* ends when the strategy leaves Catch after a catch it believes in (then holds,
+releases and goes back to Spot in a repeating mission); its time is measured from the end
+of the previous cycle (the first from the start).  Every catch *attempt* is judged against
+simulation truth when there is one: caught if the simulated drone is held by the grabber
+(``SimDrone.attached``) or the true flange is within the grabber's 1 cm of the true marker.
+Pure bookkeeping: the caller feeds strategy states and the truth it has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: the grabber's tolerance used for the truth verdict when the drone reports no attach
+GRAB_TOL_M = 0.01
+
+
+@dataclass
+class CycleLog:
+    """Attempts and cycles; ``t_s`` are seconds since the start of the run."""
+
+    attempts: list[dict[str, Any]] = field(default_factory=list)
+    cycles: list[dict[str, Any]] = field(default_factory=list)
+    _strategy: str = ""
+    _last_end_s: float = 0.0
+    _seen: set[int] = field(default_factory=set)
+
+    def on_state(self, t_s: float, strategy: str, reason: str, catch: dict[str, Any] | None,
+                 truth: dict[str, Any] | None = None) -> dict[str, Any] | None:
+        """A strategy state.  ``truth``: ``{"attached": bool, "pos_err_m": float, ...}`` at
+        its arrival, or None.  Returns the new attempt record if this state reports one."""
+        new = None
+        stamp = catch.get("stamp_ns") if catch else None
+        if catch and isinstance(stamp, int) and stamp not in self._seen:
+            self._seen.add(stamp)
+            new = {"t_s": round(t_s, 3), "success": bool(catch.get("success")),
+                   "reason": catch.get("reason", ""), "duration_s": catch.get("duration_s")}
+            if truth is not None:
+                pe = float(truth.get("pos_err_m", np.nan))
+                new["truth_attached"] = bool(truth.get("attached", False))
+                new["truth_pos_err_mm"] = round(pe * 1e3, 2)
+                new["truth_success"] = bool(new["truth_attached"] or pe <= GRAB_TOL_M)
+            self.attempts.append(new)
+        if (strategy != self._strategy and self._strategy == "catch"
+                and strategy in ("idle", "spot") and "success" in reason):
+            in_cycle = [a for a in self.attempts if a["t_s"] >= self._last_end_s]
+            self.cycles.append({"n": len(self.cycles) + 1, "end_s": round(t_s, 3),
+                                "cycle_s": round(t_s - self._last_end_s, 3),
+                                "attempts": len(in_cycle),
+                                "truth_caught": any(a.get("truth_success", a["success"])
+                                                    for a in in_cycle)})
+            self._last_end_s = t_s
+        self._strategy = strategy
+        return new
+
+    # -- figures -----------------------------------------------------------------------------
+    @property
+    def catches(self) -> int:
+        """Attempts caught against truth (the strategy's verdict without truth)."""
+        return sum(bool(a.get("truth_success", a["success"])) for a in self.attempts)
+
+    @property
+    def failures(self) -> int:
+        return len(self.attempts) - self.catches
+
+    def cycle_times_s(self) -> list[float]:
+        return [c["cycle_s"] for c in self.cycles]
+
+    def line(self) -> str:
+        """Status-line fragment, '' before the first attempt."""
+        if not self.attempts:
+            return ""
+        last = f" last {self.cycles[-1]['cycle_s']:.1f}s" if self.cycles else ""
+        return (f"cycles {len(self.cycles)} catches {self.catches} "
+                f"fail {self.failures}{last}")
+
+    def summary(self) -> list[str]:
+        if not self.attempts:
+            return []
+        out = [f"cycles: {len(self.cycles)} completed; catch attempts {len(self.attempts)}: "
+               f"{self.catches} caught, {self.failures} failed (against truth where known)"]
+        ts = self.cycle_times_s()
+        if ts:
+            out.append("cycle times: " + ", ".join(f"{t:.1f}" for t in ts)
+                       + f" s (median {float(np.median(ts)):.1f} s)")
+        return out

@@ -1,0 +1,42 @@
+"""The soak's per-window figures from a known snapshot: catches against truth, FRI misses per
+minute, memory slope, recorder losses, timing percentiles."""
+
+from __future__ import annotations
+
+import math
+
+from duav.bench.soak import _window_row
+
+
+def test_window_row_from_known_samples() -> None:
+    health = {
+        # 1 MB/min growth over the window, sampled once a second
+        "fusion": [(float(t), 100.0 + t / 60.0, 0, {}, {}) for t in range(0, 300)],
+        "vision": [(float(t), 80.0, 0, {}, {}) for t in range(0, 300)],
+        # 30 misses in the 299 s between the first and the last sample
+        "krc_sim": [(float(t), 50.0, 0, {"missed": 10 + t // 10}, {}) for t in range(0, 300)],
+        "recorder": [(299.0, 60.0, 3, {"path": "", "messages": 1234}, {})],
+    }
+    snap = {
+        "health": health,
+        "attempts": [{"t_s": 10.0, "success": True, "truth_success": True},
+                     {"t_s": 40.0, "success": True, "truth_success": False},  # a false grab
+                     {"t_s": 70.0, "success": False, "truth_success": False},
+                     {"t_s": 100.0, "success": True, "truth_success": True},
+                     {"t_s": 400.0, "success": True, "truth_success": True}],  # next window
+        "cycles": [{"end_s": 20.0, "cycle_s": 20.0}, {"end_s": 110.0, "cycle_s": 90.0}],
+        "vision_ms": [(float(t), float(t % 10), 1.0) for t in range(300)],
+        "fusion_ms": [(float(t), 2.0) for t in range(300)],
+        "seq_gaps": {"vision/marker": 2},
+    }
+    floor = {"stats": {"missed": 3, "sent": 20000}, "duration": 20.0}
+    row = _window_row(snap, 0.0, 300.0, floor, {})
+    assert (row["attempts"], row["caught"], row["failed"], row["false_grabs"]) == (4, 2, 2, 1)
+    assert row["catch_%"] == 50.0 and row["cycles"] == 2 and row["cycle_s_p50"] == 55.0
+    assert math.isclose(row["fri_miss_per_min"], 29 / (299 / 60.0), rel_tol=1e-9)
+    assert row["floor_miss_per_min"] == 9.0
+    assert math.isclose(row["_memory"]["fusion"]["slope_mb_per_min"], 1.0, rel_tol=1e-6)
+    assert abs(row["_memory"]["vision"]["slope_mb_per_min"]) < 1e-9
+    assert row["rss_slope_max_mb_min"] == row["_memory"]["fusion"]["slope_mb_per_min"]
+    assert row["rec_lost"] == 3 and row["rec_msgs"] == 1234 and row["seq_gaps"] == 2
+    assert row["vision_ms_p50"] == 4.5 and row["fusion_ms_p99"] == 2.0

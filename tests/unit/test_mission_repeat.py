@@ -1,0 +1,42 @@
+"""A repeating mission in one process: catch, hold, release, the drone flies off and returns,
+Spot, catch again -- judged against simulation truth (the drone held by the grabber)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from duav.sim.drone import DroneConfig
+from duav.sim.grabber import ReturnFlightConfig
+from duav.sim.mission import MissionConfig, run_mission
+from duav.strategy import StrategyConfig
+
+
+def test_two_cycles_catch_hold_release_return_catch() -> None:
+    cfg = MissionConfig(
+        seed=2, duration_s=45.0, repeat=2,
+        drone=DroneConfig(motion="waypoints", seed=2, gust_amplitude_m=0.004,
+                          gust_bandwidth_hz=0.5,
+                          waypoints=[(0, 1.0, 0.05, 0.50), (3, 0.76, 0.0, 0.45)]),
+        flight=ReturnFlightConfig(out_s=1.5, via_s=1.5, in_s=2.0),
+        strategy=StrategyConfig(d_stalk_m=0.40, d_prey_m=0.25, spot_position_m=(0.28, 0.0, 0.50),
+                                after_catch="spot", release_after_s=0.5))
+    res = run_mission(cfg)
+    assert len(res.cycles.cycles) == 2, (res.transitions, res.catches)
+    # every cycle ended with a drone the grabber really holds
+    assert all(c["truth_caught"] for c in res.cycles.cycles)
+    ok = [c for c in res.catches if c["success"]]
+    assert len(ok) == 2 and all(c["truth_attached"] for c in ok)
+    # physics, in order: grab, release (after the hold), grab again
+    kinds = [k for _, k in res.grabber]
+    assert kinds[:3] == ["grab", "release", "grab"], res.grabber
+    t_grab1, t_rel = res.grabber[0][0], res.grabber[1][0]
+    hold_start = next(t for t, _f, to, why in res.transitions if to == "idle" and "holding" in why)
+    assert abs(t_rel - (hold_start + 0.5)) < 0.05 and t_rel > t_grab1
+    # after the release the machine starts over from Spot and climbs the chain again
+    after = [to for t, _f, to, _ in res.transitions if t >= t_rel]
+    assert after[:5] == ["spot", "watch", "stalk", "prey", "catch"], res.transitions
+    # the second cycle waits for the drone's return flight (5 s) before it can catch
+    assert res.cycles.cycles[1]["cycle_s"] > 5.0
+    assert res.cycles.catches == len(res.catches) and res.cycles.failures == 0
+    assert np.isfinite(res.catches[1]["truth_pos_err_m"])
+    assert res.fri["trips"] == 0
