@@ -30,7 +30,7 @@ nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.
   # The control pipeline runs at realtime priorities (FRI loop 80 > KRC 70 > camera and
-  # drone 30 > operators 20, round robin; the recorder stays normal), so other work on the
+  # drone 30 > operators 20 > recorder 10, round robin), so other work on the
   # machine cannot starve it: measured at load average 17-20 on 2 cores, the mission docks
   # in ~12 s as on an idle machine, while without them Spot -> Watch alone took 29 s and
   # the drone was never caught (docs/reliability.md).
@@ -124,14 +124,18 @@ nodes:
     restart: {policy: never}
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
-  # The recorder is not on the control path: it takes core 1's spare time, below the loop.
-  # Every camera frame is stored as JPEG (q90 for the mission; a long run settles at the
-  # quality that holds 45 MB/min, >= q40), in pieces of 512 MB, stopping at 3 GB with a
-  # warning in the status line from 80 % on (docs/operator-guide.md, "Recording").
+  # The recorder is not on the control path: it takes core 1's spare time, below the loop
+  # and the simulators (round robin 10), yet above any other work on the machine -- at the
+  # normal priority, a load average of 20 starved it: its queue overflowed and it lost
+  # state messages (docs/reliability.md).  Falling behind, it sheds camera frames (counted),
+  # never the small messages.  Every camera frame is stored as JPEG (q90 for the mission; a
+  # long run settles at the quality that holds 45 MB/min, >= q40), in pieces of 512 MB,
+  # stopping at 3 GB with a warning in the status line from 80 % on (docs/operator-guide.md).
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
     cpu: [1]
+    realtime: {policy: rr, priority: 10}
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 40, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 

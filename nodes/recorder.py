@@ -49,7 +49,10 @@ class RecorderConfig(BaseModel):
     warn_fraction: float = Field(default=0.8, gt=0, lt=1)
     chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
     compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
-    queue_max_mb: float = Field(default=256.0, gt=0)  # waiting per key pattern, then drop oldest
+    queue_max_mb: float = Field(default=256.0, gt=0)  # waiting per key pattern, then drop
+    bulk_kb: float | None = Field(default=64.0, gt=0, description="beyond queue_max_mb the "
+                                  "oldest payload of at least this size (a camera frame) is "
+                                  "dropped first, never a small message (None: the oldest)")
 
 
 class Recorder(Node):
@@ -88,7 +91,8 @@ class Recorder(Node):
         self._state = "ok"
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
-                           max_queue_bytes=int(cfg.queue_max_mb * 2**20))
+                           max_queue_bytes=int(cfg.queue_max_mb * 2**20),
+                           bulk_bytes=None if cfg.bulk_kb is None else int(cfg.bulk_kb * 1024))
         self.extra_health["path"] = str(path)
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
             link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")

@@ -99,9 +99,12 @@ class _Input:
     keep_last: bool
     max_queue: int = 1024
     max_queue_bytes: int = 64 * 2**20
+    #: payloads at least this big go first when the byte bound is exceeded (None: oldest)
+    bulk_bytes: int | None = None
     count: int = 0
     drops: int = 0  # superseded (keep_last) or overflowed (bounded queue), never dispatched
     overflow: int = 0  # of drops: the queue was full
+    shed: int = 0  # of overflow: bulk payloads dropped to keep the small ones (bulk_bytes)
     decode_errors: int = 0
     seq_gaps: int = 0  # messages lost upstream (transport, publisher), from seq numbers
     last_seq: dict[str, int] = field(default_factory=dict)
@@ -119,6 +122,41 @@ class _Input:
     queue_max: int = 0  # high-water mark of ``pending``
     lock: threading.Lock = field(default_factory=threading.Lock)
     clocks: dict[str, ClockOffset] = field(default_factory=dict)
+
+    def put(self, item: tuple[bytes, int, str]) -> bool:
+        """Queue ``item`` within the bounds (a Zenoh thread); True: the loop needs a token."""
+        with self.lock:
+            q = self.pending
+            q.append(item)
+            self.pending_bytes += len(item[0])
+            while len(q) > self.max_queue or (self.pending_bytes > self.max_queue_bytes
+                                              and len(q) > 1):
+                if len(q) > self.max_queue or self.bulk_bytes is None:
+                    old = q.popleft()
+                else:
+                    old = _pop_bulk(q, self)
+                self.pending_bytes -= len(old[0])
+                self.drops += 1
+                self.dropped_since += 1
+                if not self.keep_last:
+                    self.overflow += 1
+            if len(q) > self.queue_max:
+                self.queue_max = len(q)
+            wake = self.tokens < len(q)
+            if wake:
+                self.tokens += 1
+        return wake
+
+
+def _pop_bulk(q: collections.deque[tuple[bytes, int, str]], inp: _Input) -> tuple[bytes, int, str]:
+    """Remove and return the oldest payload of at least ``inp.bulk_bytes`` (else the oldest)."""
+    big = inp.bulk_bytes or 0
+    for i, item in enumerate(q):
+        if len(item[0]) >= big:
+            del q[i]
+            inp.shed += 1
+            return item
+    return q.popleft()
 
 
 #: Zenoh priority of an output.  Every link keeps one queue per priority, and a congested
@@ -254,13 +292,17 @@ class Node:
 
     def subscribe(self, name: str, msg_type: type[M] | None, callback: Callable[..., None],
                   keep_last: bool = False, key: str | None = None,
-                  max_queue: int | None = None, max_queue_bytes: int | None = None) -> None:
+                  max_queue: int | None = None, max_queue_bytes: int | None = None,
+                  bulk_bytes: int | None = None) -> None:
         """Subscribe input ``name`` (its key comes from the graph unless ``key`` is given).
 
         ``callback(msg, rx)`` runs on the event loop; ``msg_type=None`` passes raw bytes.
         ``keep_last`` holds only the newest undelivered message; otherwise at most
         ``max_queue`` messages / ``max_queue_bytes`` bytes wait (default
         ``MAX_QUEUE`` / ``MAX_QUEUE_BYTES``) and the oldest is dropped beyond (counted).
+        ``bulk_bytes``: over the byte bound, the oldest payload of at least this many bytes
+        is dropped instead (counted as ``shed``), so a wildcard input (the recorder's) that
+        falls behind sheds camera frames, not the small state messages queued among them.
         """
         rel = key if key is not None else self.input_key(name)
         full = self.key(rel)
@@ -269,7 +311,8 @@ class Node:
         if mq < 1 or mb < 1:
             raise ValueError(f"node {self.id!r} input {name!r}: max_queue and max_queue_bytes "
                              f"must be >= 1, got {mq!r} and {mb!r}")
-        inp = _Input(name, full, msg_type, callback, keep_last, 1 if keep_last else mq, mb)
+        inp = _Input(name, full, msg_type, callback, keep_last, 1 if keep_last else mq, mb,
+                     bulk_bytes)
 
         wildcard = "*" in full
         put = self._q.put
@@ -279,24 +322,7 @@ class Node:
             # Runs on a Zenoh thread: copy the bytes, queue them (bounded), wake the loop.
             payload = sample.payload.to_bytes()
             item = (payload, time.time_ns(), str(sample.key_expr) if wildcard else full)
-            with inp.lock:
-                q = inp.pending
-                q.append(item)
-                inp.pending_bytes += len(payload)
-                while len(q) > inp.max_queue or (inp.pending_bytes > inp.max_queue_bytes
-                                                 and len(q) > 1):
-                    old = q.popleft()
-                    inp.pending_bytes -= len(old[0])
-                    inp.drops += 1
-                    inp.dropped_since += 1
-                    if not inp.keep_last:
-                        inp.overflow += 1
-                if len(q) > inp.queue_max:
-                    inp.queue_max = len(q)
-                wake = inp.tokens < len(q)
-                if wake:
-                    inp.tokens += 1
-            if wake:
+            if inp.put(item):
                 put(token)
 
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
@@ -615,6 +641,7 @@ class Node:
         # mark are in counts so a slow node can be told from superseded images.
         counts.update({f"overflow.{i.name}": i.overflow for i in self._inputs.values()
                        if i.overflow})
+        counts.update({f"shed.{i.name}": i.shed for i in self._inputs.values() if i.shed})
         counts.update({f"queue_max.{i.name}": i.queue_max for i in self._inputs.values()})
         clock_ms = {k: c.offset_ns / 1e6 for i in self._inputs.values()
                     for k, c in i.clocks.items() if c.offset_ns is not None}

@@ -3,7 +3,8 @@
 :class:`DockedDrone` is the simulated world of the drone around its free motion
 (:class:`~duav.sim.drone.DroneSim`):
 
-* **grab** -- while the grabber is engaged (magnet on) and the *true* flange comes within
+* **grab** -- while the grabber is engaged (the strategy switches the magnet on at the
+  instant it grabs, so an attempt it aborts holds nothing) and the *true* flange is within
   ``GrabberConfig.tol_m`` / ``tol_rad`` of the *true* marker (the physical condition, judged
   by :func:`duav.strategy.catch.catch_error` on simulation truth, never on the strategy's
   belief), the drone is attached: the magnet seats it (marker origin at the dock point,
@@ -50,7 +51,9 @@ class GrabberConfig(BaseModel):
     standoff_m: float = Field(0.0, ge=-0.1, le=0.2, description="dock point along marker +z")
     seat: bool = Field(True, description="the magnet seats the drone on the dock pose "
                        "(False: held where it touched)")
-    engaged_at_start: bool = Field(True, description="grabber state until the first command")
+    engaged_at_start: bool = Field(False, description="grabber state until the first command "
+                                   "(the strategy engages it at the grab; True: a magnet "
+                                   "always on)")
     flange_max_age_s: float = Field(0.1, gt=0.0, le=2.0,
                                     description="older flange truth is not extrapolated")
 

@@ -86,9 +86,11 @@ class StrategyOperator:
         self._resume_at_arm = False  # Spot holds the measured pose (a restarted operator)
         self._resume_T: np.ndarray | None = None
         self._lost_silent = False  # the current loss began with a silent estimator
-        #: the grabber at the flange: engaged (magnet on) unless released; re-engaged when a
-        #: catch starts.  ``_hold_until_ns``: a caught drone is released then (release_after_s)
-        self.grabber_engaged = True
+        #: the grabber at the flange (an electromagnet): open until the grab -- engaged at the
+        #: instant the machine grabs (an aborted attempt never engages it, so a flange that
+        #: only brushed the marker holds nothing), open again at the release or after a failed
+        #: attempt.  ``_hold_until_ns``: a caught drone is released then (release_after_s)
+        self.grabber_engaged = False
         self._hold_until_ns: int | None = None
         self._grabber_events: list[tuple[int, bool, str]] = []
         self._vis_exp_ns: int | None = None  # exposure of the newest vision seen in estimates
@@ -200,9 +202,6 @@ class StrategyOperator:
             self._go(Strategy.IDLE, stamp, "forced idle by user")
             return True, "forced idle"
         if name == "release":
-            if self.strategy is Strategy.CATCH and self._catch is not None \
-                    and self._catch.phase == "approach":
-                return False, "catching: the grabber stays engaged until the attempt ends"
             if not self.grabber_engaged:
                 return True, "already released"
             self._release(stamp, "released by user")
@@ -498,8 +497,6 @@ class StrategyOperator:
         self._demote_since_ns = None
         if to is not Strategy.CATCH:
             self._catch = None
-        else:
-            self._set_grabber(True, now_ns, "catch: grabber engaged")
         if to is not Strategy.SPOT:
             self._resume_at_arm = False
         if to is not Strategy.IDLE:
@@ -577,6 +574,8 @@ class StrategyOperator:
             frozen_array(g_T_h), frozen_array(g_T_m_ref), grabbed, sigma_pos, sigma_ang)
         self._n["catches_success" if success else "catches_failure"] += 1
         self._catch_failures = 0 if success else self._catch_failures + 1
+        if grabbed:  # the grab: the magnet holds what the flange touches now
+            self._set_grabber(True, now_ns, f"grab ({reason})")
         if not success:  # never carry a drone the machine does not believe it holds
             self._set_grabber(False, now_ns, f"catch failed ({reason}): grabber opened")
         c.phase = "retreat"

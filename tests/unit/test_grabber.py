@@ -18,8 +18,10 @@ HOVER = (0.76, 0.0, 0.45)
 
 
 def _drone(**kw: object) -> DockedDrone:
+    """A drone under a grabber that is on from the start (a permanent magnet)."""
     cfg = DroneConfig(motion="hover", center_g=HOVER, gust_amplitude_m=0.0, seed=5)
-    return DockedDrone(cfg, GrabberConfig(**kw), ReturnFlightConfig(), t0_ns=T0)
+    return DockedDrone(cfg, GrabberConfig(**{"engaged_at_start": True, **kw}),
+                       ReturnFlightConfig(), t0_ns=T0)
 
 
 def _approach(d: DockedDrone, offset_m: np.ndarray, steps: int = 100) -> None:
@@ -57,6 +59,25 @@ def test_grab_is_decided_on_truth_within_the_grabber_tolerance() -> None:
     off = _drone(engaged_at_start=False)
     _approach(off, np.zeros(3))  # exactly on it, but the magnet is off
     assert not off.attached
+
+
+def test_the_magnet_switched_on_at_the_grab_holds_only_then() -> None:
+    d = _drone(engaged_at_start=False)  # the strategy's grabber: open until it grabs
+    _approach(d, np.array([0.004, 0.0, 0.0]))  # on the marker (4 mm), the magnet off
+    assert not d.attached
+    t = T0 + 1_010_000_000
+    d.command(True, t)  # the grab
+    d.on_flange(t, d.track._s[-1][1])
+    d.truth(t + 2_000_000)
+    assert d.attached and d.grabs == 1
+    late = _drone(engaged_at_start=False)
+    _approach(late, np.zeros(3))
+    far = late.track._s[-1][1].copy()
+    far[:3, 3] -= 0.03 * far[:3, 2]  # the flange already 3 cm back when the magnet goes on
+    late.on_flange(T0 + 1_010_000_000, far)
+    late.command(True, T0 + 1_010_000_000)
+    late.truth(T0 + 1_012_000_000)
+    assert not late.attached and late.grabs == 0
 
 
 def test_seated_keeps_roll_and_puts_the_marker_on_the_dock_point() -> None:
@@ -111,7 +132,8 @@ def test_held_drone_moves_with_the_flange_and_its_imu_sees_it() -> None:
 def test_release_flies_off_and_returns_seeded() -> None:
     def run(seed: int) -> tuple[DockedDrone, list[np.ndarray]]:
         cfg = DroneConfig(motion="hover", center_g=HOVER, gust_amplitude_m=0.004, seed=seed)
-        d = DockedDrone(cfg, GrabberConfig(), ReturnFlightConfig(), t0_ns=T0)
+        d = DockedDrone(cfg, GrabberConfig(engaged_at_start=True), ReturnFlightConfig(),
+                        t0_ns=T0)
         _approach(d, np.zeros(3))
         assert d.attached
         t_rel = T0 + 2_000_000_000

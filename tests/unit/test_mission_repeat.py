@@ -38,5 +38,7 @@ def test_two_cycles_catch_hold_release_return_catch() -> None:
     # the second cycle waits for the drone's return flight (5 s) before it can catch
     assert res.cycles.cycles[1]["cycle_s"] > 5.0
     assert res.cycles.catches == len(res.catches) and res.cycles.failures == 0
+    # the magnet goes on only at a grab the machine makes: as many physical grabs as grabs
+    assert kinds.count("grab") == sum(bool(c["grabbed"]) for c in res.catches)
     assert np.isfinite(res.catches[1]["truth_pos_err_m"])
     assert res.fri["trips"] == 0

@@ -1,5 +1,6 @@
-"""The grabber command of the strategy: release on request, never during an approach,
-re-engaged by the next catch; release_after_s validated."""
+"""The grabber command of the strategy: open until the grab, released on request (once);
+release_after_s validated.  (Engaged at the grab, never by an aborted attempt: in
+test_mission_repeat.py, on the whole chain.)"""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ T = 1_700_000_000 * 10**9
 
 def test_release_command_opens_the_grabber_once() -> None:
     op = StrategyOperator()
-    assert op.grabber_engaged
+    assert not op.grabber_engaged  # open until a grab
+    assert op.request({"cmd": "release"}, T) == (True, "already released")
+    op.grabber_engaged = True  # as after a grab
     ok, why = op.request({"cmd": "release"}, T)
     assert ok and why == "released" and not op.grabber_engaged
     out = op.step(T + 10_000_000)
