@@ -58,6 +58,7 @@ class DroneSimNode(Node):
             self.subscribe("arm", SimArm, self.on_arm)
         if "grabber" in self.spec.inputs:
             self.subscribe("grabber", GrabberCommand, self.on_grabber)
+        self.grabber = "arm" in self.spec.inputs and "grabber" in self.spec.inputs
         self.n = 0
         self.timer(1.0 / c.imu.rate_hz, self.on_tick)
         self.extra_health["yaw_offset_rad"] = self.imu.yaw_offset_rad
@@ -101,7 +102,8 @@ class DroneSimNode(Node):
         if self.n % self.config.truth_every == 0:
             self.publish("truth", SimDrone(
                 stamp_ns=now, g_T_m=tr.g_T_m, g_T_i=tr.g_T_i, v_g=tr.v_g, a_g=tr.a_g,
-                omega_i=tr.omega_i, attached=sim.attached, releases=sim.releases,
+                omega_i=tr.omega_i, grabber=self.grabber, attached=sim.attached,
+                releases=sim.releases,
                 occluded=self.occluded(sim.t_s(now), float(tr.g_T_m[1, 3]))))
 
     def occluded(self, t_s: float, y_m: float) -> bool:

@@ -226,7 +226,8 @@ class Health(Message):
 class SimDrone(Message):
     """Simulation truth of the drone (OptiTrack of the thesis). Never read by operators.
 
-    ``attached``: the drone is held by the grabber (it moves with the flange);
+    ``grabber``: the grabber's physics is simulated (then ``attached`` is the verdict of a
+    grab); ``attached``: the drone is held by the grabber (it moves with the flange);
     ``releases``: how many times it has been released so far (its return flights).
     """
 
@@ -237,6 +238,7 @@ class SimDrone(Message):
     a_g: Vec3
     omega_i: Vec3
     occluded: bool = False
+    grabber: bool = False
     attached: bool = False
     releases: int = Field(default=0, ge=0)
 

@@ -80,7 +80,13 @@ class GraphObserver:
                 (self.now(), h.rss_mb, bad, dict(h.extra), dict(h.counts)))
 
     def _on_truth(self, sample: Any) -> None:
-        self._truth_raw = sample.payload.to_bytes()
+        self._truth_raw = raw = sample.payload.to_bytes()
+        try:
+            held = bool(decode_header(raw)[0].get("attached", False))
+        except DecodeError:
+            return
+        with self._lock:
+            self.cycles.on_truth(held)  # the grabber's physics: the last grab held the drone
 
     def _on_arm(self, sample: Any) -> None:
         self._arm_raw = sample.payload.to_bytes()
@@ -93,7 +99,8 @@ class GraphObserver:
             a = decode(self._arm_raw, SimArm)
         except DecodeError:
             return None
-        return {"attached": d.attached, "pos_err_m": catch_error(a.g_T_h, d.g_T_m)[0]}
+        return {"attached": d.attached, "grabber": d.grabber,
+                "pos_err_m": catch_error(a.g_T_h, d.g_T_m)[0]}
 
     def _on_strategy(self, sample: Any) -> None:
         try:

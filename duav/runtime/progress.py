@@ -21,6 +21,7 @@ import numpy as np
 from duav.sim.cycles import CycleLog
 from duav.strategy.catch import catch_error
 from schemas import ArmState, DecodeError, Estimate, SimArm, SimDrone, StrategyState, decode
+from schemas.codec import decode_header
 
 #: the grabber's tolerance the truth judges a grab against (thesis: 1 cm, 5 deg)
 TRUTH_TOL_M = 0.01
@@ -74,7 +75,7 @@ class Progress:
             truth, arm = self.truth, self.sim_arm
             judged = None
             if truth is not None and arm is not None:
-                judged = {"attached": truth.attached,
+                judged = {"attached": truth.attached, "grabber": truth.grabber,
                           "pos_err_m": catch_error(arm.g_T_h, truth.g_T_m)[0]}
             self.cycles.on_state(time.monotonic() - self._t0, m.strategy, m.reason, m.catch,
                                  judged)
@@ -91,8 +92,11 @@ class Progress:
                     pe, ae = catch_error(arm.g_T_h, truth.g_T_m)
                     c["truth_pos_err_mm"] = round(pe * 1e3, 2)
                     c["truth_ang_err_deg"] = round(float(np.degrees(ae)), 2)
-                    c["truth_success"] = bool(truth.attached or (pe <= TRUTH_TOL_M
-                                                                 and ae <= TRUTH_TOL_RAD))
+                    geo = pe <= TRUTH_TOL_M and ae <= TRUTH_TOL_RAD
+                    # with the grabber's physics a grab is judged by the drone being held
+                    # (upgraded in _on_truth when the attach arrives after this state)
+                    c["truth_success"] = bool(truth.attached or (
+                        geo and not (truth.grabber and c.get("grabbed"))))
                     c["truth_attached"] = bool(truth.attached)
                 self.catches.append(c)
                 print(f"[mission] catch {'SUCCESS' if c.get('success') else 'FAILED'}: "
@@ -122,6 +126,15 @@ class Progress:
         raw = sample.payload.to_bytes()
         self._truth_raw = raw
         self._truth_hist.append((time.time_ns(), raw))
+        try:
+            held = bool(decode_header(raw)[0].get("attached", False))
+        except DecodeError:
+            return
+        with self._lock:
+            if self.cycles.on_truth(held):  # the last grab held the drone: a catch
+                last = next((c for c in reversed(self.catches) if c.get("grabbed")), None)
+                if last is not None:
+                    last["truth_success"] = last["truth_attached"] = True
 
     @property
     def truth(self) -> SimDrone | None:

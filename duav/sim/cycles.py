@@ -3,9 +3,12 @@
 A *cycle* ends when the strategy leaves Catch after a catch it believes in (then holds,
 releases and goes back to Spot in a repeating mission); its time is measured from the end
 of the previous cycle (the first from the start).  Every catch *attempt* is judged against
-simulation truth when there is one: caught if the simulated drone is held by the grabber
-(``SimDrone.attached``) or the true flange is within the grabber's 1 cm of the true marker.
-Pure bookkeeping: the caller feeds strategy states and the truth it has.
+simulation truth when there is one: caught only if the strategy grabbed and -- where the
+grabber's physics is simulated (``SimDrone.grabber``) -- the drone was then held
+(``SimDrone.attached``; the attach can come a few messages after the strategy's state, so
+:meth:`CycleLog.on_truth` upgrades the last grab when it does), else if the true flange was
+within the grabber's 1 cm of the true marker.  An attempt the strategy aborted is a failure
+even where the flange touched.  Pure bookkeeping: the caller feeds strategy states and truth.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ class CycleLog:
     _strategy: str = ""
     _last_end_s: float = 0.0
     _seen: set[int] = field(default_factory=set)
+    _attached: bool = False
 
     def on_state(self, t_s: float, strategy: str, reason: str, catch: dict[str, Any] | None,
                  truth: dict[str, Any] | None = None) -> dict[str, Any] | None:
@@ -41,13 +45,17 @@ class CycleLog:
                    "reason": catch.get("reason", ""), "duration_s": catch.get("duration_s")}
             if truth is not None:
                 pe = float(truth.get("pos_err_m", np.nan))
-                new["truth_attached"] = bool(truth.get("attached", False))
+                held = bool(truth.get("attached", False))
+                new["truth_attached"] = held
                 new["truth_pos_err_mm"] = round(pe * 1e3, 2)
-                new["truth_success"] = bool(new["truth_attached"] or pe <= GRAB_TOL_M)
+                new["truth_success"] = new["success"] and (
+                    held if truth.get("grabber") else (held or pe <= GRAB_TOL_M))
             self.attempts.append(new)
         if (strategy != self._strategy and self._strategy == "catch"
                 and strategy in ("idle", "spot") and "success" in reason):
             in_cycle = [a for a in self.attempts if a["t_s"] >= self._last_end_s]
+            for a in in_cycle:
+                a["cycle"] = len(self.cycles) + 1
             self.cycles.append({"n": len(self.cycles) + 1, "end_s": round(t_s, 3),
                                 "cycle_s": round(t_s - self._last_end_s, 3),
                                 "attempts": len(in_cycle),
@@ -56,6 +64,23 @@ class CycleLog:
             self._last_end_s = t_s
         self._strategy = strategy
         return new
+
+    def on_truth(self, attached: bool) -> bool:
+        """The simulated drone's ``attached`` (every truth message, or its changes).  When it
+        becomes held, the last grab (an attempt the strategy believes in) was a catch:
+        returns True if that upgraded an attempt."""
+        rising = attached and not self._attached
+        self._attached = attached
+        if not rising:
+            return False
+        last = next((a for a in reversed(self.attempts) if a["success"]), None)
+        if last is None or last.get("truth_attached"):
+            return False
+        last["truth_attached"] = last["truth_success"] = True
+        n = last.get("cycle")
+        if n is not None:
+            self.cycles[n - 1]["truth_caught"] = True
+        return True
 
     # -- figures -----------------------------------------------------------------------------
     @property

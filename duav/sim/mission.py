@@ -244,14 +244,15 @@ def run_mission(cfg: MissionConfig | None = None) -> MissionResult:
                 # estimate tracked): once held, the magnet has already seated it on the flange
                 tr = drone.free.truth(c.stamp_ns)
                 pe, ae = catch_error(c.g_T_h, tr.g_T_m)
-                caught = {"attached": drone.attached, "pos_err_m": pe}
+                caught = {"attached": drone.attached, "grabber": True, "pos_err_m": pe}
                 # where the error comes from: the reference marker pose (the estimate of
                 # now at the grab) against truth
                 ref_err = (float(np.linalg.norm(c.g_T_m_ref[:3, 3] - tr.g_T_m[:3, 3]))
                            if c.g_T_m_ref is not None else math.nan)
                 res.catches.append({"t_s": (c.stamp_ns - T0_NS) / 1e9, "success": c.success,
                                     "truth_attached": drone.attached,
-                                    "truth_caught": drone.attached or pe <= 0.01,
+                                    # caught: grabbed, and the grabber holds the drone
+                                    "truth_caught": bool(c.success and drone.attached),
                                     "grabbed": bool(c.grabbed),
                                     "reason": c.reason, "duration_s": float(c.duration_s),
                                     "est_pos_err_m": float(c.pos_err_m),

@@ -42,3 +42,31 @@ def test_two_cycles_catch_hold_release_return_catch() -> None:
     assert kinds.count("grab") == sum(bool(c["grabbed"]) for c in res.catches)
     assert np.isfinite(res.catches[1]["truth_pos_err_m"])
     assert res.fri["trips"] == 0
+
+
+def test_cycle_log_judges_a_grab_by_the_grabbers_physics() -> None:
+    """Truth with the grabber's physics: a grab is caught when the drone is held -- also when
+    the attach arrives after the strategy's state; an aborted attempt never counts, even with
+    the flange on the marker; without the physics, 1 cm of the true marker decides."""
+    from duav.sim.cycles import CycleLog
+
+    log = CycleLog()
+    free = {"attached": False, "grabber": True, "pos_err_m": 0.002}
+    log.on_state(1.0, "catch", "", None, free)
+    log.on_state(2.0, "catch", "", {"stamp_ns": 1, "success": False, "reason": "aborted"}, free)
+    log.on_state(3.0, "catch", "", {"stamp_ns": 2, "success": True, "reason": "grabbed"}, free)
+    assert [a["truth_success"] for a in log.attempts] == [False, False]  # not held yet
+    assert log.on_truth(True) and not log.on_truth(True)  # the attach: once
+    log.on_state(4.0, "idle", "catch success; retreat complete", None, free)
+    assert [a["truth_success"] for a in log.attempts] == [False, True]
+    assert log.cycles[0]["truth_caught"] and (log.catches, log.failures) == (1, 1)
+    log.on_truth(False)  # released
+    log.on_state(5.0, "catch", "", {"stamp_ns": 3, "success": True, "reason": "grabbed"}, free)
+    log.on_state(6.0, "idle", "catch success; retreat complete", None, free)
+    assert not log.cycles[1]["truth_caught"] and log.failures == 2  # a false grab: never held
+
+    geo = CycleLog()  # no physics: the true distance at the state decides
+    for k, pe in enumerate((0.004, 0.03)):
+        geo.on_state(1.0 + k, "catch", "", {"stamp_ns": k, "success": True, "reason": "g"},
+                     {"attached": False, "grabber": False, "pos_err_m": pe})
+    assert [a["truth_success"] for a in geo.attempts] == [True, False]
