@@ -93,6 +93,7 @@ class Recorder(Node):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20),
                            bulk_bytes=None if cfg.bulk_kb is None else int(cfg.bulk_kb * 1024))
+        self.timer(1.0, self._budget)  # live size, budget state, JPEG quality (rate control)
         self.extra_health["path"] = str(path)
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
             link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")

@@ -46,7 +46,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window-min", type=float, default=5.0, help="report window")
     p.add_argument("--floor-s", type=float, default=20.0,
                    help="seconds of floor measurement in each window (0: none)")
+    p.add_argument("--cycles", type=int, default=0, metavar="N",
+                   help="stop after N catch cycles (the launcher's --repeat N; 0: run the "
+                   "whole --minutes); the CI test runs one")
     p.add_argument("--graph", default=str(REPO / "graph.yaml"))
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                   help="passed to the launcher (e.g. a shorter return flight)")
     p.add_argument("--keep-recording", action="store_true",
                    help="keep the MCAP (default: deleted after the run)")
     p.add_argument("--inprocess", type=int, default=0, metavar="N",
@@ -106,6 +111,24 @@ def _floor(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
             resp.wait(5)
 
 
+def _monitor_credentials(graph: Any) -> dict[str, Any] | None:
+    """The observer's session config: the read-only monitor user when security is on (its
+    password from the credentials directory the launcher fills on its first run)."""
+    if not graph.security.enabled:
+        return None
+    from duav.security.credentials import load_users, security_dir
+    from duav.security.launch import client_config
+
+    users = load_users(security_dir(graph.security))
+    if "monitor" not in users:
+        raise CredentialsPendingError(f"no monitor user in {security_dir(graph.security)} yet")
+    return client_config("monitor", users["monitor"])
+
+
+class CredentialsPendingError(RuntimeError):
+    """The credentials are not there yet (the launcher writes them as it starts)."""
+
+
 def _slope_mb_per_min(ts: list[float], mb: list[float]) -> float:
     if len(ts) < 3 or ts[-1] - ts[0] < 10.0:
         return float("nan")
@@ -128,7 +151,9 @@ def _window_row(snap: dict[str, Any], lo: float, hi: float, floor: dict[str, Any
     att = [a for a in snap["attempts"] if lo <= a["t_s"] < hi]
     cyc = [c for c in snap["cycles"] if lo <= c["end_s"] < hi]
     caught = sum(bool(a.get("truth_success", a["success"])) for a in att)
-    row: dict[str, Any] = {"window": f"{lo / 60:.0f}-{hi / 60:.0f} min", "attempts": len(att),
+    label = (f"{lo / 60:.0f}-{hi / 60:.0f} min" if (hi - lo) >= 60.0
+             else f"{lo:.0f}-{hi:.0f} s")
+    row: dict[str, Any] = {"window": label, "attempts": len(att),
                            "caught": caught, "failed": len(att) - caught,
                            "catch_%": 100.0 * caught / len(att) if att else float("nan"),
                            "false_grabs": sum(a["success"] and not a.get("truth_success", True)
@@ -237,16 +262,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     minutes = 1.5 if args.smoke else args.minutes
     window_s = (0.75 if args.smoke else args.window_min) * 60.0
     floor_s = min(args.floor_s, 10.0) if args.smoke else args.floor_s
+    graph = load_graph(args.graph)
     tmp = Path(tempfile.mkdtemp(prefix="duav-soak-"))
     rec = tmp / "soak.mcap"
     zport, udp = _free_port(), _free_port()
     ep = f"tcp/127.0.0.1:{zport}"
     shm = f"duav_fri_soak_{udp}"
-    cmd = [sys.executable, str(REPO / "launcher.py"), args.graph, "--repeat", "0",
+    cmd = [sys.executable, str(REPO / "launcher.py"), args.graph, "--repeat", str(args.cycles),
            "--duration", str(minutes * 60.0), "--record", str(rec), "--listen", ep,
            "--status-period", "30", "--quiet",
            "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
            "--set", f"fri.shm_name={shm}", "--set", f"fri_bridge.shm_name={shm}"]
+    for item in args.set:
+        cmd += ["--set", item]
     log = open(tmp / "launcher.log", "w")  # noqa: SIM115 -- closed below
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)
@@ -257,8 +285,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t_end = time.monotonic() + 120.0
         while obs is None and time.monotonic() < t_end and proc.poll() is None:
             try:
-                obs = GraphObserver(ep)
-            except ZenohStartError as exc:  # the router is not up yet: retry (bounded)
+                obs = GraphObserver(ep, graph.prefix, _monitor_credentials(graph))
+            except (ZenohStartError, CredentialsPendingError) as exc:  # not up yet: retry
                 print(f"  observer: {exc}; retrying", file=sys.stderr)
                 time.sleep(1.0)
         if obs is None:
@@ -291,7 +319,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     snap = obs.snapshot() if obs is not None else {"health": {}, "attempts": [], "cycles": []}
     if obs is not None:
         obs.close()
-    graph = load_graph(args.graph)
     lost = _published_vs_recorded(rec, snap["health"], graph)
     # memory over the whole run after the first window (warm-up)
     mem_run = {}
@@ -309,11 +336,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
              "cycle_s": percentiles([c["cycle_s"] for c in snap["cycles"]], (50, 90))}
     tail = (tmp / "launcher.log").read_text().splitlines()[-40:]
     rec_size = _rec_bytes(str(rec))
+    # messages missing inside the recording, per key, from the publishers' seq numbers
+    from duav.runtime.recording import RecordingError, seq_losses
+
+    try:
+        rec_losses = seq_losses(rec)
+    except (RecordingError, OSError) as exc:
+        rec_losses = {"error": str(exc)}
     if not args.keep_recording:
         shutil.rmtree(tmp, ignore_errors=True)
     table = [{k: v for k, v in r.items() if k != "_memory"} for r in rows]
     return {"rows": table, "windows": rows, "total": total, "memory_after_warmup": mem_run,
-            "published_vs_recorded": lost, "recording_bytes": rec_size, "floors": floors,
+            "published_vs_recorded": lost, "recording_seq_losses": rec_losses,
+            "recording_bytes": rec_size, "floors": floors,
             "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
             "launcher_tail": tail, "command": cmd, "minutes": minutes,
             "window_s": window_s, "floor_s": floor_s}

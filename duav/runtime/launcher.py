@@ -459,9 +459,9 @@ class Launcher:
         except ProcessLookupError:
             return
 
-    def _wait_all(self, timeout: float) -> bool:
+    def _wait_all(self, timeout: float, procs: list[Proc] | None = None) -> bool:
         deadline = time.monotonic() + timeout
-        for p in self.procs:
+        for p in self.procs if procs is None else procs:
             if p.popen is None:
                 continue
             remaining = deadline - time.monotonic()
@@ -477,24 +477,36 @@ class Launcher:
             return
         why = self.stop_requested or "end of run"
         log(f"stopping {len(alive)} node(s) ({why}): stop request")
+        # The recorder stops last, so it records what the others publish until they stop.
+        last = [p for p in alive if p.spec.run.split(":")[0] == "recorder"]
+        for group in ([p for p in alive if p not in last], last):
+            if group:
+                self._stop_group(group)
+        self._reap()
+
+    def _stop_group(self, group: list[Proc]) -> None:
+        """Stop request -> SIGTERM -> SIGKILL for ``group``, each after the stop timeout."""
         if self.session is not None:
             # Per node: another machine's launcher of the same graph keeps its nodes running.
-            for p in alive:
+            for p in group:
                 self.session.put(f"{self.graph.prefix}/control/stop/{p.spec.id}", b"stop")
-        for p in alive:
+        for p in group:
             if not p.zenoh:  # cannot hear the stop request: SIGTERM is its stop request
                 self._signal(p, signal.SIGTERM)
-        if not self._wait_all(self.args.stop_timeout):
-            late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+        if not self._wait_all(self.args.stop_timeout, group):
+            late = [p.spec.id for p in group if p.popen and p.popen.poll() is None]
             log(f"SIGTERM to {late}")
-            for p in self.procs:
+            for p in group:
                 self._signal(p, signal.SIGTERM)
-            if not self._wait_all(self.args.stop_timeout):
-                late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+            if not self._wait_all(self.args.stop_timeout, group):
+                late = [p.spec.id for p in group if p.popen and p.popen.poll() is None]
                 log(f"SIGKILL to {late}")
-                for p in self.procs:
+                for p in group:
                     self._signal(p, signal.SIGKILL)
-                self._wait_all(5.0)
+                self._wait_all(5.0, group)
+
+    def _reap(self) -> None:
+        """Every node's process group goes; the stopped are marked so."""
         for p in self.procs:
             # The whole process group goes: a node's own children are not orphaned.
             if p.popen is not None:

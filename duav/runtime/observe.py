@@ -31,8 +31,10 @@ from schemas.codec import decode_header
 class GraphObserver:
     """Subscribes to ``<prefix>/...`` through ``connect`` (e.g. ``tcp/127.0.0.1:7447``)."""
 
-    def __init__(self, connect: str, prefix: str = "duav") -> None:
-        self.session = open_session("client", (), [connect])
+    def __init__(self, connect: str, prefix: str = "duav",
+                 extra: dict[str, Any] | None = None) -> None:
+        # ``extra``: the session's security config (the monitor role suffices: it only reads)
+        self.session = open_session("client", (), [connect], extra=extra)
         self.t0 = time.monotonic()
         self._lock = threading.Lock()
         self.health: dict[str, list[tuple[float, float, int, dict[str, Any], dict[str, int]]]] = {}

@@ -45,7 +45,9 @@ class CycleLog:
                    "reason": catch.get("reason", ""), "duration_s": catch.get("duration_s")}
             if truth is not None:
                 pe = float(truth.get("pos_err_m", np.nan))
-                held = bool(truth.get("attached", False))
+                # held: the truth with this state says so, or the truth seen by on_truth
+                # (another thread's newer message may have come first)
+                held = bool(truth.get("attached", False)) or (new["success"] and self._attached)
                 new["truth_attached"] = held
                 new["truth_pos_err_mm"] = round(pe * 1e3, 2)
                 new["truth_success"] = new["success"] and (
