@@ -49,10 +49,7 @@ class RecorderConfig(BaseModel):
     warn_fraction: float = Field(default=0.8, gt=0, lt=1)
     chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
     compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
-    queue_max_mb: float = Field(default=256.0, gt=0)  # waiting per key pattern, then drop
-    bulk_kb: float | None = Field(default=64.0, gt=0, description="beyond queue_max_mb the "
-                                  "oldest payload of at least this size (a camera frame) is "
-                                  "dropped first, never a small message (None: the oldest)")
+    queue_max_mb: float = Field(default=256.0, gt=0)  # per key pattern; beyond, frames go first
 
 
 class Recorder(Node):
@@ -91,9 +88,8 @@ class Recorder(Node):
         self._state = "ok"
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
-                           max_queue_bytes=int(cfg.queue_max_mb * 2**20),
-                           bulk_bytes=None if cfg.bulk_kb is None else int(cfg.bulk_kb * 1024))
-        self.timer(1.0, self._budget)  # live size, budget state, JPEG quality (rate control)
+                           max_queue_bytes=int(cfg.queue_max_mb * 2**20), bulk_bytes=2**16)
+        self.timer(1.0, self._budget)  # live size, budget state, JPEG rate control
         self.extra_health["path"] = str(path)
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
             link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")
@@ -145,8 +141,7 @@ class Recorder(Node):
             self.event(st.line(), level=level, state=st.state)
 
     def on_stop(self) -> None:
-        # The runtime drained what had arrived; finish the pieces (summary and index).
-        self.rec.close()
+        self.rec.close()  # the runtime drained what had arrived: finish the pieces (index)
         self._budget()
         counts = dict(sorted(self.rec.counts.items()))
         Path(str(self.rec.path) + ".counts.json").write_text(json.dumps(
