@@ -10,7 +10,10 @@ zenoh:
 recording:
   enabled: true
   dir: runs
-stop_after_catch: true   # the quick start ends with the summary once the drone is docked
+# The quick start ends with the summary once the drone is docked (one catch cycle).
+# --repeat N (or mission: {repeat: N}) waits for N cycles: catch, hold 2 s, release, the drone
+# flies off to a seeded far point and back by a seeded path, Spot, ...; --keep-running: forever.
+mission: {repeat: 1}
 # Only those allowed reach the arm (docs/security.md): every session authenticates, the
 # router denies by default, the monitor role only watches, the operator role may change
 # parameters and command the strategy, and only the strategy publishes arm/setpoint.
@@ -27,7 +30,7 @@ nodes:
   # Simulators of devices that are not part of the robot PC (the drone, the KRC, the camera)
   # run on core 1 beneath the FRI loop; the operators the robot PC really runs keep core 0.
   # The control pipeline runs at realtime priorities (FRI loop 80 > KRC 70 > camera and
-  # drone 30 > operators 20, round robin; the recorder stays normal), so other work on the
+  # drone 30 > operators 20 > recorder 10, round robin), so other work on the
   # machine cannot starve it: measured at load average 17-20 on 2 cores, the mission docks
   # in ~12 s as on an idle machine, while without them Spot -> Watch alone took 29 s and
   # the drone was never caught (docs/reliability.md).
@@ -36,6 +39,9 @@ nodes:
     run: drone_sim
     realtime: {policy: rr, priority: 30}
     cpu: [1]
+    # The grabber's physics: the drone is held once the TRUE flange is within 1 cm of the
+    # TRUE marker while the grabber is engaged; released, it flies off and returns.
+    inputs: {arm: sim/arm, grabber: arm/grabber}
     outputs: {imu: imu, truth: sim/drone}
     params:
       drone:
@@ -93,13 +99,14 @@ nodes:
     realtime: {policy: rr, priority: 20}
     cpu: [0]
     inputs: {estimate: fusion/estimate, arm: arm/state}
-    outputs: {setpoint: arm/setpoint, state: strategy/state}
+    outputs: {setpoint: arm/setpoint, state: strategy/state, grabber: arm/grabber}
     # Spot: a pose the LWR4+ reaches (IK within its joint limits; 0.28/0.50 was not: joint 4
     # ends on its limit and the arm stops 15 cm too high, the hovering marker cut off), high
     # and tilted 20 deg down so the whole marker is in view both far away and at the docking
     # hover point -- a lost track falls back here (tests/unit/test_graph_spot.py).
+    # After a catch: hold the drone 2 s, release it, back to Spot for the next catch.
     params: {d_stalk_m: 0.40, d_prey_m: 0.25, spot_position_m: [0.38, 0.0, 0.70],
-             spot_rpy_rad: [-1.9208, 0.0, -1.5708]}
+             spot_rpy_rad: [-1.9208, 0.0, -1.5708], after_catch: spot, release_after_s: 2.0}
 
   - id: fri_bridge
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
@@ -117,14 +124,18 @@ nodes:
     restart: {policy: never}
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
-  # The recorder is not on the control path: it takes core 1's spare time, below the loop.
-  # Every camera frame is stored as JPEG (q90 for the mission; a long run settles at the
-  # quality that holds 45 MB/min, >= q40), in pieces of 512 MB, stopping at 3 GB with a
-  # warning in the status line from 80 % on (docs/operator-guide.md, "Recording").
+  # The recorder is not on the control path: it takes core 1's spare time, below the loop
+  # and the simulators (round robin 10), yet above any other work on the machine -- at the
+  # normal priority, a load average of 20 starved it: its queue overflowed and it lost
+  # state messages (docs/reliability.md).  Falling behind, it sheds camera frames (counted),
+  # never the small messages.  Every camera frame is stored as JPEG (q90 for the mission; a
+  # long run settles at the quality that holds 45 MB/min, >= q40), in pieces of 512 MB,
+  # stopping at 3 GB with a warning in the status line from 80 % on (docs/operator-guide.md).
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
     cpu: [1]
+    realtime: {policy: rr, priority: 10}
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 40, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 

@@ -115,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between status lines (0: none)")
     p.add_argument("--quiet", action="store_true", help="do not echo node output")
     p.add_argument("--keep-running", action="store_true",
-                   help="ignore the graph's stop_after_catch (e.g. to use the graph as load)")
+                   help="ignore the graph's stop_after_catch / mission.repeat (e.g. to use the "
+                   "graph as load)")
+    p.add_argument("--repeat", type=int, default=None, metavar="N",
+                   help="stop after N catch cycles (overrides the graph's mission.repeat; "
+                   "0: never)")
     p.add_argument("--check", action="store_true",
                    help="validate the graph and every node's params, then exit")
     p.add_argument("--stop-timeout", type=float, default=5.0, metavar="S",
@@ -133,6 +137,11 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
     base_dir = Path(args.graph).resolve().parent
     apply_replacements(graph, args.replace)
     apply_overrides(graph, args.set)
+    if args.repeat is not None:
+        if args.repeat < 0:
+            raise GraphError(f"--repeat {args.repeat}: must be >= 0 (0: never stop for cycles)")
+        graph.mission.repeat = args.repeat
+        graph.stop_after_catch = False
     apply_enables(graph, args.enable)
     configure_recording(graph, args)
     if args.only:
@@ -392,9 +401,10 @@ class Launcher:
                 return
             if self.progress is not None:
                 self.progress.tick()
-                if (self.graph.stop_after_catch and not self.args.keep_running
-                        and self.progress.mission_complete):
-                    log("mission complete: caught and retreated (stop_after_catch)")
+                n = self.graph.stop_after_cycles
+                done = len(self.progress.cycles.cycles)
+                if n and not self.args.keep_running and done >= n:
+                    log(f"mission complete: {done} catch cycle(s) (caught and retreated)")
                     return
             if now >= next_status:
                 self._status()
@@ -449,9 +459,9 @@ class Launcher:
         except ProcessLookupError:
             return
 
-    def _wait_all(self, timeout: float) -> bool:
+    def _wait_all(self, timeout: float, procs: list[Proc] | None = None) -> bool:
         deadline = time.monotonic() + timeout
-        for p in self.procs:
+        for p in self.procs if procs is None else procs:
             if p.popen is None:
                 continue
             remaining = deadline - time.monotonic()
@@ -467,24 +477,36 @@ class Launcher:
             return
         why = self.stop_requested or "end of run"
         log(f"stopping {len(alive)} node(s) ({why}): stop request")
+        # The recorder stops last, so it records what the others publish until they stop.
+        last = [p for p in alive if p.spec.run.split(":")[0] == "recorder"]
+        for group in ([p for p in alive if p not in last], last):
+            if group:
+                self._stop_group(group)
+        self._reap()
+
+    def _stop_group(self, group: list[Proc]) -> None:
+        """Stop request -> SIGTERM -> SIGKILL for ``group``, each after the stop timeout."""
         if self.session is not None:
             # Per node: another machine's launcher of the same graph keeps its nodes running.
-            for p in alive:
+            for p in group:
                 self.session.put(f"{self.graph.prefix}/control/stop/{p.spec.id}", b"stop")
-        for p in alive:
+        for p in group:
             if not p.zenoh:  # cannot hear the stop request: SIGTERM is its stop request
                 self._signal(p, signal.SIGTERM)
-        if not self._wait_all(self.args.stop_timeout):
-            late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+        if not self._wait_all(self.args.stop_timeout, group):
+            late = [p.spec.id for p in group if p.popen and p.popen.poll() is None]
             log(f"SIGTERM to {late}")
-            for p in self.procs:
+            for p in group:
                 self._signal(p, signal.SIGTERM)
-            if not self._wait_all(self.args.stop_timeout):
-                late = [p.spec.id for p in self.procs if p.popen and p.popen.poll() is None]
+            if not self._wait_all(self.args.stop_timeout, group):
+                late = [p.spec.id for p in group if p.popen and p.popen.poll() is None]
                 log(f"SIGKILL to {late}")
-                for p in self.procs:
+                for p in group:
                     self._signal(p, signal.SIGKILL)
-                self._wait_all(5.0)
+                self._wait_all(5.0, group)
+
+    def _reap(self) -> None:
+        """Every node's process group goes; the stopped are marked so."""
         for p in self.procs:
             # The whole process group goes: a node's own children are not orphaned.
             if p.popen is not None:
