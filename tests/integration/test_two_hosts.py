@@ -156,7 +156,8 @@ def test_default_graph_split_over_two_hosts_with_security_docks(
     assert main.wait(timeout=160) == 0, main.output[-4000:]
     # The robot PC's launcher follows the same mission and ends after the catch too.
     assert robot.wait(timeout=60) == 0, robot.output[-4000:]
-    assert "mission complete: 1 catch cycle(s) (caught and retreated)" in main.output, main.output[-4000:]
+    assert "mission complete: 1 catch cycle(s) (caught and retreated)" in main.output, \
+        main.output[-4000:]
     assert re.search(r"catch \(strategy\) SUCCESS: .*truth: SUCCESS", main.output), \
         main.output[-3000:]
     assert "started fri " in robot.output and "started strategy " not in robot.output

@@ -46,3 +46,10 @@ def test_a_row_that_cannot_be_traced_is_an_error(tmp_path: Path, row: dict, msg:
 def test_readme_without_markers_is_refused() -> None:
     with pytest.raises(H.HeadlineError, match="markers"):
         H.splice("no markers here", "|a|")
+
+
+def test_the_readme_table_is_the_one_the_committed_records_give() -> None:
+    # every README figure comes from a record: an edited figure or a missing record fails
+    table = H.render_table(H.load_rows())
+    readme = (H.REPO / "README.md").read_text()
+    assert H.splice(readme, table) == readme, "run python -m duav.bench.headline"
