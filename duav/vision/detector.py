@@ -22,6 +22,7 @@ Steps of the colour detector (``method="dots"``):
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -49,11 +50,12 @@ class Reason(StrEnum):
     REPROJECTION = "reprojection"
     COVARIANCE = "covariance"
     OUT_OF_RANGE = "out_of_range"
+    PLATE_MISMATCH = "plate_mismatch"
 
 
 _REASON_RANK = {r: k for k, r in enumerate(
     [Reason.NO_MAGENTA, Reason.DOT_COUNT, Reason.ORDERING_AMBIGUOUS, Reason.PNP_FAILED,
-     Reason.OUT_OF_RANGE, Reason.COVARIANCE, Reason.REPROJECTION])}
+     Reason.OUT_OF_RANGE, Reason.COVARIANCE, Reason.PLATE_MISMATCH, Reason.REPROJECTION])}
 
 
 class VisionConfig(BaseModel):
@@ -76,7 +78,10 @@ class VisionConfig(BaseModel):
     yellow_open_px: int = Field(2, ge=1, le=15, description="opening kernel, yellow mask")
     coarse_downscale: int = Field(4, ge=1, le=8, description="magenta search resolution divisor")
     min_region_area_px: int = Field(300, ge=1, description="smallest magenta region, full res")
-    max_regions: int = Field(12, ge=1, le=200)
+    max_regions: int = Field(24, ge=1, le=200)
+    max_dot_groups: int = Field(
+        12, ge=1, le=200, description="candidate 8-dot groups tried in a region with more "
+                                      "dots than the marker (clutter touching the plate)")
     # --- dot tests
     dot_min_area_px: int = Field(5, ge=1)
     dot_max_area_frac: float = Field(0.08, gt=0, le=1, description="of the region's bbox area")
@@ -91,6 +96,10 @@ class VisionConfig(BaseModel):
         0.35, ge=0.0, le=1.0,
         description="with more than 8 blobs left: drop blobs whose yellowness contrast to their "
                     "ring is below this x the median blob's (background in the cut-out)")
+    dot_ring_rays: int = Field(16, ge=4, le=64, description="rays of the surround test")
+    dot_ring_max_failed_rays: int = Field(
+        0, ge=0, le=64, description="rays allowed to meet no plate colour (occluder, rim, "
+                                    "search-region edge: the dot is refused)")
     subpixel: bool = True
     # --- ordering / pose
     ordering_min_ratio: float = Field(9.0, ge=1.0)
@@ -167,6 +176,9 @@ def _open(mask: np.ndarray, k: int) -> np.ndarray:
 
 
 _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
+#: ring samples of the surround test: semi-axis scale and offset [px] of each radius
+_RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5)
+_RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0)
 
 
 def _yness(bgr: np.ndarray) -> np.ndarray:
@@ -214,7 +226,50 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
 class _RegionOutcome:
     reason: Reason
     n_dots: int
-    centres_px: np.ndarray | None = None  # (8, 2) distorted px
+    #: candidate dot sets, each (8, 2) distorted px, best first
+    centres_px: list[np.ndarray] = field(default_factory=list)
+    #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
+    others_px: list[np.ndarray] = field(default_factory=list)
+
+
+def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int
+                ) -> list[np.ndarray]:
+    """Candidate marker dot sets among ``k > n`` dots, most compact first.
+
+    Parameters
+    ----------
+    c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+
+    Two dots are alike when their sizes differ by < 2x, the chromaticities of the plate colour
+    around them by < 0.06, and they are closer than 24 dot radii (the marker's diagonal is 19).
+    For each dot: it and its nearest alike dots that are alike to every one chosen, while 8.
+    """
+    k = len(c)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    rmax = np.maximum(r[:, None], r[None])
+    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
+             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < 0.025)
+             & (d < 24.0 * rmax))
+    seen: set[tuple[int, ...]] = set()
+    groups: list[tuple[float, np.ndarray]] = []
+    for i in range(k):
+        chosen = [i]
+        for j in np.argsort(d[i], kind="stable"):
+            if j != i and alike[j, chosen].all():
+                chosen.append(int(j))
+                if len(chosen) == n:
+                    break
+        if len(chosen) < n:
+            continue
+        key = tuple(sorted(chosen))
+        if key in seen:
+            continue
+        seen.add(key)
+        g = np.array(key)
+        groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
+    groups.sort(key=lambda t: t[0])
+    return [g for _, g in groups[:max_groups]]
 
 
 class MarkerPipeline:
@@ -241,6 +296,7 @@ class MarkerPipeline:
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
+        self._magenta_without_dots = False
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
@@ -305,6 +361,7 @@ class MarkerPipeline:
             return self._process_tag(img, roi)
         cfg = self.config
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
+        self._magenta_without_dots = False
         for rect in self._coarse_candidates(img, roi):
             x, y, w, h = rect
             crop = img[y:y + h, x:x + w]
@@ -319,13 +376,14 @@ class MarkerPipeline:
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
-                if out.centres_px is None:
-                    continue
-                res = self._pose(out.centres_px, roi)
-                if res.ok:
-                    return res
-                if _REASON_RANK[Reason(res.reason)] >= _REASON_RANK[best.reason]:
-                    best = _RegionOutcome(Reason(res.reason), out.n_dots)
+                for centres, others in zip(out.centres_px, out.others_px, strict=True):
+                    res = self._pose(centres, roi, others)
+                    if res.ok:
+                        return res
+                    if _REASON_RANK[Reason(res.reason)] >= _REASON_RANK[best.reason]:
+                        best = _RegionOutcome(Reason(res.reason), out.n_dots)
+        if best.reason == Reason.NO_MAGENTA and self._magenta_without_dots:
+            return _fail(Reason.DOT_COUNT, roi, 0)
         return _fail(best.reason, roi, best.n_dots)
 
     def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
@@ -352,8 +410,33 @@ class MarkerPipeline:
         mag = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                         cfg.magenta_v_min)
         pad = 2 * s + cfg.magenta_open_px + 4
-        for _, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px / (s * s),
-                                               cfg.max_regions):
+        nm, _, mstats, _ = cv2.connectedComponentsWithStats(mag, connectivity=8)
+        if nm < 2:
+            return
+        # the marker's structure at coarse scale: yellow spots inside a magenta region. Regions
+        # with none are skipped; the others go by how near their spot count is to the marker's
+        # dot count, then by size (not size alone: clutter may be larger than the plate)
+        yel = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
+                        cfg.yellow_v_min)
+        ny, _, _, ycent = cv2.connectedComponentsWithStats(yel, connectivity=8)
+        yc = ycent[1:]
+        bb = mstats[1:, :4].astype(np.int64)
+        area = mstats[1:, 4]
+        cand = np.flatnonzero(area >= cfg.min_region_area_px / (s * s))
+        if cand.size and ny < 2:
+            self._magenta_without_dots = True
+        if cand.size == 0 or ny < 2:
+            return
+        bx0, by0 = bb[cand, 0][:, None] - 0.5, bb[cand, 1][:, None] - 0.5
+        bx1, by1 = bx0 + bb[cand, 2][:, None] + 1.0, by0 + bb[cand, 3][:, None] + 1.0
+        spots = ((yc[None, :, 0] >= bx0) & (yc[None, :, 0] <= bx1) & (yc[None, :, 1] >= by0)
+                 & (yc[None, :, 1] <= by1)).sum(axis=1)
+        keep = spots > 0
+        self._magenta_without_dots = not keep.any()
+        cand, spots = cand[keep], spots[keep]
+        rank = np.lexsort((-area[cand], np.abs(spots - self.marker.n_dots)))
+        for j in cand[rank][:cfg.max_regions]:
+            bx, by, bw, bh = (int(v) for v in bb[j])
             x0, y0 = max(X0, gx0 + bx * s - pad), max(Y0, gy0 + by * s - pad)
             x1, y1 = min(X1, gx0 + (bx + bw) * s + pad), min(Y1, gy0 + (by + bh) * s + pad)
             yield (x0, y0, x1 - x0, y1 - y0)
@@ -423,6 +506,12 @@ class MarkerPipeline:
         ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
               & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
                  >= cfg.dot_min_roundness))
+        # surrounded by plate colour: along every ray out of the blob's moment ellipse a
+        # magenta pixel within a short band (a dot cut by an occluder, by the search region's
+        # edge or lying on the plate's rim has rays that meet none)
+        surr, ring_bgr = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx, my + st[:, 1] + by,
+                                          l1, l2, cxx - cyy, cxy)
+        ok &= surr
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
         idimg[ys, xs] = ids + 1
@@ -485,20 +574,84 @@ class MarkerPipeline:
             c = contrast[idx]
             idx = idx[c >= cfg.dot_min_contrast_frac_of_median * float(np.median(c))]
         nd = len(idx)
-        if nd != nd_model:
+        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
+        # yellow blobs that are not dots: none may lie on the plate once the pose is known
+        big = area >= cfg.dot_min_area_frac_of_median * float(np.median(area[idx])) \
+            if nd else np.zeros(k, bool)
+        if nd < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
-        centres = np.stack([cx[idx] + bx + origin[0], cy[idx] + by + origin[1]], axis=1)
-        return _RegionOutcome(Reason.DOT_COUNT, nd, centres)
+        if nd == nd_model:
+            rest = np.setdiff1d(np.flatnonzero(big), idx)
+            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [centres[rest]])
+        # more dots than the marker has (marker-coloured clutter touching the plate): groups
+        # of 8 alike dots (size, colour around them) close enough to be one marker
+        subsets = _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr[idx], nd_model,
+                              cfg.max_dot_groups)
+        sets, others = [], []
+        for g in subsets:
+            sets.append(centres[idx[g]])
+            others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
+        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others)
+
+    def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                    l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every ray out of each blob meets the plate's colour: ((k,) bool, (k, 3) mean BGR
+        of the magenta samples = the colour around the dot).
+
+        Parameters
+        ----------
+        crop : (h, w, 3) BGR search crop.
+        mag : (h, w) 0/255 magenta mask of the crop (unopened).
+        cx, cy : (k,) blob centres in crop pixels.
+        l1, l2 : (k,) eigenvalues of the blob's second moments (px^2), ``l1 >= l2``.
+        dxx_yy, cxy : (k,) ``cxx - cyy`` and ``cxy`` (orientation of the major axis).
+
+        Rays start on the moment ellipse (semi-axes ``2 sqrt(l)``, a uniform ellipse's) and
+        sample it at ``dot_ring_scales`` x the semi-axes + ``dot_ring_offsets_px``; a ray passes
+        when one sample is magenta; a sample outside the crop is not magenta. A blob passes
+        when at most ``dot_ring_max_failed_rays`` of ``dot_ring_rays`` fail.
+        """
+        cfg = self.config
+        k = len(cx)
+        if k == 0:
+            return np.zeros(0, bool), np.zeros((0, 3))
+        phi = 0.5 * np.arctan2(2.0 * cxy, dxx_yy)
+        a, b = 2.0 * np.sqrt(l1), 2.0 * np.sqrt(l2)
+        th = np.linspace(0.0, 2 * math.pi, cfg.dot_ring_rays, endpoint=False)
+        sc = np.asarray(_RING_SCALES)[:, None, None]
+        off = np.asarray(_RING_OFFSETS_PX)[:, None, None]
+        ca, sa = (a * sc + off) * np.cos(th)[:, None], (b * sc + off) * np.sin(th)[:, None]
+        cph, sph = np.cos(phi), np.sin(phi)
+        px = np.rint(cx + ca * cph - sa * sph).astype(np.int64)  # (radii, rays, k)
+        py = np.rint(cy + ca * sph + sa * cph).astype(np.int64)
+        h, w = mag.shape
+        inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+        hit = np.zeros(px.shape, bool)
+        hit[inside] = mag[py[inside], px[inside]] > 0
+        failed = (~hit.any(axis=0)).sum(axis=0)  # (k,)
+        # colour around: the median of the magenta samples (robust to the yellow bleeding into
+        # the nearest ones and to rays that reach past the plate's rim onto other magenta)
+        col = np.full(px.shape + (3,), np.nan)
+        col[hit] = crop[py[hit], px[hit]]
+        col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
+        ring = np.zeros((k, 3))
+        anyhit = hit.any(axis=(0, 1))
+        if anyhit.any():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
+        return failed <= cfg.dot_ring_max_failed_rays, ring
 
     # ------------------------------------------------------------------ pose
-    def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None
-              ) -> MarkerResult:
+    def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None,
+              others_px: np.ndarray | None = None) -> MarkerResult:
         cfg, m, K = self.config, self.marker, self._K
         uv = self.camera.undistort_px(centres_px)
         tracked = self._tracked_order(centres_px) if roi is not None else None
         if tracked is not None and self._last_T is not None:
             return self._finish(self._last_T, m.dots_m, uv[tracked], centres_px[tracked], roi,
-                                len(uv))
+                                len(uv), others_px)
         ordr = pnp.order_dots(uv, m.dots_m, m.hull_idx, m.inner_idx, K, cfg.ordering_min_ratio,
                             noise_floor_px2=len(uv) * 2 * max(cfg.pixel_sigma_px, 0.25) ** 2)
         if isinstance(ordr, str):
@@ -511,10 +664,27 @@ class MarkerPipeline:
                 return _fail(Reason.PNP_FAILED, roi, len(uv), pts)
         else:
             T0 = ordr.c_T_m
-        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv))
+        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv), others_px)
+
+    def _on_plate(self, c_T_m: np.ndarray, pts_px: np.ndarray) -> bool:
+        """True if any of ``pts_px`` (M, 2) distorted px lies on the plate seen at ``c_T_m``
+        (more than 1 px inside a projected half)."""
+        if len(pts_px) == 0:
+            return False
+        polys = self.marker.half_polygons_m
+        p_c = polys.reshape(-1, 3) @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+        if np.any(p_c[:, 2] <= 1e-3):
+            return False
+        uv = self.camera.project(p_c).reshape(polys.shape[0], -1, 2).astype(np.float32)
+        for q in uv:
+            for x, y in pts_px:
+                if cv2.pointPolygonTest(q, (float(x), float(y)), True) > 1.0:
+                    return True
+        return False
 
     def _finish(self, T0: np.ndarray, p_m: np.ndarray, uv_o: np.ndarray, pts: np.ndarray,
-                roi: tuple[int, int, int, int] | None, n: int) -> MarkerResult:
+                roi: tuple[int, int, int, int] | None, n: int,
+                others_px: np.ndarray | None = None) -> MarkerResult:
         cfg, K = self.config, self._K
         fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter)
         T = fit.c_T_m
@@ -544,6 +714,8 @@ class MarkerPipeline:
                 or math.sqrt(float(d[3:].sum())) > cfg.max_pos_std_m
                 or math.sqrt(float(d[:3].sum())) > cfg.max_rot_std_rad):
             return bad(Reason.COVARIANCE)
+        if others_px is not None and self._on_plate(T, others_px):
+            return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:

@@ -229,6 +229,8 @@ def test_calibration_round_trip(cam, marker):
 
 # Office-scene views (seed 1) where olive/khaki background inside the cut-out's concave part
 # passed every blob test (ring ~0.5 magenta) and made a 9th blob: 5-6 % of the bench's frames.
+# Either rule refuses it: the contrast rule, and the surround test (not all rays out of the
+# olive blob meet magenta).  (With both off the 8-dot grouping still finds the marker.)
 _NINTH_BLOB_VIEWS = [
     [2.096659419, 1.3500100068, -0.1325511661, -0.533255781, 0.7167736289, 0.4049359203],
     [-2.2675652236, 1.98822148, 0.8061643899, -0.6990786003, -0.5165780418, 0.058660444],
@@ -241,14 +243,13 @@ _NINTH_BLOB_VIEWS = [
 def test_background_in_cut_out_dropped_by_contrast_rule(cam, marker, xi):
     T = exp_se3(np.array(xi))
     img = Renderer(RenderConfig(scene="office", seed=1), cam, marker).render(T).copy()
-    off = MarkerPipeline(VisionConfig(dot_min_contrast_frac_of_median=0.0), cam, marker)
-    res_off = off.process(img)
-    assert res_off.reason == "dot_count" and res_off.n_dots == 9
-    res = MarkerPipeline(VisionConfig(), cam, marker).process(img)
-    assert res.ok, res.reason
-    dt, dr = pnp.pose_errors(T, res.c_T_m)
-    assert dt < 2e-3 and math.degrees(dr) < 0.5
-    np.testing.assert_allclose(res.image_points, r_project(cam, marker, T), atol=0.6)
+    for cfg in (VisionConfig(), VisionConfig(dot_min_contrast_frac_of_median=0.0),
+                VisionConfig(dot_ring_max_failed_rays=16)):
+        res = MarkerPipeline(cfg, cam, marker).process(img)
+        assert res.ok, res.reason
+        dt, dr = pnp.pose_errors(T, res.c_T_m)
+        assert dt < 2e-3 and math.degrees(dr) < 0.5
+        np.testing.assert_allclose(res.image_points, r_project(cam, marker, T), atol=0.6)
 
 
 def r_project(cam, marker, T):
