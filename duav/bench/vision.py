@@ -11,7 +11,9 @@ Tag frames get the same sensor noise, blur and webcam pipeline as the marker's. 
 (f) runs webcam-like conditions (clutter beside the plate, 16 px blur, exposure gain 0.5,
 Bayer + JPEG, a partly covered dot, everything at once) and judges each pose by the absolute
 rule (wrong: > 1 cm or > 5 deg off yet reported ok) and by its NEES against the reported
-covariance (consistent: inside the two-sided 95 % chi-square band of 6 DoF).
+covariance (consistent: inside the two-sided 95 % chi-square band of 6 DoF).  A motion-blurred
+frame is judged against the pose at mid-exposure (the image is the average over the exposure;
+the camera node stamps mid-exposure), not at its start.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import cv2
 import numpy as np
 
 from duav.bench.common import percentiles
-from duav.geometry import R_from_rpy, exp_se3, make_T
+from duav.geometry import R_from_rpy, exp_se3, interpolate, make_T
 from duav.sim.camera import ImageRect, RenderConfig, Renderer, Webcam, tag_plane
 from duav.vision import pose as pnp
 from duav.vision.camera import CameraModel
@@ -286,8 +288,6 @@ def _loadavg() -> float:
 
 def _render_tag_blur(r: Renderer, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
     """Tag with the same motion blur: sub-frames averaged (as the marker renderer does)."""
-    from duav.geometry import interpolate
-
     k = 12
     acc = None
     for i in range(k):
@@ -369,25 +369,34 @@ def webcam_conditions(cam: CameraModel, m, det: MarkerPipeline, tag, per: int,
         r = Renderer(rcfg, cam, m)
         okd = wrong = okt = 0
         nees_v: list[float] = []
+        reasons: dict[str, int] = {}
+        t_det: list[float] = []
         for _ in range(per):
             T = _pose(rng, lo, hi, 45.0)
             T1 = _blur_end(T, extra["blur"], cam.fx, rng) if "blur" in extra else None
+            T_mid = T if T1 is None else interpolate(T, T1, 0.5)
             occ = [_graze_one_dot(r, T, rng)] if extra.get("graze") else []
+            img = r.render(T, T1, occluders=occ)
             det.reset_tracking()
-            res = det.process(r.render(T, T1, occluders=occ))
+            t0 = time.perf_counter()
+            res = det.process(img)
+            t_det.append(time.perf_counter() - t0)
+            reasons[res.reason] = reasons.get(res.reason, 0) + 1
             if res.ok:
                 okd += 1
-                wrong += is_wrong_absolute(T, res.c_T_m)
-                nees_v.append(nees(T, res.c_T_m, res.cov))
+                wrong += is_wrong_absolute(T_mid, res.c_T_m)
+                nees_v.append(nees(T_mid, res.c_T_m, res.cov))
             tag_img = (r.render(None, planes=[tag_plane(T, TAG_M)], occluders=occ) if T1 is None
                        else _render_tag_blur(r, T, T1))
             Tg = tag(tag_img)
-            okt += Tg is not None and not is_wrong_absolute(T, Tg)
+            okt += Tg is not None and not is_wrong_absolute(T_mid, Tg)
         nv = np.asarray(nees_v)
         inside = ((nv >= NEES_BAND_6DOF[0]) & (nv <= NEES_BAND_6DOF[1])).mean() if nv.size \
             else float("nan")
         rows.append({"exp": "f webcam", "case": name, "frames": per, "rate": okd / per,
                      "wrong_abs": wrong, "nees_p50": float(np.median(nv)) if nv.size
-                     else float("nan"), "nees_in_band": float(inside),
-                     "tag_rate_right": okt / per})
+                     else float("nan"),
+                     "nees_p95": float(np.percentile(nv, 95)) if nv.size else float("nan"),
+                     "nees_in_band": float(inside), "p50_ms": float(np.median(t_det)) * 1e3,
+                     "reasons": reasons, "tag_rate_right": okt / per})
     return rows

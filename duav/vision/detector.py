@@ -98,9 +98,27 @@ class VisionConfig(BaseModel):
                     "ring is below this x the median blob's (background in the cut-out)")
     dot_ring_rays: int = Field(16, ge=4, le=64, description="rays of the surround test")
     dot_ring_max_failed_rays: int = Field(
-        0, ge=0, le=64, description="rays allowed to meet no plate colour (occluder, rim, "
-                                    "search-region edge: the dot is refused)")
+        4, ge=0, le=64, description="more rays than this meet no plate colour: the dot is "
+                                    "refused (occluder, search-region edge, off the plate)")
+    dot_suspect_sigma_frac: float = Field(
+        0.6, ge=0.0, le=5.0, description="a dot with 1..max failed rays (grazed, blurred "
+                                         "over the rim) is down-weighted: its sigma is at "
+                                         "least this x its semi-axis")
+    sigma_common_px: float = Field(
+        0.05, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
+                                           "px): demosaic/compression/lighting")
+    sigma_common_per_soft_px: float = Field(
+        0.5, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
+                                          "soft_sharp_px)^2 (motion blur)")
+    soft_sharp_px: float = Field(0.6, ge=0.0, le=5.0,
+                                 description="edge softness of sharp dots [px]")
+    max_pos_std_m: float = Field(0.005, gt=0.0, description="largest 1-sigma position "
+                                 "(norm): a pose this unsure is no pose (2 x < 1 cm)")
+    max_rot_std_rad: float = Field(0.05, gt=0.0, description="largest 1-sigma rotation (norm)")
     subpixel: bool = True
+    subpixel_signal: Literal["luma", "yellowness"] = Field(
+        "luma", description="coverage signal of the sub-pixel centroid (luma: full resolution "
+                            "in JPEG/MJPEG; yellowness R+G-2B: more contrast, chroma only)")
     # --- ordering / pose
     ordering_min_ratio: float = Field(9.0, ge=1.0)
     initial_pose: Literal["ippe_ordering", "sqpnp"] = "ippe_ordering"
@@ -113,8 +131,6 @@ class VisionConfig(BaseModel):
         True, description="sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6))): the pixel noise "
                           "measured on this frame's residuals; False: pixel_sigma_px fixed")
     max_reproj_rms_px: float = Field(1.5, gt=0.0)
-    max_pos_std_m: float = Field(0.05, gt=0.0)
-    max_rot_std_rad: float = Field(0.2, gt=0.0)
     min_range_m: float = Field(0.05, ge=0.0)
     max_range_m: float = Field(4.0, gt=0.0)
     # --- tracking
@@ -177,14 +193,20 @@ def _open(mask: np.ndarray, k: int) -> np.ndarray:
 
 _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
 #: ring samples of the surround test: semi-axis scale and offset [px] of each radius
-_RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5)
-_RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0)
+_RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
+_RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0, 4.0, 4.0)
 
 
 def _yness(bgr: np.ndarray) -> np.ndarray:
     """Yellowness R + G - 2B of (..., 3) BGR values (float)."""
     v = bgr.astype(np.float64)
     return v[..., 2] + v[..., 1] - 2.0 * v[..., 0]
+
+
+def _luma(bgr: np.ndarray) -> np.ndarray:
+    """Luma 0.299 R + 0.587 G + 0.114 B of (..., 3) BGR values (float; JPEG's Y)."""
+    v = bgr.astype(np.float64)
+    return 0.114 * v[..., 0] + 0.587 * v[..., 1] + 0.299 * v[..., 2]
 
 
 def _labels(mask: np.ndarray) -> tuple[int, np.ndarray]:
@@ -230,6 +252,8 @@ class _RegionOutcome:
     centres_px: list[np.ndarray] = field(default_factory=list)
     #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
     others_px: list[np.ndarray] = field(default_factory=list)
+    #: per set: (8, 3) blob second moments l1 >= l2 [px^2] and failed surround rays
+    dot_info: list[np.ndarray] = field(default_factory=list)
 
 
 def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int
@@ -376,8 +400,9 @@ class MarkerPipeline:
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
-                for centres, others in zip(out.centres_px, out.others_px, strict=True):
-                    res = self._pose(centres, roi, others)
+                for centres, others, info in zip(out.centres_px, out.others_px, out.dot_info,
+                                                 strict=True):
+                    res = self._pose(centres, roi, others, info)
                     if res.ok:
                         return res
                     if _REASON_RANK[Reason(res.reason)] >= _REASON_RANK[best.reason]:
@@ -509,9 +534,9 @@ class MarkerPipeline:
         # surrounded by plate colour: along every ray out of the blob's moment ellipse a
         # magenta pixel within a short band (a dot cut by an occluder, by the search region's
         # edge or lying on the plate's rim has rays that meet none)
-        surr, ring_bgr = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx, my + st[:, 1] + by,
-                                          l1, l2, cxx - cyy, cxy)
-        ok &= surr
+        failed, ring_bgr = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
+                                            my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
+        ok &= failed <= cfg.dot_ring_max_failed_rays
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
         idimg[ys, xs] = ids + 1
@@ -550,19 +575,35 @@ class MarkerPipeline:
         cx = mx + st[:, 0]
         cy = my + st[:, 1]
         if cfg.subpixel:
-            # coverage-weighted centroid: yellowness normalised between the ring's (magenta)
-            # and the blob's (yellow) level = each pixel's yellow coverage (exact under linear
-            # colour mixing: anti-aliasing, blur); first moment over blob + 2-px border
-            den = np.where(contrast >= 20.0, contrast, np.inf)
+            # coverage-weighted centroid: a colour signal normalised between the ring's
+            # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
+            # under linear colour mixing: anti-aliasing, blur); first moment over blob + 2-px
+            # border. Luma by default: a webcam's JPEG/MJPEG keeps luma at full resolution but
+            # subsamples and shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
+            if cfg.subpixel_signal == "luma":
+                px_s, bd_s = _luma(sub[ys, xs]), _luma(sub[bys, bxs])
+                bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
+                con_s = np.bincount(ids, px_s, k) / area - bg_s
+                thr = 8.0
+            else:
+                px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+            con_ok = (contrast >= 20.0) & (con_s >= thr)
+            den = np.where(con_ok, con_s, np.inf)
             aid = np.concatenate([ids, bids])
-            ay = np.concatenate([px_y, bd_y])
-            w = np.clip((ay - s_bg[aid]) / den[aid], 0.0, 1.0)
+            ay = np.concatenate([px_s, bd_s])
+            w = np.clip((ay - bg_s[aid]) / den[aid], 0.0, 1.0)
             wm = np.bincount(aid, w, k)
             wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
             wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
-            good = (contrast >= 20.0) & (wm > 0)
+            good = con_ok & (wm > 0)
             cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
             cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+        # per blob, carried with its centre: second moments, failed surround rays, and the
+        # yellow coverage in the 2-px border outside the thresholded blob per px of its
+        # perimeter (edge softness [px]: small when sharp, more under blur / compression)
+        soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
+            / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
+        info = np.stack([l1, l2, failed, soft], axis=1)
         idx = np.flatnonzero(ok)
         if len(idx) > nd_model:
             # specks (edge colour mixing, noise) far smaller than the typical dot
@@ -582,22 +623,24 @@ class MarkerPipeline:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
         if nd == nd_model:
             rest = np.setdiff1d(np.flatnonzero(big), idx)
-            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [centres[rest]])
+            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [centres[rest]],
+                                  [info[idx]])
         # more dots than the marker has (marker-coloured clutter touching the plate): groups
         # of 8 alike dots (size, colour around them) close enough to be one marker
         subsets = _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr[idx], nd_model,
                               cfg.max_dot_groups)
-        sets, others = [], []
+        sets, others, infos = [], [], []
         for g in subsets:
             sets.append(centres[idx[g]])
+            infos.append(info[idx[g]])
             others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
-        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others)
+        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos)
 
     def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                     l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
-        """Every ray out of each blob meets the plate's colour: ((k,) bool, (k, 3) mean BGR
-        of the magenta samples = the colour around the dot).
+        """Does every ray out of each blob meet the plate's colour: ((k,) int rays that do not,
+        (k, 3) median BGR of the magenta samples = the colour around the dot).
 
         Parameters
         ----------
@@ -608,9 +651,8 @@ class MarkerPipeline:
         dxx_yy, cxy : (k,) ``cxx - cyy`` and ``cxy`` (orientation of the major axis).
 
         Rays start on the moment ellipse (semi-axes ``2 sqrt(l)``, a uniform ellipse's) and
-        sample it at ``dot_ring_scales`` x the semi-axes + ``dot_ring_offsets_px``; a ray passes
-        when one sample is magenta; a sample outside the crop is not magenta. A blob passes
-        when at most ``dot_ring_max_failed_rays`` of ``dot_ring_rays`` fail.
+        sample it at ``_RING_SCALES`` x the semi-axes + ``_RING_OFFSETS_PX``; a ray passes
+        when one sample is magenta; a sample outside the crop is not magenta.
         """
         cfg = self.config
         k = len(cx)
@@ -641,17 +683,18 @@ class MarkerPipeline:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
-        return failed <= cfg.dot_ring_max_failed_rays, ring
+        return failed, ring
 
     # ------------------------------------------------------------------ pose
     def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None,
-              others_px: np.ndarray | None = None) -> MarkerResult:
+              others_px: np.ndarray | None = None, info: np.ndarray | None = None
+              ) -> MarkerResult:
         cfg, m, K = self.config, self.marker, self._K
         uv = self.camera.undistort_px(centres_px)
         tracked = self._tracked_order(centres_px) if roi is not None else None
         if tracked is not None and self._last_T is not None:
             return self._finish(self._last_T, m.dots_m, uv[tracked], centres_px[tracked], roi,
-                                len(uv), others_px)
+                                len(uv), others_px, None if info is None else info[tracked])
         ordr = pnp.order_dots(uv, m.dots_m, m.hull_idx, m.inner_idx, K, cfg.ordering_min_ratio,
                             noise_floor_px2=len(uv) * 2 * max(cfg.pixel_sigma_px, 0.25) ** 2)
         if isinstance(ordr, str):
@@ -664,7 +707,8 @@ class MarkerPipeline:
                 return _fail(Reason.PNP_FAILED, roi, len(uv), pts)
         else:
             T0 = ordr.c_T_m
-        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv), others_px)
+        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv), others_px,
+                            None if info is None else info[ordr.order])
 
     def _on_plate(self, c_T_m: np.ndarray, pts_px: np.ndarray) -> bool:
         """True if any of ``pts_px`` (M, 2) distorted px lies on the plate seen at ``c_T_m``
@@ -684,9 +728,22 @@ class MarkerPipeline:
 
     def _finish(self, T0: np.ndarray, p_m: np.ndarray, uv_o: np.ndarray, pts: np.ndarray,
                 roi: tuple[int, int, int, int] | None, n: int,
-                others_px: np.ndarray | None = None) -> MarkerResult:
+                others_px: np.ndarray | None = None, info: np.ndarray | None = None
+                ) -> MarkerResult:
+        """Refine, attach the covariance, gate. ``info`` (N, 3) per dot in model order: blob
+        second moments l1 >= l2 [px^2] and failed surround rays (None: tag corners, a fixed
+        ``pixel_sigma_px`` model)."""
         cfg, K = self.config, self._K
-        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter)
+        sig_dot = None
+        if info is not None:
+            # a-priori per-dot sigma: the floor; a dot whose surround test failed on some rays
+            # (grazed, blurred over the rim) at least dot_suspect_sigma_frac x its semi-axis
+            a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+            sig_dot = np.where(info[:, 2] > 0,
+                               np.maximum(cfg.pixel_sigma_px, cfg.dot_suspect_sigma_frac * a),
+                               cfg.pixel_sigma_px)
+        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter,
+                            weights=None if sig_dot is None else 1.0 / sig_dot)
         T = fit.c_T_m
         if not np.all(np.isfinite(T)) or T[2, 3] <= 0:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
@@ -696,11 +753,15 @@ class MarkerPipeline:
         rms = fit.rms_px
         dist = float(np.linalg.norm(T[:3, 3]))
         dof = fit.residual.size - 6
-        sigma = cfg.pixel_sigma_px
-        if cfg.sigma_from_residual and dof > 0:
-            sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
-        cov = pnp.covariance(fit.J, sigma)
-        ex = {"iterations": fit.iterations, "sigma_px": sigma}
+        if sig_dot is None:
+            sigma = cfg.pixel_sigma_px
+            if cfg.sigma_from_residual and dof > 0:
+                sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
+            cov = pnp.covariance(fit.J, sigma)
+            ex = {"iterations": fit.iterations, "sigma_px": sigma}
+        else:
+            cov, ex = self._dot_covariance(T, p_m, fit, sig_dot, info)
+            ex["iterations"] = fit.iterations
 
         def bad(reason: Reason) -> MarkerResult:
             return MarkerResult(False, reason.value, T, cov, pts, rms, n, roi, ex)
@@ -717,6 +778,34 @@ class MarkerPipeline:
         if others_px is not None and self._on_plate(T, others_px):
             return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
+
+    def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
+                        sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The image-noise model of the dots and the pose covariance it gives.
+
+        * per dot: ``sig_dot`` (floor / down-weighted), scaled up by the fit's normalised
+          residual when that is > 1 (``sigma_from_residual``): what this frame's noise is;
+        * shared by all dots: ``sigma_common_px + sigma_common_per_soft_px * (soft -
+          soft_sharp_px)+^2``, ``soft`` the median dot's yellow coverage in its 2-px border
+          per px of perimeter (edge softness: measured on renders 0.56 px sharp, 1.0 Bayer +
+          JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px blur, where the dots' common shift
+          was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px). A common shift moves the pose, not the
+          residuals: the residual cannot reveal it.
+        """
+        cfg = self.config
+        dof = fit.residual.size - 6
+        scale = 1.0
+        if cfg.sigma_from_residual and dof > 0:
+            w = np.repeat(1.0 / sig_dot, 2)
+            scale = max(1.0, math.sqrt(float(np.sum((fit.residual * w) ** 2)) / dof))
+        sharp = info[:, 2] == 0
+        soft = float(np.median(info[sharp if sharp.any() else slice(None), 3]))
+        sig_c = cfg.sigma_common_px + cfg.sigma_common_per_soft_px * max(
+            0.0, soft - cfg.soft_sharp_px) ** 2
+        sig = sig_dot * scale
+        cov = pnp.covariance_image_noise(fit.J, sig, sig_c)
+        return cov, {"sigma_px": float(np.median(sig)), "sigma_common_px": sig_c,
+                     "soft": soft, "down_weighted": int(np.count_nonzero(~sharp))}
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:
         """Model order by nearest neighbour to the last (motion-predicted) dots, or None if any

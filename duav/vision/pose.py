@@ -133,10 +133,24 @@ def _retract(T: np.ndarray, dx: np.ndarray) -> np.ndarray:
 
 
 def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
-              max_iter: int = 30, tol: float = 1e-10, step_tol: float = 1e-9) -> PoseFit:
-    """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3))."""
+              max_iter: int = 30, tol: float = 1e-10, step_tol: float = 1e-9,
+              weights: np.ndarray | None = None) -> PoseFit:
+    """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3)).
+
+    ``weights`` (N,): each point's residual is scaled by it (1 / its sigma) in the cost; the
+    returned residual and Jacobian are unweighted.
+    """
     T = np.array(c_T_m0, dtype=float)
-    r, J = residual_and_jacobian(T, p_m, uv, K)
+    if weights is not None:
+        w2 = np.repeat(np.asarray(weights, float), 2)
+
+        def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            r_, J_ = residual_and_jacobian(T_, p_m, uv, K)
+            return r_ * w2, J_ * w2[:, None]
+    else:
+        def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return residual_and_jacobian(T_, p_m, uv, K)
+    r, J = rj(T)
     cost = float(r @ r)
     lam = 1e-3
     converged = False
@@ -158,7 +172,7 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
         if T_new[2, 3] <= 0:
             lam *= 10.0
             continue
-        r_new, J_new = residual_and_jacobian(T_new, p_m, uv, K)
+        r_new, J_new = rj(T_new)
         cost_new = float(r_new @ r_new)
         if cost_new <= cost:
             T, r, J = T_new, r_new, J_new
@@ -173,7 +187,40 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
             if lam > 1e6:
                 converged = True  # no descent possible: at a minimum to numerical precision
                 break
+    if weights is not None:
+        r, J = r / w2, J / w2[:, None]
     return PoseFit(T, r, J, it, converged)
+
+
+def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px: float
+                           ) -> np.ndarray:
+    """Pose covariance (6, 6) of the weighted least-squares fit under an image-noise model.
+
+    Parameters
+    ----------
+    J : (2N, 6) Jacobian of the (unweighted) residuals, right twist (omega, v).
+    sigma_px : (N,) each point's own 1-sigma noise per coordinate [px] (the fit's weights are
+        ``1 / sigma_px``).
+    sigma_common_px : 1-sigma of a shift shared by every point (per coordinate) [px]: what
+        blur, compression and demosaicing move all dots by alike, invisible in the residuals.
+
+    The estimate is ``dx = A r`` with ``A = (J^T W J)^-1 J^T W``; its covariance is
+    ``A S A^T`` with ``S = diag(sigma^2) + sigma_c^2 U U^T`` (``U`` (2N, 2): the common shift).
+    """
+    s2 = np.repeat(np.asarray(sigma_px, float) ** 2, 2)
+    W = 1.0 / s2
+    H = (J * W[:, None]).T @ J
+    try:
+        np.linalg.cholesky(H)
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        Hi = np.linalg.pinv(H)
+    A = Hi @ (J * W[:, None]).T  # (6, 2N)
+    cov = (A * s2) @ A.T
+    if sigma_common_px > 0:
+        AU = np.stack([A[:, 0::2].sum(axis=1), A[:, 1::2].sum(axis=1)], axis=1)  # (6, 2)
+        cov = cov + sigma_common_px ** 2 * (AU @ AU.T)
+    return 0.5 * (cov + cov.T)
 
 
 def covariance(J: np.ndarray, sigma_px: float) -> np.ndarray:
