@@ -256,42 +256,55 @@ class _RegionOutcome:
     dot_info: list[np.ndarray] = field(default_factory=list)
 
 
-def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int
-                ) -> list[np.ndarray]:
+#: chromaticity tolerances of "alike" dots: the marker's own dots differ by < 0.005 in clean
+#: frames, up to 0.035 under JPEG + white-balance drift; nearby clutter by 0.018-0.025 and more
+_CHROMA_TOLS = (0.025, 0.035)
+
+
+def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
+                chroma_tol: float = 0.025) -> list[np.ndarray]:
     """Candidate marker dot sets among ``k > n`` dots, most compact first.
 
     Parameters
     ----------
     c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
 
-    Two dots are alike when their sizes differ by < 2x, the chromaticities of the plate colour
-    around them by < 0.06, and they are closer than 24 dot radii (the marker's diagonal is 19).
-    For each dot: it and its nearest alike dots that are alike to every one chosen, while 8.
+    Two dots are alike when their sizes differ by < 1.6x, the chromaticities of the plate colour
+    around them by < ``chroma_tol``, and they are closer than 24 dot radii (the marker's
+    diagonal is 19).
+    From each dot, grown by the nearest alike dot (to the seed, or to the whole group) that is
+    alike to every one chosen, up to 8.
     """
     k = len(c)
     chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
     d = np.linalg.norm(c[:, None] - c[None], axis=2)
     rmax = np.maximum(r[:, None], r[None])
     alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
-             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < 0.025)
+             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
              & (d < 24.0 * rmax))
     seen: set[tuple[int, ...]] = set()
     groups: list[tuple[float, np.ndarray]] = []
     for i in range(k):
-        chosen = [i]
-        for j in np.argsort(d[i], kind="stable"):
-            if j != i and alike[j, chosen].all():
-                chosen.append(int(j))
-                if len(chosen) == n:
-                    break
-        if len(chosen) < n:
-            continue
-        key = tuple(sorted(chosen))
-        if key in seen:
-            continue
-        seen.add(key)
-        g = np.array(key)
-        groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
+        # two ways to grow from dot i: nearest to i first; nearest to the whole group chosen
+        # so far (the most compact cluster)
+        for grow in ("seed", "group"):
+            chosen = [i]
+            free = alike[i].copy()
+            free[i] = False
+            while len(chosen) < n and free.any():
+                cost = d[i] if grow == "seed" else d[chosen].sum(axis=0)
+                j = int(np.argmin(np.where(free, cost, np.inf)))
+                chosen.append(j)
+                free &= alike[j]
+                free[j] = False
+            if len(chosen) < n:
+                continue
+            key = tuple(sorted(chosen))
+            if key in seen:
+                continue
+            seen.add(key)
+            g = np.array(key)
+            groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
     groups.sort(key=lambda t: t[0])
     return [g for _, g in groups[:max_groups]]
 
@@ -627,8 +640,14 @@ class MarkerPipeline:
                                   [info[idx]])
         # more dots than the marker has (marker-coloured clutter touching the plate): groups
         # of 8 alike dots (size, colour around them) close enough to be one marker
-        subsets = _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr[idx], nd_model,
-                              cfg.max_dot_groups)
+        subsets: list[np.ndarray] = []
+        seen: set[tuple[int, ...]] = set()
+        for tol in _CHROMA_TOLS:  # strict first (clutter of a close colour), then lenient
+            for g in _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr[idx], nd_model,
+                                 cfg.max_dot_groups, tol):
+                if tuple(g) not in seen:
+                    seen.add(tuple(g))
+                    subsets.append(g)
         sets, others, infos = [], [], []
         for g in subsets:
             sets.append(centres[idx[g]])
