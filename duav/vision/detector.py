@@ -12,11 +12,15 @@ Steps of the colour detector (``method="dots"``):
 2. per candidate, full resolution: BGR->HSV, magenta threshold (hue band that may wrap past
    179: two ``inRange`` ORed), morphological opening, connected magenta regions, largest first;
 3. per magenta region ("cut out"): yellow threshold, opening, blobs tested for area, aspect
-   ratio (second moments), roundness (area / moment-ellipse area) and a magenta ring around;
+   ratio (second moments), roundness (area / moment-ellipse area), a magenta ring around, and
+   the surround test (rays out of the blob must meet plate colour: partly covered / truncated
+   dots are refused or down-weighted);
 4. exactly 8 dots -> sub-pixel centres (coverage-weighted moments), undistorted, sorted into the
-   model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`);
-5. pose: initial IPPE pose of the ordering (or SQPnP), Levenberg-Marquardt on all dots,
-   covariance ``sigma^2 (J^T J)^+``, gates (reprojection RMS, covariance, range).
+   model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`); more
+   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`);
+5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots,
+   covariance from the image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates
+   (reprojection RMS, covariance, range, no other yellow blob on the plate).
 """
 
 from __future__ import annotations
