@@ -260,6 +260,25 @@ class _RegionOutcome:
     dot_info: list[np.ndarray] = field(default_factory=list)
 
 
+def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
+                 sel: np.ndarray) -> np.ndarray:
+    """(len(sel), 3) colour around the selected blobs: the median BGR of their magenta ray
+    samples (robust to the yellow bleeding into the nearest ones and to rays that reach past
+    the plate's rim onto other magenta things)."""
+    px, py, hit = (a[..., sel] for a in samples)
+    k = len(sel)
+    col = np.full(px.shape + (3,), np.nan)
+    col[hit] = crop[py[hit], px[hit]]
+    col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
+    ring = np.zeros((k, 3))
+    anyhit = hit.any(axis=(0, 1))
+    if anyhit.any():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
+    return ring
+
+
 #: chromaticity tolerances of "alike" dots: the marker's own dots differ by < 0.005 in clean
 #: frames, up to 0.035 under JPEG + white-balance drift; nearby clutter by 0.018-0.025 and more
 _CHROMA_TOLS = (0.025, 0.035)
@@ -551,8 +570,8 @@ class MarkerPipeline:
         # surrounded by plate colour: along every ray out of the blob's moment ellipse a
         # magenta pixel within a short band (a dot cut by an occluder, by the search region's
         # edge or lying on the plate's rim has rays that meet none)
-        failed, ring_bgr = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
-                                            my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
+        failed, ring_samples = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
+                                                my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
         ok &= failed <= cfg.dot_ring_max_failed_rays
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
@@ -644,10 +663,11 @@ class MarkerPipeline:
                                   [info[idx]])
         # more dots than the marker has (marker-coloured clutter touching the plate): groups
         # of 8 alike dots (size, colour around them) close enough to be one marker
+        ring_bgr = _ring_colour(crop, ring_samples, idx)
         subsets: list[np.ndarray] = []
         seen: set[tuple[int, ...]] = set()
         for tol in _CHROMA_TOLS:  # strict first (clutter of a close colour), then lenient
-            for g in _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr[idx], nd_model,
+            for g in _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr, nd_model,
                                  cfg.max_dot_groups, tol):
                 if tuple(g) not in seen:
                     seen.add(tuple(g))
@@ -661,9 +681,9 @@ class MarkerPipeline:
 
     def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                     l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Does every ray out of each blob meet the plate's colour: ((k,) int rays that do not,
-        (k, 3) median BGR of the magenta samples = the colour around the dot).
+        the samples (px, py, hit), each (radii, rays, k), for :func:`_ring_colour`).
 
         Parameters
         ----------
@@ -680,7 +700,8 @@ class MarkerPipeline:
         cfg = self.config
         k = len(cx)
         if k == 0:
-            return np.zeros(0, bool), np.zeros((0, 3))
+            z = np.zeros((len(_RING_SCALES), cfg.dot_ring_rays, 0), np.int64)
+            return np.zeros(0, np.int64), (z, z, z.astype(bool))
         phi = 0.5 * np.arctan2(2.0 * cxy, dxx_yy)
         a, b = 2.0 * np.sqrt(l1), 2.0 * np.sqrt(l2)
         th = np.linspace(0.0, 2 * math.pi, cfg.dot_ring_rays, endpoint=False)
@@ -695,18 +716,7 @@ class MarkerPipeline:
         hit = np.zeros(px.shape, bool)
         hit[inside] = mag[py[inside], px[inside]] > 0
         failed = (~hit.any(axis=0)).sum(axis=0)  # (k,)
-        # colour around: the median of the magenta samples (robust to the yellow bleeding into
-        # the nearest ones and to rays that reach past the plate's rim onto other magenta)
-        col = np.full(px.shape + (3,), np.nan)
-        col[hit] = crop[py[hit], px[hit]]
-        col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
-        ring = np.zeros((k, 3))
-        anyhit = hit.any(axis=(0, 1))
-        if anyhit.any():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
-        return failed, ring
+        return failed, (px, py, hit)
 
     # ------------------------------------------------------------------ pose
     def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None,
