@@ -12,16 +12,21 @@ Steps of the colour detector (``method="dots"``):
 2. per candidate, full resolution: BGR->HSV, magenta threshold (hue band that may wrap past
    179: two ``inRange`` ORed), morphological opening, connected magenta regions, largest first;
 3. per magenta region ("cut out"): yellow threshold, opening, blobs tested for area, aspect
-   ratio (second moments), roundness (area / moment-ellipse area) and a magenta ring around;
+   ratio (second moments), roundness (area / moment-ellipse area), a magenta ring around, and
+   the surround test (rays out of the blob must meet plate colour: partly covered / truncated
+   dots are refused or down-weighted);
 4. exactly 8 dots -> sub-pixel centres (coverage-weighted moments), undistorted, sorted into the
-   model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`);
-5. pose: initial IPPE pose of the ordering (or SQPnP), Levenberg-Marquardt on all dots,
-   covariance ``sigma^2 (J^T J)^+``, gates (reprojection RMS, covariance, range).
+   model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`); more
+   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`);
+5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots,
+   covariance from the image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates
+   (reprojection RMS, covariance, range, no other yellow blob on the plate).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -49,11 +54,12 @@ class Reason(StrEnum):
     REPROJECTION = "reprojection"
     COVARIANCE = "covariance"
     OUT_OF_RANGE = "out_of_range"
+    PLATE_MISMATCH = "plate_mismatch"
 
 
 _REASON_RANK = {r: k for k, r in enumerate(
     [Reason.NO_MAGENTA, Reason.DOT_COUNT, Reason.ORDERING_AMBIGUOUS, Reason.PNP_FAILED,
-     Reason.OUT_OF_RANGE, Reason.COVARIANCE, Reason.REPROJECTION])}
+     Reason.OUT_OF_RANGE, Reason.COVARIANCE, Reason.PLATE_MISMATCH, Reason.REPROJECTION])}
 
 
 class VisionConfig(BaseModel):
@@ -76,7 +82,10 @@ class VisionConfig(BaseModel):
     yellow_open_px: int = Field(2, ge=1, le=15, description="opening kernel, yellow mask")
     coarse_downscale: int = Field(4, ge=1, le=8, description="magenta search resolution divisor")
     min_region_area_px: int = Field(300, ge=1, description="smallest magenta region, full res")
-    max_regions: int = Field(12, ge=1, le=200)
+    max_regions: int = Field(24, ge=1, le=200)
+    max_dot_groups: int = Field(
+        12, ge=1, le=200, description="candidate 8-dot groups tried in a region with more "
+                                      "dots than the marker (clutter touching the plate)")
     # --- dot tests
     dot_min_area_px: int = Field(5, ge=1)
     dot_max_area_frac: float = Field(0.08, gt=0, le=1, description="of the region's bbox area")
@@ -91,7 +100,29 @@ class VisionConfig(BaseModel):
         0.35, ge=0.0, le=1.0,
         description="with more than 8 blobs left: drop blobs whose yellowness contrast to their "
                     "ring is below this x the median blob's (background in the cut-out)")
+    dot_ring_rays: int = Field(16, ge=4, le=64, description="rays of the surround test")
+    dot_ring_max_failed_rays: int = Field(
+        4, ge=0, le=64, description="more rays than this meet no plate colour: the dot is "
+                                    "refused (occluder, search-region edge, off the plate)")
+    dot_suspect_sigma_frac: float = Field(
+        0.6, ge=0.0, le=5.0, description="a dot with 1..max failed rays (grazed, blurred "
+                                         "over the rim) is down-weighted: its sigma is at "
+                                         "least this x its semi-axis")
+    sigma_common_px: float = Field(
+        0.05, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
+                                           "px): demosaic/compression/lighting")
+    sigma_common_per_soft_px: float = Field(
+        0.5, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
+                                          "soft_sharp_px)^2 (motion blur)")
+    soft_sharp_px: float = Field(0.6, ge=0.0, le=5.0,
+                                 description="edge softness of sharp dots [px]")
+    max_pos_std_m: float = Field(0.005, gt=0.0, description="largest 1-sigma position "
+                                 "(norm): a pose this unsure is no pose (2 x < 1 cm)")
+    max_rot_std_rad: float = Field(0.05, gt=0.0, description="largest 1-sigma rotation (norm)")
     subpixel: bool = True
+    subpixel_signal: Literal["luma", "yellowness"] = Field(
+        "luma", description="coverage signal of the sub-pixel centroid (luma: full resolution "
+                            "in JPEG/MJPEG; yellowness R+G-2B: more contrast, chroma only)")
     # --- ordering / pose
     ordering_min_ratio: float = Field(9.0, ge=1.0)
     initial_pose: Literal["ippe_ordering", "sqpnp"] = "ippe_ordering"
@@ -104,8 +135,6 @@ class VisionConfig(BaseModel):
         True, description="sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6))): the pixel noise "
                           "measured on this frame's residuals; False: pixel_sigma_px fixed")
     max_reproj_rms_px: float = Field(1.5, gt=0.0)
-    max_pos_std_m: float = Field(0.05, gt=0.0)
-    max_rot_std_rad: float = Field(0.2, gt=0.0)
     min_range_m: float = Field(0.05, ge=0.0)
     max_range_m: float = Field(4.0, gt=0.0)
     # --- tracking
@@ -167,12 +196,21 @@ def _open(mask: np.ndarray, k: int) -> np.ndarray:
 
 
 _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
+#: ring samples of the surround test: semi-axis scale and offset [px] of each radius
+_RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
+_RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0, 4.0, 4.0)
 
 
 def _yness(bgr: np.ndarray) -> np.ndarray:
     """Yellowness R + G - 2B of (..., 3) BGR values (float)."""
     v = bgr.astype(np.float64)
     return v[..., 2] + v[..., 1] - 2.0 * v[..., 0]
+
+
+def _luma(bgr: np.ndarray) -> np.ndarray:
+    """Luma 0.299 R + 0.587 G + 0.114 B of (..., 3) BGR values (float; JPEG's Y)."""
+    v = bgr.astype(np.float64)
+    return 0.114 * v[..., 0] + 0.587 * v[..., 1] + 0.299 * v[..., 2]
 
 
 def _labels(mask: np.ndarray) -> tuple[int, np.ndarray]:
@@ -214,7 +252,84 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
 class _RegionOutcome:
     reason: Reason
     n_dots: int
-    centres_px: np.ndarray | None = None  # (8, 2) distorted px
+    #: candidate dot sets, each (8, 2) distorted px, best first
+    centres_px: list[np.ndarray] = field(default_factory=list)
+    #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
+    others_px: list[np.ndarray] = field(default_factory=list)
+    #: per set: (8, 3) blob second moments l1 >= l2 [px^2] and failed surround rays
+    dot_info: list[np.ndarray] = field(default_factory=list)
+
+
+def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
+                 sel: np.ndarray) -> np.ndarray:
+    """(len(sel), 3) colour around the selected blobs: the median BGR of their magenta ray
+    samples (robust to the yellow bleeding into the nearest ones and to rays that reach past
+    the plate's rim onto other magenta things)."""
+    px, py, hit = (a[..., sel] for a in samples)
+    k = len(sel)
+    col = np.full(px.shape + (3,), np.nan)
+    col[hit] = crop[py[hit], px[hit]]
+    col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
+    ring = np.zeros((k, 3))
+    anyhit = hit.any(axis=(0, 1))
+    if anyhit.any():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
+    return ring
+
+
+#: chromaticity tolerances of "alike" dots: the marker's own dots differ by < 0.005 in clean
+#: frames, up to 0.035 under JPEG + white-balance drift; nearby clutter by 0.018-0.025 and more
+_CHROMA_TOLS = (0.025, 0.035)
+
+
+def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
+                chroma_tol: float = 0.025) -> list[np.ndarray]:
+    """Candidate marker dot sets among ``k > n`` dots, most compact first.
+
+    Parameters
+    ----------
+    c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+
+    Two dots are alike when their sizes differ by < 1.6x, the chromaticities of the plate colour
+    around them by < ``chroma_tol``, and they are closer than 24 dot radii (the marker's
+    diagonal is 19).
+    From each dot, grown by the nearest alike dot (to the seed, or to the whole group) that is
+    alike to every one chosen, up to 8.
+    """
+    k = len(c)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    rmax = np.maximum(r[:, None], r[None])
+    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
+             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
+             & (d < 24.0 * rmax))
+    seen: set[tuple[int, ...]] = set()
+    groups: list[tuple[float, np.ndarray]] = []
+    for i in range(k):
+        # two ways to grow from dot i: nearest to i first; nearest to the whole group chosen
+        # so far (the most compact cluster)
+        for grow in ("seed", "group"):
+            chosen = [i]
+            free = alike[i].copy()
+            free[i] = False
+            while len(chosen) < n and free.any():
+                cost = d[i] if grow == "seed" else d[chosen].sum(axis=0)
+                j = int(np.argmin(np.where(free, cost, np.inf)))
+                chosen.append(j)
+                free &= alike[j]
+                free[j] = False
+            if len(chosen) < n:
+                continue
+            key = tuple(sorted(chosen))
+            if key in seen:
+                continue
+            seen.add(key)
+            g = np.array(key)
+            groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
+    groups.sort(key=lambda t: t[0])
+    return [g for _, g in groups[:max_groups]]
 
 
 class MarkerPipeline:
@@ -241,6 +356,7 @@ class MarkerPipeline:
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
+        self._magenta_without_dots = False
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
@@ -305,6 +421,7 @@ class MarkerPipeline:
             return self._process_tag(img, roi)
         cfg = self.config
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
+        self._magenta_without_dots = False
         for rect in self._coarse_candidates(img, roi):
             x, y, w, h = rect
             crop = img[y:y + h, x:x + w]
@@ -319,13 +436,15 @@ class MarkerPipeline:
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
-                if out.centres_px is None:
-                    continue
-                res = self._pose(out.centres_px, roi)
-                if res.ok:
-                    return res
-                if _REASON_RANK[Reason(res.reason)] >= _REASON_RANK[best.reason]:
-                    best = _RegionOutcome(Reason(res.reason), out.n_dots)
+                for centres, others, info in zip(out.centres_px, out.others_px, out.dot_info,
+                                                 strict=True):
+                    res = self._pose(centres, roi, others, info)
+                    if res.ok:
+                        return res
+                    if _REASON_RANK[Reason(res.reason)] >= _REASON_RANK[best.reason]:
+                        best = _RegionOutcome(Reason(res.reason), out.n_dots)
+        if best.reason == Reason.NO_MAGENTA and self._magenta_without_dots:
+            return _fail(Reason.DOT_COUNT, roi, 0)
         return _fail(best.reason, roi, best.n_dots)
 
     def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
@@ -352,8 +471,33 @@ class MarkerPipeline:
         mag = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                         cfg.magenta_v_min)
         pad = 2 * s + cfg.magenta_open_px + 4
-        for _, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px / (s * s),
-                                               cfg.max_regions):
+        nm, _, mstats, _ = cv2.connectedComponentsWithStats(mag, connectivity=8)
+        if nm < 2:
+            return
+        # the marker's structure at coarse scale: yellow spots inside a magenta region. Regions
+        # with none are skipped; the others go by how near their spot count is to the marker's
+        # dot count, then by size (not size alone: clutter may be larger than the plate)
+        yel = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
+                        cfg.yellow_v_min)
+        ny, _, _, ycent = cv2.connectedComponentsWithStats(yel, connectivity=8)
+        yc = ycent[1:]
+        bb = mstats[1:, :4].astype(np.int64)
+        area = mstats[1:, 4]
+        cand = np.flatnonzero(area >= cfg.min_region_area_px / (s * s))
+        if cand.size and ny < 2:
+            self._magenta_without_dots = True
+        if cand.size == 0 or ny < 2:
+            return
+        bx0, by0 = bb[cand, 0][:, None] - 0.5, bb[cand, 1][:, None] - 0.5
+        bx1, by1 = bx0 + bb[cand, 2][:, None] + 1.0, by0 + bb[cand, 3][:, None] + 1.0
+        spots = ((yc[None, :, 0] >= bx0) & (yc[None, :, 0] <= bx1) & (yc[None, :, 1] >= by0)
+                 & (yc[None, :, 1] <= by1)).sum(axis=1)
+        keep = spots > 0
+        self._magenta_without_dots = not keep.any()
+        cand, spots = cand[keep], spots[keep]
+        rank = np.lexsort((-area[cand], np.abs(spots - self.marker.n_dots)))
+        for j in cand[rank][:cfg.max_regions]:
+            bx, by, bw, bh = (int(v) for v in bb[j])
             x0, y0 = max(X0, gx0 + bx * s - pad), max(Y0, gy0 + by * s - pad)
             x1, y1 = min(X1, gx0 + (bx + bw) * s + pad), min(Y1, gy0 + (by + bh) * s + pad)
             yield (x0, y0, x1 - x0, y1 - y0)
@@ -423,6 +567,12 @@ class MarkerPipeline:
         ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
               & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
                  >= cfg.dot_min_roundness))
+        # surrounded by plate colour: along every ray out of the blob's moment ellipse a
+        # magenta pixel within a short band (a dot cut by an occluder, by the search region's
+        # edge or lying on the plate's rim has rays that meet none)
+        failed, ring_samples = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
+                                                my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
+        ok &= failed <= cfg.dot_ring_max_failed_rays
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
         idimg[ys, xs] = ids + 1
@@ -461,19 +611,35 @@ class MarkerPipeline:
         cx = mx + st[:, 0]
         cy = my + st[:, 1]
         if cfg.subpixel:
-            # coverage-weighted centroid: yellowness normalised between the ring's (magenta)
-            # and the blob's (yellow) level = each pixel's yellow coverage (exact under linear
-            # colour mixing: anti-aliasing, blur); first moment over blob + 2-px border
-            den = np.where(contrast >= 20.0, contrast, np.inf)
+            # coverage-weighted centroid: a colour signal normalised between the ring's
+            # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
+            # under linear colour mixing: anti-aliasing, blur); first moment over blob + 2-px
+            # border. Luma by default: a webcam's JPEG/MJPEG keeps luma at full resolution but
+            # subsamples and shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
+            if cfg.subpixel_signal == "luma":
+                px_s, bd_s = _luma(sub[ys, xs]), _luma(sub[bys, bxs])
+                bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
+                con_s = np.bincount(ids, px_s, k) / area - bg_s
+                thr = 8.0
+            else:
+                px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+            con_ok = (contrast >= 20.0) & (con_s >= thr)
+            den = np.where(con_ok, con_s, np.inf)
             aid = np.concatenate([ids, bids])
-            ay = np.concatenate([px_y, bd_y])
-            w = np.clip((ay - s_bg[aid]) / den[aid], 0.0, 1.0)
+            ay = np.concatenate([px_s, bd_s])
+            w = np.clip((ay - bg_s[aid]) / den[aid], 0.0, 1.0)
             wm = np.bincount(aid, w, k)
             wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
             wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
-            good = (contrast >= 20.0) & (wm > 0)
+            good = con_ok & (wm > 0)
             cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
             cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+        # per blob, carried with its centre: second moments, failed surround rays, and the
+        # yellow coverage in the 2-px border outside the thresholded blob per px of its
+        # perimeter (edge softness [px]: small when sharp, more under blur / compression)
+        soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
+            / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
+        info = np.stack([l1, l2, failed, soft], axis=1)
         idx = np.flatnonzero(ok)
         if len(idx) > nd_model:
             # specks (edge colour mixing, noise) far smaller than the typical dot
@@ -485,20 +651,83 @@ class MarkerPipeline:
             c = contrast[idx]
             idx = idx[c >= cfg.dot_min_contrast_frac_of_median * float(np.median(c))]
         nd = len(idx)
-        if nd != nd_model:
+        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
+        # yellow blobs that are not dots: none may lie on the plate once the pose is known
+        big = area >= cfg.dot_min_area_frac_of_median * float(np.median(area[idx])) \
+            if nd else np.zeros(k, bool)
+        if nd < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
-        centres = np.stack([cx[idx] + bx + origin[0], cy[idx] + by + origin[1]], axis=1)
-        return _RegionOutcome(Reason.DOT_COUNT, nd, centres)
+        if nd == nd_model:
+            rest = np.setdiff1d(np.flatnonzero(big), idx)
+            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [centres[rest]],
+                                  [info[idx]])
+        # more dots than the marker has (marker-coloured clutter touching the plate): groups
+        # of 8 alike dots (size, colour around them) close enough to be one marker
+        ring_bgr = _ring_colour(crop, ring_samples, idx)
+        subsets: list[np.ndarray] = []
+        seen: set[tuple[int, ...]] = set()
+        for tol in _CHROMA_TOLS:  # strict first (clutter of a close colour), then lenient
+            for g in _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr, nd_model,
+                                 cfg.max_dot_groups, tol):
+                if tuple(g) not in seen:
+                    seen.add(tuple(g))
+                    subsets.append(g)
+        sets, others, infos = [], [], []
+        for g in subsets:
+            sets.append(centres[idx[g]])
+            infos.append(info[idx[g]])
+            others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
+        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos)
+
+    def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                    l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
+                    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Does every ray out of each blob meet the plate's colour: ((k,) int rays that do not,
+        the samples (px, py, hit), each (radii, rays, k), for :func:`_ring_colour`).
+
+        Parameters
+        ----------
+        crop : (h, w, 3) BGR search crop.
+        mag : (h, w) 0/255 magenta mask of the crop (unopened).
+        cx, cy : (k,) blob centres in crop pixels.
+        l1, l2 : (k,) eigenvalues of the blob's second moments (px^2), ``l1 >= l2``.
+        dxx_yy, cxy : (k,) ``cxx - cyy`` and ``cxy`` (orientation of the major axis).
+
+        Rays start on the moment ellipse (semi-axes ``2 sqrt(l)``, a uniform ellipse's) and
+        sample it at ``_RING_SCALES`` x the semi-axes + ``_RING_OFFSETS_PX``; a ray passes
+        when one sample is magenta; a sample outside the crop is not magenta.
+        """
+        cfg = self.config
+        k = len(cx)
+        if k == 0:
+            z = np.zeros((len(_RING_SCALES), cfg.dot_ring_rays, 0), np.int64)
+            return np.zeros(0, np.int64), (z, z, z.astype(bool))
+        phi = 0.5 * np.arctan2(2.0 * cxy, dxx_yy)
+        a, b = 2.0 * np.sqrt(l1), 2.0 * np.sqrt(l2)
+        th = np.linspace(0.0, 2 * math.pi, cfg.dot_ring_rays, endpoint=False)
+        sc = np.asarray(_RING_SCALES)[:, None, None]
+        off = np.asarray(_RING_OFFSETS_PX)[:, None, None]
+        ca, sa = (a * sc + off) * np.cos(th)[:, None], (b * sc + off) * np.sin(th)[:, None]
+        cph, sph = np.cos(phi), np.sin(phi)
+        px = np.rint(cx + ca * cph - sa * sph).astype(np.int64)  # (radii, rays, k)
+        py = np.rint(cy + ca * sph + sa * cph).astype(np.int64)
+        h, w = mag.shape
+        inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+        hit = np.zeros(px.shape, bool)
+        hit[inside] = mag[py[inside], px[inside]] > 0
+        failed = (~hit.any(axis=0)).sum(axis=0)  # (k,)
+        return failed, (px, py, hit)
 
     # ------------------------------------------------------------------ pose
-    def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None
+    def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None,
+              others_px: np.ndarray | None = None, info: np.ndarray | None = None
               ) -> MarkerResult:
         cfg, m, K = self.config, self.marker, self._K
         uv = self.camera.undistort_px(centres_px)
         tracked = self._tracked_order(centres_px) if roi is not None else None
         if tracked is not None and self._last_T is not None:
             return self._finish(self._last_T, m.dots_m, uv[tracked], centres_px[tracked], roi,
-                                len(uv))
+                                len(uv), others_px, None if info is None else info[tracked])
         ordr = pnp.order_dots(uv, m.dots_m, m.hull_idx, m.inner_idx, K, cfg.ordering_min_ratio,
                             noise_floor_px2=len(uv) * 2 * max(cfg.pixel_sigma_px, 0.25) ** 2)
         if isinstance(ordr, str):
@@ -511,12 +740,43 @@ class MarkerPipeline:
                 return _fail(Reason.PNP_FAILED, roi, len(uv), pts)
         else:
             T0 = ordr.c_T_m
-        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv))
+        return self._finish(T0, m.dots_m, uv_o, pts, roi, len(uv), others_px,
+                            None if info is None else info[ordr.order])
+
+    def _on_plate(self, c_T_m: np.ndarray, pts_px: np.ndarray) -> bool:
+        """True if any of ``pts_px`` (M, 2) distorted px lies on the plate seen at ``c_T_m``
+        (more than 1 px inside a projected half)."""
+        if len(pts_px) == 0:
+            return False
+        polys = self.marker.half_polygons_m
+        p_c = polys.reshape(-1, 3) @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+        if np.any(p_c[:, 2] <= 1e-3):
+            return False
+        uv = self.camera.project(p_c).reshape(polys.shape[0], -1, 2).astype(np.float32)
+        for q in uv:
+            for x, y in pts_px:
+                if cv2.pointPolygonTest(q, (float(x), float(y)), True) > 1.0:
+                    return True
+        return False
 
     def _finish(self, T0: np.ndarray, p_m: np.ndarray, uv_o: np.ndarray, pts: np.ndarray,
-                roi: tuple[int, int, int, int] | None, n: int) -> MarkerResult:
+                roi: tuple[int, int, int, int] | None, n: int,
+                others_px: np.ndarray | None = None, info: np.ndarray | None = None
+                ) -> MarkerResult:
+        """Refine, attach the covariance, gate. ``info`` (N, 3) per dot in model order: blob
+        second moments l1 >= l2 [px^2] and failed surround rays (None: tag corners, a fixed
+        ``pixel_sigma_px`` model)."""
         cfg, K = self.config, self._K
-        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter)
+        sig_dot = None
+        if info is not None:
+            # a-priori per-dot sigma: the floor; a dot whose surround test failed on some rays
+            # (grazed, blurred over the rim) at least dot_suspect_sigma_frac x its semi-axis
+            a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+            sig_dot = np.where(info[:, 2] > 0,
+                               np.maximum(cfg.pixel_sigma_px, cfg.dot_suspect_sigma_frac * a),
+                               cfg.pixel_sigma_px)
+        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter,
+                            weights=None if sig_dot is None else 1.0 / sig_dot)
         T = fit.c_T_m
         if not np.all(np.isfinite(T)) or T[2, 3] <= 0:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
@@ -526,11 +786,15 @@ class MarkerPipeline:
         rms = fit.rms_px
         dist = float(np.linalg.norm(T[:3, 3]))
         dof = fit.residual.size - 6
-        sigma = cfg.pixel_sigma_px
-        if cfg.sigma_from_residual and dof > 0:
-            sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
-        cov = pnp.covariance(fit.J, sigma)
-        ex = {"iterations": fit.iterations, "sigma_px": sigma}
+        if sig_dot is None:
+            sigma = cfg.pixel_sigma_px
+            if cfg.sigma_from_residual and dof > 0:
+                sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
+            cov = pnp.covariance(fit.J, sigma)
+            ex = {"iterations": fit.iterations, "sigma_px": sigma}
+        else:
+            cov, ex = self._dot_covariance(T, p_m, fit, sig_dot, info)
+            ex["iterations"] = fit.iterations
 
         def bad(reason: Reason) -> MarkerResult:
             return MarkerResult(False, reason.value, T, cov, pts, rms, n, roi, ex)
@@ -544,7 +808,37 @@ class MarkerPipeline:
                 or math.sqrt(float(d[3:].sum())) > cfg.max_pos_std_m
                 or math.sqrt(float(d[:3].sum())) > cfg.max_rot_std_rad):
             return bad(Reason.COVARIANCE)
+        if others_px is not None and self._on_plate(T, others_px):
+            return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
+
+    def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
+                        sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The image-noise model of the dots and the pose covariance it gives.
+
+        * per dot: ``sig_dot`` (floor / down-weighted), scaled up by the fit's normalised
+          residual when that is > 1 (``sigma_from_residual``): what this frame's noise is;
+        * shared by all dots: ``sigma_common_px + sigma_common_per_soft_px * (soft -
+          soft_sharp_px)+^2``, ``soft`` the median dot's yellow coverage in its 2-px border
+          per px of perimeter (edge softness: measured on renders 0.56 px sharp, 1.0 Bayer +
+          JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px blur, where the dots' common shift
+          was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px). A common shift moves the pose, not the
+          residuals: the residual cannot reveal it.
+        """
+        cfg = self.config
+        dof = fit.residual.size - 6
+        scale = 1.0
+        if cfg.sigma_from_residual and dof > 0:
+            w = np.repeat(1.0 / sig_dot, 2)
+            scale = max(1.0, math.sqrt(float(np.sum((fit.residual * w) ** 2)) / dof))
+        sharp = info[:, 2] == 0
+        soft = float(np.median(info[sharp if sharp.any() else slice(None), 3]))
+        sig_c = cfg.sigma_common_px + cfg.sigma_common_per_soft_px * max(
+            0.0, soft - cfg.soft_sharp_px) ** 2
+        sig = sig_dot * scale
+        cov = pnp.covariance_image_noise(fit.J, sig, sig_c)
+        return cov, {"sigma_px": float(np.median(sig)), "sigma_common_px": sig_c,
+                     "soft": soft, "down_weighted": int(np.count_nonzero(~sharp))}
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:
         """Model order by nearest neighbour to the last (motion-predicted) dots, or None if any
