@@ -39,7 +39,9 @@ nodes:
     run: fusion
     inputs: {imu: imu, marker: vision/marker, arm: arm/state}
     outputs: {estimate: fusion/estimate}
-    params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker}
+    # every estimate published (no backlog skipping): the same estimates on every run
+    params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker,
+             backlog_s: null}
 
   - id: strategy
     run: strategy

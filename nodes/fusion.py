@@ -15,19 +15,25 @@ from __future__ import annotations
 
 import time
 
+from pydantic import Field
+
 from duav.fusion import FusionConfig, make_estimator
 from duav.runtime.clock import ClockMapping
 from duav.runtime.node import Node, Rx, run_node
 from schemas import ArmState, Estimate, ImuSample, MarkerDetection
 
-#: an IMU sample older than this when handled is behind a backlog (see on_imu)
-BACKLOG_NS = 25_000_000
+
+class FusionNodeConfig(FusionConfig):
+    #: an IMU sample that waited longer than this in the node's own queue is behind a
+    #: backlog (see on_imu); None publishes every estimate (replay: the same estimates on
+    #: every run, however loaded the machine)
+    backlog_s: float | None = Field(0.025, gt=0.0, le=1.0)
 
 
 class FusionNode(Node):
     """Estimates g_T_m from IMU, vision and the arm-state history."""
 
-    Config = FusionConfig
+    Config = FusionNodeConfig
     INPUTS = ("imu", "marker", "arm")
     OUTPUTS = ("estimate",)
 
@@ -44,7 +50,7 @@ class FusionNode(Node):
         self.subscribe("marker", MarkerDetection, self.on_marker)
         self.timer(1.0, self.report)
 
-    def on_config(self, new: FusionConfig) -> None:  # type: ignore[override]
+    def on_config(self, new: FusionNodeConfig) -> None:  # type: ignore[override]
         # A new estimator restarts from the next consistent vision poses.
         self.f = make_estimator(new)
         self.config = new
@@ -77,10 +83,15 @@ class FusionNode(Node):
         now = time.time_ns() - self.imu_clock.shift_ns(rx.offset_ns)  # on the IMU's clock
         # The estimate is for the sample's stamp: behind a backlog (a slow update, a loaded
         # core) publishing every old sample only keeps the node behind; integrate them all
-        # but publish the estimate of now (and at least one every BACKLOG_NS).
-        if (now - m.stamp_ns > BACKLOG_NS and now - self.last_pub_ns < BACKLOG_NS):
-            self.count("estimates_skipped_backlog")
-            return
+        # but publish the estimate of now (and at least one every backlog_s).  "Behind" is
+        # the time the sample waited in this node's queue (both times on this host's clock),
+        # not its stamp's age: a replayed or remote stamp is on another clock.
+        backlog = self.config.backlog_s
+        if backlog is not None:
+            backlog_ns = int(backlog * 1e9)
+            if now - rx.recv_ns > backlog_ns and now - self.last_pub_ns < backlog_ns:
+                self.count("estimates_skipped_backlog")
+                return
         self.last_pub_ns = now
         self.publish("estimate", Estimate(
             stamp_ns=est.stamp_ns, trace={**self.vision_trace, "estimate": time.time_ns()},

@@ -33,9 +33,6 @@ def _replay(recording: Path, out: Path) -> str:
     return r.stderr
 
 
-@pytest.mark.xfail(strict=False, reason="known defect (issue 17 item 3 open): since the fusion "
-                   "node skips estimates when it falls behind, the two replays share only "
-                   "~120 estimate stamps (> 500 expected); detections are identical")
 def test_replay_graph_twice_gives_the_same_perception(recording: Path, tmp_path: Path) -> None:
     frames = sum(1 for _ in iter_recording(recording, ["duav/camera/image"]))
     outs = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
@@ -48,8 +45,11 @@ def test_replay_graph_twice_gives_the_same_perception(recording: Path, tmp_path:
     c = compare(a, b)
     assert verdict(c, TOLERANCE_MM) == [], json.dumps(c, indent=1)
     assert c["detections"]["common"] == frames and c["detections"]["ok_a"] >= 0.9 * frames
-    assert c["estimates"]["common"] > 500
-    assert c["estimates"]["position_diff_mm"]["p50"] < 0.01  # identical at the median
+    # every IMU sample after initialisation gives an estimate, in both runs (fusion skips
+    # none in replay: backlog_s null), and they agree
+    e = c["estimates"]
+    assert e["a"] == e["b"] == e["common"] > 0.85 * 4.0 * 200, e
+    assert e["position_diff_mm"]["p50"] < 0.01  # identical at the median
     # the estimate against the recorded truth
     assert truth_error(a)["p50"] < 5.0
     # open loop: the strategy's setpoints are recorded, nothing is sent to an arm
