@@ -92,16 +92,17 @@ class FoxgloveView(Node):
         if not self._watch():
             self.count("ticks_unwatched")
             return
-        out = self.conv.static(time.time_ns())
+        msgs = []
         for name, slot in self.sampled.items():
             payload = slot.take()
             if payload is None or (name == "image" and not self._image_due(payload)):
                 continue
             try:
-                out += self.conv.convert(decode(payload))
+                msgs.append(decode(payload))
             except DecodeError:
                 self.count(f"decode_error.{name}")
-        self.chans.log(out)
+        # the truth before the estimate: each estimate is plotted against the truth nearest it
+        self.chans.log(self.conv.static(time.time_ns()) + self.conv.convert_latest(msgs))
         self.extra_health["sent"] = {k: v for k, v in self.chans.counts.items() if v}
 
     def _image_due(self, payload: bytes) -> bool:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -308,6 +309,15 @@ class FoxgloveConverter:
         if handler is None:
             return []
         return handler(self, msg)
+
+    def convert_latest(self, msgs: Iterable[Any]) -> list[tuple[str, Any]]:
+        """Foxglove messages of a batch of sampled messages (the newest of each key), the
+        truth first: an estimate is paired with the truth nearest its stamp, so the truth of
+        the same moment must be known before the estimate is converted (sampled at
+        ``rate_hz``, the truth converted after the estimate is a whole period newer than the
+        previous one, and the plot would almost never show the estimate's error)."""
+        ordered = sorted(msgs, key=lambda m: not isinstance(m, SimDrone))  # stable
+        return [item for m in ordered for item in self.convert(m)]
 
     # -- per message type -------------------------------------------------------------------
 

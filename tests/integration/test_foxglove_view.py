@@ -69,9 +69,6 @@ def _complete(got: dict[str, list[Received]]) -> bool:
                                               for r in got.get("/log", [])))
 
 
-@pytest.mark.xfail(strict=False, reason="known flake (1 of 4 quiet full-suite runs): the "
-                   "view's one-shot messages (a strategy transition as Log) can pass before the "
-                   "client subscribes within the mission; not yet diagnosed")
 def test_a_protocol_client_sees_the_whole_view(graph: dict[str, Any]) -> None:
     truth: dict[int, np.ndarray] = {}
     lock = threading.Lock()
@@ -133,7 +130,10 @@ def test_a_protocol_client_sees_the_whole_view(graph: dict[str, Any]) -> None:
     for r in got["/camera/annotations"]:
         assert (r.message.timestamp.seconds, r.message.timestamp.nanos) in shown
     # Estimate vs truth: the plotted error is the estimate minus the truth, and small.
+    # (most estimates carry it: the view pairs each sampled estimate with the truth of the
+    # same tick -- converted after it, the truth was a tick older and the pair was rare)
     est = [r.message for r in got["/plot/estimate"] if "error_m" in r.message]
+    assert len(est) >= 0.5 * len(got["/plot/estimate"]), (len(est), len(got["/plot/estimate"]))
     for e in est:
         for k in "xyz":
             assert e["error_m"][k] == pytest.approx(e["estimate_m"][k] - e["truth_m"][k],

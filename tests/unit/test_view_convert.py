@@ -140,6 +140,22 @@ def test_estimate_vs_truth_is_paired_by_stamp() -> None:
     assert "error_m" not in plot and "truth_m" not in plot
 
 
+def test_sampled_estimates_all_get_their_truth() -> None:
+    """The live view samples the newest estimate and truth at rate_hz (15 Hz: 67 ms apart,
+    beyond the 25 ms pairing window): in each batch the truth is converted first, whatever
+    the order of the batch, so every estimate is plotted with its error."""
+    conv = FoxgloveConverter()
+    truth = make_T(p=np.array([0.7, 0.1, 0.45]))
+    est = truth.copy()
+    est[:3, 3] += [0.002, 0.0, 0.0]
+    period = 66_666_667
+    for k in range(10):
+        t = T0 + k * period
+        batch = [_estimate(est, t - 3_000_000), _truth(truth, t)]  # the estimate lags 3 ms
+        (plot,) = _by_topic(conv.convert_latest(batch), PLOT_ESTIMATE)
+        assert plot["error_norm_m"] == pytest.approx(0.002), k
+
+
 def test_scene_entities_of_estimate_truth_and_static_parts() -> None:
     conv = FoxgloveConverter()
     T = make_T(p=np.array([0.7, 0.1, 0.45]))
