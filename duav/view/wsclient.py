@@ -89,8 +89,13 @@ class FoxgloveWsClient:
 
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
         self._stack = contextlib.ExitStack()
+        # max_queue=None: the connection's thread reads every frame as it comes, however slow
+        # the caller; with a bounded queue it stops reading when the caller lags (a loaded
+        # machine), the server's pongs wait behind the data and the keepalive closes the
+        # connection ("1011 keepalive ping timeout")
         self.ws: ClientConnection = self._stack.enter_context(connect(
-            url, subprotocols=list(SUBPROTOCOLS), open_timeout=timeout_s, max_size=None))
+            url, subprotocols=list(SUBPROTOCOLS), open_timeout=timeout_s, max_size=None,
+            max_queue=None))
         self.subprotocol = self.ws.subprotocol
         self.channels: dict[int, ChannelInfo] = {}
         self.status: list[dict[str, Any]] = []
@@ -190,19 +195,24 @@ class FoxgloveWsClient:
             return Received(ch, recv_ns, payload, msg)
 
     def collect(self, duration_s: float, decode: bool = True,
-                until: Callable[[dict[str, list[Received]]], bool] | None = None
-                ) -> dict[str, list[Received]]:
-        """Every data message for ``duration_s`` (or until ``until(got)``), by topic."""
+                until: Callable[[dict[str, list[Received]]], bool] | None = None,
+                check_every_s: float = 0.2) -> dict[str, list[Received]]:
+        """Every data message for ``duration_s`` (or until ``until(got)``), by topic.
+
+        ``until`` is asked at most every ``check_every_s`` (and at the end), so a check that
+        looks at everything received so far costs O(n) per check, not O(n^2) in all."""
         got: dict[str, list[Received]] = {}
         deadline = time.monotonic() + duration_s
+        next_check = 0.0
         while (left := deadline - time.monotonic()) > 0:
             try:
-                r = self.receive(left, decode)
+                r = self.receive(min(left, check_every_s), decode)
             except ConnectionClosed:
                 break
-            if r is None:
-                break
-            got.setdefault(r.channel.topic, []).append(r)
-            if until is not None and until(got):
-                break
+            if r is not None:
+                got.setdefault(r.channel.topic, []).append(r)
+            if until is not None and time.monotonic() >= next_check:
+                if until(got):
+                    break
+                next_check = time.monotonic() + check_every_s
         return got
