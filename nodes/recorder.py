@@ -90,6 +90,7 @@ class Recorder(Node):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20))
         self.extra_health["path"] = str(path)
+        self.timer(1.0, self._budget)  # rate control, status line and warnings, every second
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
             link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")
         if self.rec.budget_limited_by_disk:

@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -36,7 +37,7 @@ from duav.vision import pose as pnp
 from duav.vision.camera import CameraModel
 from duav.vision.detector import MarkerPipeline, VisionConfig
 from duav.vision.marker import load_marker
-from schemas import Image
+from schemas import DecodeError, Event, Image, decode
 from schemas.image import decode_pixels, encode_pixels
 
 REPO = Path(__file__).resolve().parents[2]
@@ -52,6 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-running-s", type=float, default=60.0,
                    help="length of the --keep-running run (0: none)")
     p.add_argument("--graph", default=str(REPO / "graph.yaml"))
+    p.add_argument("--parts", default="codec,accuracy,graph",
+                   help="comma-separated parts to run (codec, accuracy, graph)")
 
 
 def _frames(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -155,8 +158,50 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class _LoadSampler:
+    """The 1-min load average every ``period_s`` while a graph runs (a daemon thread)."""
+
+    def __init__(self, period_s: float = 10.0) -> None:
+        import threading
+
+        self.samples: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, args=(period_s,), daemon=True)
+
+    def _run(self, period_s: float) -> None:
+        while True:
+            self.samples.append(os.getloadavg()[0])
+            if self._stop.wait(period_s):
+                return
+
+    def __enter__(self) -> _LoadSampler:
+        self._t.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._t.join(timeout=5)
+
+    def result(self) -> dict[str, Any]:
+        a = np.asarray(self.samples or [float("nan")])
+        return {"loadavg_1min_samples": [round(float(v), 2) for v in a],
+                "loadavg_1min_mean": float(np.mean(a)), "loadavg_1min_max": float(np.max(a))}
+
+
+def _event(payload: bytes) -> Event | None:
+    try:
+        m = decode(payload)
+    except DecodeError:
+        return None
+    return m if isinstance(m, Event) else None
+
+
 def graph_once(graph: str, keep_running_s: float | None, tmp: Path, tag: str) -> dict[str, Any]:
-    """One launcher run of ``graph`` on private ports; the recording's size and rates."""
+    """One launcher run of ``graph`` on private ports; the recording's size and rates.
+
+    Measured end to end: MB recorded, MB/min over the whole recording and over its second
+    half (the rate control's steady state: the hour's figure), MB per minute of recording,
+    camera frames per second, the JPEG quality steps, the load average every 10 s."""
     rec = tmp / f"{tag}.mcap"
     udp = _free_port()
     cmd = [sys.executable, str(REPO / "launcher.py"), graph, "--record", str(rec),
@@ -167,36 +212,57 @@ def graph_once(graph: str, keep_running_s: float | None, tmp: Path, tag: str) ->
     cmd += (["--keep-running", "--duration", str(keep_running_s)] if keep_running_s
             else ["--duration", "90"])
     t0 = time.perf_counter()
-    with LoadProbe() as probe:
+    with LoadProbe() as probe, _LoadSampler() as loads:
         p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                            timeout=(keep_running_s or 90) + 120)
     out: dict[str, Any] = {"mode": "keep-running" if keep_running_s else "mission",
-                           "exit": p.returncode, "wall_s": time.perf_counter() - t0,
-                           **probe.result(), "tail": p.stderr.splitlines()[-12:]}
+                           "duration_s": keep_running_s or 90, "exit": p.returncode,
+                           "wall_s": time.perf_counter() - t0, **probe.result(),
+                           **loads.result(), "tail": p.stderr.splitlines()[-14:]}
     if not rec.exists():
         return {**out, "error": "no recording"}
     pieces = recording_pieces(rec)
     size = sum(q.stat().st_size for q in pieces if q.exists())
     first = last = None
     img_bytes = img_n = 0
+    stamps: list[int] = []
+    sizes: list[int] = []
+    steps: list[dict[str, Any]] = []  # the recorder's JPEG quality changes (its events)
     for key, log_ns, _pub, payload in iter_recording(rec):
         first = log_ns if first is None else first
         last = log_ns
+        stamps.append(log_ns)
+        sizes.append(len(payload))
+        if "/events/" in key:
+            ev = _event(payload)
+            if ev is not None and "quality" in ev.data:
+                steps.append({"t_s": (log_ns - first) / 1e9, "quality": ev.data["quality"]})
         if key.endswith("camera/image"):
             img_n += 1
             img_bytes += len(payload)
     dur = (last - first) / 1e9 if first is not None and last is not None else float("nan")
+    # payload bytes per minute of recording (the file adds MCAP framing: scaled to its size)
+    scale = size / max(sum(sizes), 1)
+    t_s = (np.asarray(stamps, dtype=np.int64) - (first or 0)) / 1e9
+    w = np.asarray(sizes, dtype=float) * scale
+    per_min = [float(w[(t_s >= m * 60) & (t_s < (m + 1) * 60)].sum() / 1e6)
+               for m in range(int(dur // 60) + 1)] if dur > 0 else []
+    half = t_s >= dur / 2 if dur > 0 else np.zeros(0, bool)
+    steady = float(w[half].sum() / 1e6 / (dur / 2) * 60) if dur > 0 else float("nan")
     info = describe_recording(rec)
     fps = img_n / dur if dur > 0 else float("nan")
     other_mb_min = (size - img_bytes) / 1e6 / dur * 60 if dur > 0 else float("nan")
     per_frame_kb = img_bytes / max(img_n, 1) / 1e3
-    caught = "catch SUCCESS" in p.stderr
+    caught = re.search(r"catch( \(strategy\))? SUCCESS", p.stderr) is not None
     return {**out, "recording_s": dur, "MB": size / 1e6, "pieces": len(pieces),
             "MB_per_min": size / 1e6 / dur * 60 if dur > 0 else float("nan"),
             "camera_fps": fps, "frames": img_n, "frames_jpeg_kB": per_frame_kb,
             "other_MB_per_min": other_mb_min,
             "MB_per_min_at_30fps": per_frame_kb * 30 * 60 / 1e3 + other_mb_min,
             "GB_per_hour_at_30fps": (per_frame_kb * 30 * 60 / 1e3 + other_mb_min) * 60 / 1e3,
+            "MB_per_min_second_half": steady,
+            "GB_per_hour_at_second_half_rate": steady * 60 / 1e3,
+            "MB_by_minute": per_min, "quality_steps": steps,
             "images": info.metadata.get("images"), "jpeg_quality":
             info.metadata.get("jpeg_quality"), "caught": caught}
 
@@ -217,7 +283,10 @@ def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dic
                          "MB_per_min": r.get("MB_per_min"), "camera_fps": r.get("camera_fps"),
                          "MB_per_min_at_30fps": r.get("MB_per_min_at_30fps"),
                          "GB_per_hour_at_30fps": r.get("GB_per_hour_at_30fps"),
-                         "loadavg": r["loadavg_1min_end"]})
+                         "MB_per_min_2nd_half": r.get("MB_per_min_second_half"),
+                         "GB_per_hour_measured": r.get("GB_per_hour_at_second_half_rate"),
+                         "loadavg_mean": r["loadavg_1min_mean"],
+                         "loadavg_max": r["loadavg_1min_max"]})
     return rows, detail
 
 
@@ -225,10 +294,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import cv2
 
     cv2.setNumThreads(1)
+    parts = set(args.parts.split(","))
+    if parts - {"codec", "accuracy", "graph"}:
+        raise SystemExit(f"--parts {args.parts!r}: allowed codec, accuracy, graph")
     frames = _frames(12 if args.smoke else args.frames)
-    rows, codec = codec_part(args, frames)
-    acc_rows, acc = accuracy_part(frames)
-    graph_rows, graph = graph_part(args) if (args.graph_runs or args.keep_running_s) else ([], [])
+    rows, codec = codec_part(args, frames) if "codec" in parts else ([], {})
+    acc_rows, acc = accuracy_part(frames) if "accuracy" in parts else ([], {})
+    graph_rows, graph = graph_part(args) if ("graph" in parts and (
+        args.graph_runs or args.keep_running_s)) else ([], [])
     shown = Image(stamp_ns=1, data=frames[0][1])
     return {"rows": rows + acc_rows + graph_rows, "codec": codec, "accuracy": acc,
             "graph": graph, "frame_shape": list(shown.data.shape),

@@ -35,6 +35,11 @@ def _by_stamp(frames: list[tuple[int, bytes]]) -> dict[int, tuple[int, bytes]]:
     return {decode(p).stamp_ns: (t, p) for t, p in frames}
 
 
+def _status_lines(log: str) -> list[str]:
+    """The launcher's periodic status lines (``... | node:rate ...``)."""
+    return [line for line in log.splitlines() if " | camera_sim:" in line]
+
+
 def _run(source: Path, tmp: Path, replay_images: str = "keep",
          **recorder: object) -> tuple[Path, str]:
     out = tmp / "again.mcap"
@@ -78,8 +83,12 @@ def test_replayed_frames_come_as_recorded_in_pieces_and_the_budget_warns(
     # split into complete pieces, read back as one recording
     pieces = recording_pieces(out)
     assert len(pieces) >= 3 and all(p.stat().st_size < 1.6e6 for p in pieces[:-1]), pieces
-    # the warning: in the status line while it runs, and in the summary
-    assert "REC " in log and "MB budget" in log, log[-2000:]
+    # the budget in the status line while it runs (the recorder updates it every second):
+    # first the size, then the warning; and the warning in the summary
+    status = _status_lines(log)
+    plain = [i for i, line in enumerate(status) if " rec " in f" {line}" and "/" in line]
+    warned = [i for i, line in enumerate(status) if "REC " in line and "MB budget" in line]
+    assert plain and warned and plain[0] < warned[0], status
     assert "WARNING: REC " in log and "BUDGET REACHED" not in log, log[-2000:]
 
 
@@ -98,5 +107,17 @@ def test_a_reached_budget_stops_the_recording_and_says_so(source: Path,
         assert m.encoding == "bgr8" and (m.seq, m.trace) == (j.seq, j.trace)
         assert np.array_equal(m.pixels(), j.pixels())  # the JPEG decoded, nothing else
     assert sum(p.stat().st_size for p in recording_pieces(out)) <= 12e6
-    assert "REC BUDGET REACHED" in log, log[-2000:]
+    assert any("REC BUDGET REACHED" in line for line in _status_lines(log)), log[-2000:]
     assert "WARNING: recording budget reached: recording stopped early" in log, log[-2000:]
+
+
+def test_rate_control_lowers_the_jpeg_quality_while_recording(source: Path,
+                                                              tmp_path: Path) -> None:
+    """Raw frames (the replay decodes them, as camera_sim sends them) stored as JPEG with a
+    rate far below what q90 needs and no burst allowance: the quality steps down from q90
+    during the run, and the later frames are smaller."""
+    out, log = _run(source, tmp_path, replay_images="bgr8", rate_mb_per_min=0.5,
+                    burst_mb=0.0, jpeg_quality_min=40)
+    assert "JPEG quality 90 -> 85" in log, log[-2000:]
+    sizes = [len(p) for _t, p in _frames(out)]
+    assert len(sizes) >= 50 and np.median(sizes[-10:]) < 0.8 * np.median(sizes[:5]), sizes
