@@ -7,8 +7,8 @@ measured GIL stall that decided against a worker thread.
 
 Clock-safe across hosts: the estimator runs on the sensors' clock (IMU and camera stamps:
 one host, or chrony/PTP); arm stamps (the FRI host) are mapped into it when the two
-publishers' measured offsets differ (``duav.runtime.clock``), and the backlog check puts
-the IMU stamp on this host's clock first.
+publishers' measured offsets differ (``duav.runtime.clock``); the backlog check uses only
+this host's clock (how long a sample waited in the node's queue).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class FusionNode(Node):
         self.f = make_estimator(self.config)
         self.vision_trace: dict[str, int] = {}
         self.last_pub_ns = 0
-        self.arm_clock, self.imu_clock = ClockMapping(), ClockMapping()
+        self.arm_clock = ClockMapping()
         # The sensors' host as the IMU input (else the marker input) measures it.
         self.sensor_offset_ns: dict[str, int | None] = {"imu": None, "marker": None}
         self.advertise("estimate")
@@ -80,7 +80,7 @@ class FusionNode(Node):
         est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
         if est is None:
             return
-        now = time.time_ns() - self.imu_clock.shift_ns(rx.offset_ns)  # on the IMU's clock
+        now = time.time_ns()  # this host's clock, as rx.recv_ns
         # The estimate is for the sample's stamp: behind a backlog (a slow update, a loaded
         # core) publishing every old sample only keeps the node behind; integrate them all
         # but publish the estimate of now (and at least one every backlog_s).  "Behind" is
