@@ -39,9 +39,10 @@ nodes:
     run: fusion
     inputs: {imu: imu, marker: vision/marker, arm: arm/state}
     outputs: {estimate: fusion/estimate}
-    # every estimate published (no backlog skipping): the same estimates on every run
+    # every estimate published (no backlog skipping), the arm stamps as recorded (the
+    # lockstep pauses would read as a clock skew): the same estimates on every run
     params: {estimator: gtsam, imu_profile: mti-28, vision_cov_convention: marker,
-             backlog_s: null}
+             backlog_s: null, arm_clock: stamps}
 
   - id: strategy
     run: strategy

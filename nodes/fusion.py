@@ -14,6 +14,7 @@ this host's clock (how long a sample waited in the node's queue).
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 from pydantic import Field
 
@@ -28,6 +29,10 @@ class FusionNodeConfig(FusionConfig):
     #: backlog (see on_imu); None publishes every estimate (replay: the same estimates on
     #: every run, however loaded the machine)
     backlog_s: float | None = Field(0.025, gt=0.0, le=1.0)
+    #: "measured": arm stamps mapped into the sensors' clock when the publishers' measured
+    #: offsets differ (hosts with skewed clocks); "stamps": used as they are (a replay: one
+    #: recording, one clock -- its pauses would read as a skew and shift them)
+    arm_clock: Literal["measured", "stamps"] = "measured"
 
 
 class FusionNode(Node):
@@ -57,6 +62,9 @@ class FusionNode(Node):
         self.event(f"estimator re-created ({new.estimator})")
 
     def on_arm(self, m: ArmState, rx: Rx) -> None:
+        if self.config.arm_clock == "stamps":
+            self.f.on_arm_state(m.stamp_ns, m.g_T_h)
+            return
         ref = self.sensor_offset_ns["imu"]
         ref = self.sensor_offset_ns["marker"] if ref is None else ref
         if ref is None or rx.offset_ns is None:
