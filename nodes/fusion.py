@@ -7,8 +7,8 @@ measured GIL stall that decided against a worker thread.
 
 Clock-safe across hosts: the estimator runs on the sensors' clock (IMU and camera stamps:
 one host, or chrony/PTP); arm stamps (the FRI host) are mapped into it when the two
-publishers' measured offsets differ (``duav.runtime.clock``); the backlog check uses only
-this host's clock (how long a sample waited in the node's queue).
+publishers' measured offsets differ (``duav.runtime.clock``), and the backlog check puts
+the IMU stamp on this host's clock first.
 """
 
 from __future__ import annotations
@@ -25,9 +25,8 @@ from schemas import ArmState, Estimate, ImuSample, MarkerDetection
 
 
 class FusionNodeConfig(FusionConfig):
-    #: an IMU sample that waited longer than this in the node's own queue is behind a
-    #: backlog (see on_imu); None publishes every estimate (replay: the same estimates on
-    #: every run, however loaded the machine)
+    #: an IMU sample older than this when handled is behind a backlog (see on_imu); None
+    #: publishes every estimate (replay: the same estimates on every run, however loaded)
     backlog_s: float | None = Field(0.025, gt=0.0, le=1.0)
     #: "measured": arm stamps mapped into the sensors' clock when the publishers' measured
     #: offsets differ (hosts with skewed clocks); "stamps": used as they are (a replay: one
@@ -46,7 +45,7 @@ class FusionNode(Node):
         self.f = make_estimator(self.config)
         self.vision_trace: dict[str, int] = {}
         self.last_pub_ns = 0
-        self.arm_clock = ClockMapping()
+        self.arm_clock, self.imu_clock = ClockMapping(), ClockMapping()
         # The sensors' host as the IMU input (else the marker input) measures it.
         self.sensor_offset_ns: dict[str, int | None] = {"imu": None, "marker": None}
         self.advertise("estimate")
@@ -88,16 +87,16 @@ class FusionNode(Node):
         est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
         if est is None:
             return
-        now = time.time_ns()  # this host's clock, as rx.recv_ns
+        now = time.time_ns() - self.imu_clock.shift_ns(rx.offset_ns)  # on the IMU's clock
         # The estimate is for the sample's stamp: behind a backlog (a slow update, a loaded
         # core) publishing every old sample only keeps the node behind; integrate them all
-        # but publish the estimate of now (and at least one every backlog_s).  "Behind" is
-        # the time the sample waited in this node's queue (both times on this host's clock),
-        # not its stamp's age: a replayed or remote stamp is on another clock.
+        # but publish the estimate of now (and at least one every backlog_s).  A replay
+        # (stamps minutes old, the clock paused by lockstep) sets backlog_s None: every
+        # estimate, the same ones on every run.
         backlog = self.config.backlog_s
         if backlog is not None:
             backlog_ns = int(backlog * 1e9)
-            if now - rx.recv_ns > backlog_ns and now - self.last_pub_ns < backlog_ns:
+            if now - m.stamp_ns > backlog_ns and now - self.last_pub_ns < backlog_ns:
                 self.count("estimates_skipped_backlog")
                 return
         self.last_pub_ns = now
