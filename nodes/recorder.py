@@ -84,8 +84,7 @@ class Recorder(Node):
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()
         self._seen: dict[str, int] = {}
-        self._excl = [f"{self.prefix}/{k}" for k in cfg.exclude]
-        self._state = "ok"
+        self._excl, self._state = [f"{self.prefix}/{k}" for k in cfg.exclude], "ok"
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20))
