@@ -84,13 +84,13 @@ class Recorder(Node):
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()
         self._seen: dict[str, int] = {}
-        self._excl = [f"{self.prefix}/{k}" for k in cfg.exclude]
-        self._state = "ok"
+        self._excl, self._state = [f"{self.prefix}/{k}" for k in cfg.exclude], "ok"
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20), bulk_bytes=2**16)
         self.timer(1.0, self._budget)  # live size, budget state, JPEG rate control
         self.extra_health["path"] = str(path)
+        self.timer(1.0, self._budget)  # rate control, status line and warnings, every second
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)
             link_latest(path, Path(cfg.dir) / f"{self.spec.graph or 'graph'}-latest.mcap")
         if self.rec.budget_limited_by_disk:
