@@ -1,12 +1,10 @@
 """Strategy operator: Idle/Spot/Watch/Stalk/Prey/Catch, setpoint and path generator.
 
-Commands (force Idle, start, allow/disallow a strategy, release) arrive as JSON queries on
-``<prefix>/strategy/command`` and are answered ``{"ok": ..., "reason": ...}``;
-parameters change through the usual ``<prefix>/config/strategy`` queryable.  The grabber
-command goes out on ``grabber`` (if the graph wires it) on every change and with the state.
-Clock-safe across hosts: estimate and arm stamps are put on this host's clock with their
-publishers' measured offsets (``duav.runtime.clock``; docs/architecture.md, clocks).
-"""
+Commands (idle, start, allow/disallow a strategy, release) are JSON queries on
+``<prefix>/strategy/command``; parameters change on ``<prefix>/config/strategy``.  The grabber
+command goes out on ``grabber`` (if wired) on every change and with the state.  Estimate and
+arm stamps are put on this host's clock with their publishers' measured offsets
+(``duav.runtime.clock``; docs/architecture.md, clocks)."""
 
 from __future__ import annotations
 
@@ -41,17 +39,15 @@ class StrategyNode(Node):
     OUTPUTS = ("setpoint", "state")  # optional: grabber (arm/grabber)
 
     def setup(self) -> None:
-        self.op = StrategyOperator(self._algo_cfg(self.config))
+        self.op = StrategyOperator(StrategyConfig.model_validate(
+            self.config.model_dump(exclude=_NODE_FIELDS)))
         self.last_est_trace: dict[str, int] = {}
-        self.last_reason = "start"
-        self.last_catch: dict | None = None
+        self.last_reason, self.last_catch = "start", None  # (last_catch: a catch summary)
         self._clock_offset_ns = 0  # data clock: input stamp - receipt time
-        # Wall clock: remote stamps shifted onto ours once the skew is significant.
-        self.clocks = {"estimate": ClockMapping(), "arm": ClockMapping()}
+        self.clocks = {"estimate": ClockMapping(), "arm": ClockMapping()}  # wall clock: skews
         self.advertise("setpoint", priority="control")
         self.advertise("state")
-        self.grabber = "grabber" in self.spec.outputs
-        self.grabber_reason = "engaged at start"
+        self.grabber, self.grabber_reason = "grabber" in self.spec.outputs, "engaged at start"
         if self.grabber:
             self.advertise("grabber")
         self.subscribe("estimate", Estimate, self.on_estimate)
@@ -62,10 +58,6 @@ class StrategyNode(Node):
             self._start()
         self.timer(1.0 / self.config.rate_hz, self.on_step)
         self.timer(self.config.state_period_s, self.publish_state)
-
-    @staticmethod
-    def _algo_cfg(c: StrategyNodeConfig) -> StrategyConfig:
-        return StrategyConfig.model_validate(c.model_dump(exclude=_NODE_FIELDS))
 
     def on_config(self, new: StrategyNodeConfig) -> None:  # type: ignore[override]
         ok, why = self.op.update_config(new.model_dump(exclude=_NODE_FIELDS))
