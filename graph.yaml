@@ -124,18 +124,18 @@ nodes:
     restart: {policy: never}
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
-  # The recorder is not on the control path: it takes core 1's spare time, below the loop
-  # and the simulators (round robin 10), yet above any other work on the machine -- at the
-  # normal priority, a load average of 20 starved it: its queue overflowed and it lost
-  # state messages (docs/reliability.md).  Falling behind, it sheds camera frames (counted),
-  # never the small messages.  Every camera frame is stored as JPEG (q90 for the mission; a
-  # long run settles at the quality that holds 45 MB/min, >= q40), in pieces of 512 MB,
-  # stopping at 3 GB with a warning in the status line from 80 % on (docs/operator-guide.md).
+  # The recorder is not on the control path: it takes the spare time of both cores at the
+  # normal scheduler, beneath the realtime pipeline.  Falling behind (a loaded machine), it
+  # sheds camera frames (counted), never the small messages (docs/reliability.md).  Not at
+  # round robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
+  # an idle machine, which dropped hundreds of state messages a mission; not pinned to core 1
+  # beneath the simulators either (it shed 179 of 388 frames there).  Every camera frame is
+  # stored as JPEG (q90 for the mission; a long run settles at the quality that holds
+  # 45 MB/min, >= q40), in pieces of 512 MB, stopping at 3 GB with a warning in the status
+  # line from 80 % on (docs/operator-guide.md).
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
-    cpu: [1]
-    realtime: {policy: rr, priority: 10}
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 40, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 
