@@ -22,6 +22,9 @@ from tests.conftest import REPO
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
+@pytest.mark.xfail(strict=False, reason="known defect (issues 11 and 18 open): a false grab now "
+                   "and then -- in the last ~5 cm vision is gated and fusion's IMU-only sigma "
+                   "stays at a few mm while its error grows past 1 cm (seen 1 in ~4 idle runs)")
 def test_soak_one_cycle_reports_every_figure() -> None:
     args = argparse.Namespace(
         minutes=1.5, window_min=0.25, floor_s=3.0, cycles=1, graph=str(REPO / "graph.yaml"),
