@@ -145,9 +145,13 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
 def _dtype(s: str) -> np.dtype:
     dt = _DTYPES.get(s)
     if dt is None:
-        dt = _DTYPES[s] = np.dtype(s)
+        try:  # numpy parses some strings (",f8") as Python: any error is a bad payload
+            dt = np.dtype(s)
+        except (TypeError, ValueError, SyntaxError) as exc:
+            raise DecodeError(f"bad array dtype {s!r}: {exc}") from None
         if dt.hasobject:
-            raise TypeError("object arrays are not allowed")
+            raise DecodeError("object arrays are not allowed")
+        _DTYPES[s] = dt  # cached only once accepted
     return dt
 
 

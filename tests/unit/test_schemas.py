@@ -133,3 +133,12 @@ def test_publish_time_at_a_fixed_offset() -> None:
     assert pub_ns_of(payload) == 1_234_567_890_123
     assert decode_with_pub_ns(payload)[1] == 1_234_567_890_123
     assert pub_ns_of(b"garbage") is None and pub_ns_of(b"") is None
+
+
+@pytest.mark.parametrize("bad", [",f8", "O", "no-such-dtype"])
+def test_a_bad_array_dtype_is_a_decode_error_every_time(bad: str) -> None:
+    from schemas.codec import _dtype
+
+    for _ in range(2):  # a refused dtype is never cached as accepted
+        with pytest.raises(DecodeError):
+            _dtype(bad)
