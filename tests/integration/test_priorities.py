@@ -34,8 +34,12 @@ PUBLISHER = textwrap.dedent("""
     s = open_session("client", connect=[f"tcp/127.0.0.1:{port}"])
     img = s.declare_publisher("t/image", priority=PRIORITIES[img_prio])
     small = s.declare_publisher("t/small", priority=PRIORITIES["data"])
+    deadline = time.monotonic() + 10.0  # the routes to the subscriber exist (bounded)
+    while not (img.matching_status.matching and small.matching_status.matching):
+        assert time.monotonic() < deadline, "no route to the subscriber"
+        time.sleep(0.01)
     print("ready", flush=True)
-    sys.stdin.readline()  # the subscriber is declared
+    sys.stdin.readline()
     frame = bytearray(1280 * 720 * 3)
     t0 = time.monotonic(); n_small = n_img = 0
     while time.monotonic() - t0 < flood_s:
@@ -43,7 +47,7 @@ PUBLISHER = textwrap.dedent("""
         while n_small < (time.monotonic() - t0) * 500:
             small.put(struct.pack(">I", n_small)); n_small += 1
     print(n_small, n_img, flush=True)
-    time.sleep(1.0)  # let the router deliver the tail before the link closes
+    sys.stdin.readline()  # the subscriber has what it will get: close the link only then
     s.close()
 """)
 
@@ -72,18 +76,19 @@ def _flood(img_priority: str) -> tuple[int, int, int, int]:
                            text=True)
     try:
         assert pub.stdout is not None and pub.stdin is not None
-        assert pub.stdout.readline().strip() == "ready"
-        time.sleep(0.5)  # routes from the publisher's declarations reach the subscriber
+        assert pub.stdout.readline().strip() == "ready"  # it sees the subscriber's routes
         pub.stdin.write("go\n")
         pub.stdin.flush()
         n_small, n_img = (int(x) for x in pub.stdout.readline().split())
-        pub.wait(timeout=30)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:  # bounded: the tail still in flight
             with lock:
                 if len(got["small"]) >= n_small:
                     break
             time.sleep(0.05)
+        pub.stdin.write("bye\n")
+        pub.stdin.flush()
+        pub.wait(timeout=30)
     finally:
         pub.kill()
         for s in subs:
