@@ -88,7 +88,6 @@ class Recorder(Node):
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20), bulk_bytes=2**16)
-        self.timer(1.0, self._budget)  # live size, budget state, JPEG rate control
         self.extra_health["path"] = str(path)
         self.timer(1.0, self._budget)  # rate control, status line and warnings, every second
         if not cfg.path:  # DIR/<graph>-latest.mcap: the newest run (graphs/replay.yaml's default)

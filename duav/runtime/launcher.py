@@ -326,12 +326,14 @@ class Launcher:
             self._supervise(time.monotonic())
         finally:
             self._stop_all()
-            self._summary(time.monotonic() - t_start)
-            for d in self._decls:
-                d.undeclare()
-            if self.progress is not None:
-                self.progress.close()
-            self.session.close()
+            try:
+                self._summary(time.monotonic() - t_start)
+            finally:  # a summary that fails must not leave the router open (a hung launcher)
+                for d in self._decls:
+                    d.undeclare()
+                if self.progress is not None:
+                    self.progress.close()
+                self.session.close()
         return EXIT_FAILED if self.failed else EXIT_OK
 
     def _on_signal(self, signum: int, _frame: Any) -> None:

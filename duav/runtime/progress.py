@@ -28,6 +28,15 @@ TRUTH_TOL_M = 0.01
 TRUTH_TOL_RAD = math.radians(5.0)
 
 
+def _truth_error(c: dict[str, Any], sep: str = ", ") -> str:
+    """The truth's docking error of a judged grab, or why it has none: the truth or the arm
+    had no sample within 50 ms of the grab's stamp (a gap on a loaded machine), and the grab
+    was judged only by the drone being held afterwards."""
+    if "truth_pos_err_mm" in c:
+        return f"{c['truth_pos_err_mm']} mm{sep}{c.get('truth_ang_err_deg', math.nan)} deg"
+    return "held" if c.get("truth_attached") else "no truth at the grab's stamp"
+
+
 class Progress:
     def __init__(self, session: Any, prefix: str) -> None:
         self._lock = threading.Lock()
@@ -95,9 +104,14 @@ class Progress:
                     geo = pe <= TRUTH_TOL_M and ae <= TRUTH_TOL_RAD
                     # with the grabber's physics a grab is judged by the drone being held
                     # (upgraded in _on_truth when the attach arrives after this state)
-                    c["truth_success"] = bool(truth.attached or (
+                    # The drone can be held before this state arrives (its attach message
+                    # overtook the strategy's): then the latest truth already says so, and
+                    # no rising edge will come to upgrade the grab in _on_truth.
+                    held = bool(truth.attached or (
+                        c.get("grabbed") and self.truth is not None and self.truth.attached))
+                    c["truth_success"] = bool(held or (
                         geo and not (truth.grabber and c.get("grabbed"))))
-                    c["truth_attached"] = bool(truth.attached)
+                    c["truth_attached"] = held
                 self.catches.append(c)
                 print(f"[mission] catch {'SUCCESS' if c.get('success') else 'FAILED'}: "
                       f"{c.get('reason')}"
@@ -220,7 +234,7 @@ class Progress:
                 own = "SUCCESS" if c.get("success") else "FAILED"
                 truth = ("" if "truth_success" not in c else
                          f"; truth: {'SUCCESS' if c['truth_success'] else 'FAILED'} "
-                         f"({c['truth_pos_err_mm']} mm, {c['truth_ang_err_deg']} deg)")
+                         f"({_truth_error(c)})")
                 pe = c.get("pos_err_m", math.nan)
                 out.append(f"catch (strategy) {own}: {c.get('reason')} after "
                            f"{c.get('duration_s', 0):.1f} s in Catch; predicted error "
@@ -233,7 +247,7 @@ class Progress:
                            f"{len(judged) - len(bad)}/{len(judged)}"
                            + ("" if not bad else "; disagreements: " + "; ".join(
                                f"strategy {'SUCCESS' if c.get('success') else 'FAILED'} vs "
-                               f"truth {c['truth_pos_err_mm']} mm {c['truth_ang_err_deg']} deg"
+                               f"truth {_truth_error(c, ' ')}"
                                for c in bad)))
             if not self.catches:
                 out.append("no catch attempted")

@@ -39,6 +39,16 @@ def _leaves(d: Mapping[str, Any], path: str = "") -> list[tuple[str, Any]]:
     return out
 
 
+#: Batches (<= 64 KiB each) a link may queue per priority before it drops (Zenoh's default
+#: is 2 for every priority, its maximum 16).  A subscriber starved of CPU for a moment (the
+#: recorder at the normal scheduler beneath the realtime pipeline) stops reading its link;
+#: with 2 batches the router then drops the small state messages bound for it within
+#: ~0.2 s, with 16 it rides out ~1.5 s of the default graph's ~600 KB/s of them.  Camera
+#: images travel at their own priority (``bulk``, data_low) and keep the default: shedding
+#: them is the recorder's job, counted (docs/reliability.md).
+TX_QUEUE_BATCHES: dict[str, int] = {"data_high": 16, "data": 16}
+
+
 def make_config(mode: Mode, listen: Sequence[str] = (), connect: Sequence[str] = (),
                 extra: Mapping[str, Any] | None = None) -> zenoh.Config:
     """The session config; ``extra`` (nested dict, e.g. from :mod:`duav.security`) is
@@ -50,6 +60,8 @@ def make_config(mode: Mode, listen: Sequence[str] = (), connect: Sequence[str] =
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if mode == "client":
         cfg.insert_json5("scouting/gossip/enabled", "false")
+    for prio, n in TX_QUEUE_BATCHES.items():
+        cfg.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(n))
     for path, value in _leaves(extra or {}):
         cfg.insert_json5(path, json.dumps(value))
     return cfg
