@@ -29,3 +29,9 @@
            de: rows.10.disagree, df: rows.12.disagree, dg: rows.14.disagree}
   figure: "ours {a:.0f}/{b:.0f}/{c:.0f}/{d:.0f}/{e:.0f}/{f:.0f}/{g:.0f} % caught ({n} seeds each from {s0}); strategy verdicts that disagree with truth {da}/{db}/{dc}/{dd}/{de}/{df}/{dg}; issue-11 features off: {rb:.0f} % moving, {fb:.0f} % at 400 ms; re-acquired within 3 s after the occlusion: {re:.0f} % (goal 95 % — not met)"
   command: python -m duav.bench docking --runs 10 --cond-runs 10 --cond-baseline-runs 5 --graph-runs 0 --jobs 2
+- what: recording of the default graph end to end (every frame JPEG, rate-controlled to 45 MB/min)
+  record: recording-20261216T084635Z.json
+  values: {mission: graph.0.MB, mpm: graph.1.MB_per_min, gbh: graph.1.GB_per_hour_at_second_half_rate,
+           fps: graph.1.camera_fps, gbh30: graph.1.GB_per_hour_at_30fps, load: graph.1.loadavg_1min_mean}
+  figure: "default mission {mission:.1f} MB (goal ≤ 150); 10-minute repeating run {mpm:.1f} MB/min, {gbh:.1f} GB an hour in its second half (goal ≤ 3), but the recorder kept only {fps:.1f} of 30 frames/s on 2 cores — every frame projected: {gbh30:.1f} GB an hour (not met); load {load:.0f}"
+  command: python -m duav.bench recording --parts graph --graph-runs 1 --keep-running-s 600
