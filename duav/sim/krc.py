@@ -26,7 +26,9 @@ Arm: Cartesian impedance as a 6-D spring-damper from the flange to the commanded
 commanded stiffness and normalised damping (``D = 2 zeta sqrt(K m)``), an end-effector mass and
 rotational inertia, and force/torque saturation (a far setpoint saturates: no velocity limit in
 this mode, thesis 3.2.1); the Cartesian acceleration is mapped to joints with damped least
-squares, joints clipped to their limits; joint position and joint impedance modes per joint.
+squares; a joint velocity beyond the speed limit is scaled down as a whole (the flange keeps
+its direction) and each joint brakes softly onto its limit; joint position and joint
+impedance modes per joint.
 """
 
 from __future__ import annotations
@@ -94,6 +96,14 @@ class KrcConfig(BaseModel):
     max_force_n: float = Field(120.0, gt=0.0)
     max_torque_nm: float = Field(20.0, gt=0.0)
     max_jnt_vel_rad_s: float = Field(1.9, gt=0.0)
+    """Joint speed limit: a faster joint velocity is scaled down as a whole (every joint by
+    the same factor), so the flange keeps the direction the controller gives it.  (Clipping
+    each joint alone turned the motion near a singularity: the impedance's damping could no
+    longer act on it, and the flange ran away at up to 1.5 m/s from a 0.1 m/s setpoint.)"""
+    soft_limit_acc_rad_s2: float = Field(10.0, gt=0.0)
+    """Braking deceleration at the joint limits: a joint's speed towards its limit is at most
+    ``sqrt(2 a d)`` at the distance ``d`` from it, so it comes to rest on the limit (never a
+    hard stop of a moving joint)."""
     jnt_inertia_kgm2: float = Field(0.5, gt=0.0)
     max_jnt_torque_nm: float = Field(150.0, gt=0.0)
     jnt_pos_bandwidth_rad_s: float = Field(60.0, gt=0.0)
@@ -320,6 +330,7 @@ class KrcSim:
         self._tmax = cfg.max_torque_nm
         self._vmax = cfg.max_jnt_vel_rad_s
         self._lam2 = cfg.dls_damping ** 2
+        self._soft2 = 2.0 * cfg.soft_limit_acc_rad_s2
         self._null_rate = cfg.null_damping_1_s
         self._jm = cfg.jnt_inertia_kgm2
         self._taumax = cfg.max_jnt_torque_nm
@@ -736,14 +747,27 @@ class KrcSim:
 
     def _integrate_joints(self, qd: list[float], dt_s: float) -> None:
         vmax = self._vmax
+        peak = max(qd)
+        low = min(qd)
+        if -low > peak:
+            peak = -low
+        if peak > vmax:  # one factor for all joints: the motion keeps its direction
+            s = vmax / peak
+            qd = [v * s for v in qd]
+        soft2 = self._soft2
         q = self._q
         new_q = []
         for i in range(7):
             v = qd[i]
-            if v > vmax:
-                v = qd[i] = vmax
-            elif v < -vmax:
-                v = qd[i] = -vmax
+            # soft stop: towards a limit, at most the speed that brakes onto it
+            if v > 0.0:
+                d = _Q_MAX[i] - q[i]
+                if v * v > soft2 * d:
+                    v = qd[i] = _sqrt(soft2 * d) if d > 0.0 else 0.0
+            elif v < 0.0:
+                d = q[i] - _Q_MIN[i]
+                if v * v > soft2 * d:
+                    v = qd[i] = -_sqrt(soft2 * d) if d > 0.0 else 0.0
             x = q[i] + v * dt_s
             if x > _Q_MAX[i]:
                 x = _Q_MAX[i]
@@ -785,13 +809,33 @@ class KrcSim:
         self._wrench = (tx, ty, tz, fx, fy, fz)
         dtw = (tx / inertia * dt_s, ty / inertia * dt_s, tz / inertia * dt_s,
                fx / m * dt_s, fy / m * dt_s, fz / m * dt_s)
-        # Only the velocity change goes through the damped pseudo-inverse (so DLS damping does
-        # not drag the motion); the null-space (self-motion) velocity is damped separately.
-        # A = J J^T + lambda^2 I, factorised once (Cholesky) for both solves.
+        new = self._dls_step(J, self._qd, dtw, dt_s)
+        braked = self._braking(new)
+        if braked:
+            # The joints braking onto a limit are constraints: their speed is the braking
+            # speed, and the wrench accelerates the arm that is left (the Jacobian without
+            # their columns), as a locked joint would -- not a free joint that the stop turns.
+            zero = (0.0,) * 6
+            Jr = [zero if i in braked else J[i] for i in range(7)]
+            qd0 = [braked.get(i, v) for i, v in enumerate(self._qd)]
+            new = self._dls_step(Jr, qd0, dtw, dt_s)
+            for i, v in braked.items():
+                new[i] = v
+        self._integrate_joints(new, dt_s)
+
+    def _dls_step(self, J: list[tuple[float, ...]], qd0: list[float],
+                  dtw: tuple[float, ...], dt_s: float) -> list[float]:
+        """Joint velocities after the twist change ``dtw`` (6,) through the columns ``J``.
+
+        Only the velocity change goes through the damped pseudo-inverse (so DLS damping does
+        not drag the motion); the null-space (self-motion) velocity is damped separately.
+        A = J J^T + lambda^2 I, factorised once (Cholesky) for both solves.
+        """
+        c0, c1, c2, c3, c4, c5, c6 = J
         L = _cholesky6(_dls_gram6(J, self._lam2))
         x0, x1, x2, x3, x4, x5 = _chol_solve6(L, *dtw)
         qd = [v + (c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + c[4] * x4 + c[5] * x5)
-              for v, c in zip(self._qd, J, strict=True)]
+              for v, c in zip(qd0, J, strict=True)]
         v0, v1, v2, v3, v4, v5, v6 = qd
         y0, y1, y2, y3, y4, y5 = _chol_solve6(L, *[
             c0[r] * v0 + c1[r] * v1 + c2[r] * v2 + c3[r] * v3 + c4[r] * v4 + c5[r] * v5
@@ -803,7 +847,28 @@ class KrcSim:
             qi = qd[i]
             qt = c[0] * y0 + c[1] * y1 + c[2] * y2 + c[3] * y3 + c[4] * y4 + c[5] * y5
             new.append(qi - a * (qi - qt))
-        self._integrate_joints(new, dt_s)
+        return new
+
+    def _braking(self, qd: list[float]) -> dict[int, float]:
+        """Joints whose velocity in ``qd`` exceeds the braking speed towards their limit.
+
+        Returns ``{joint index: braking speed}``: at most ``sqrt(2 a d)`` towards the limit at
+        the distance ``d`` from it (0 on the limit).
+        """
+        soft2 = self._soft2
+        q = self._q
+        out: dict[int, float] = {}
+        for i in range(7):
+            v = qd[i]
+            if v > 0.0:
+                d = _Q_MAX[i] - q[i]
+                if v * v > soft2 * d:
+                    out[i] = _sqrt(soft2 * d) if d > 0.0 else 0.0
+            elif v < 0.0:
+                d = q[i] - _Q_MIN[i]
+                if v * v > soft2 * d:
+                    out[i] = -_sqrt(soft2 * d) if d > 0.0 else 0.0
+        return out
 
     # ------------------------------------------------------------------ accessors
     # numpy snapshots of the float state (fresh arrays; not on the 1 kHz path)

@@ -2,9 +2,11 @@
 
 :class:`ReferenceKrcSim` is the numpy implementation of :class:`duav.sim.krc.KrcSim` as it was
 before the float-arithmetic rewrite (``git show 68a93f5:duav/sim/krc.py``, class ``KrcSim``;
-copied unchanged except the class name): the reference of the dynamics, the protocol and the
-safety trips.  ``tests/unit/test_krc_reference.py`` runs both in lockstep and
-``python -m duav.bench krc`` times it beside the optimised simulator.  Not for use in graphs.
+copied unchanged except the class name and issue 11's joint limits, made in both: the speed
+limit scales the whole joint velocity, and each joint brakes softly onto its limit, a braking
+joint held as a constraint of the Cartesian impedance): the reference of the dynamics, the
+protocol and the safety trips.  ``tests/unit/test_krc_reference.py`` runs both in lockstep
+and ``python -m duav.bench krc`` times it beside the optimised simulator.  Not for use in graphs.
 """
 
 from __future__ import annotations
@@ -403,7 +405,15 @@ class ReferenceKrcSim:
             self._integrate_joints(self.qd + acc * dt_s, dt_s)
 
     def _integrate_joints(self, qd: np.ndarray, dt_s: float) -> None:
-        qd = np.clip(qd, -self.cfg.max_jnt_vel_rad_s, self.cfg.max_jnt_vel_rad_s)
+        # issue 11: the speed limit scales the whole velocity (it was np.clip per joint), and
+        # each joint brakes softly onto its limit
+        peak = float(np.max(np.abs(qd)))
+        if peak > self.cfg.max_jnt_vel_rad_s:
+            qd = qd * (self.cfg.max_jnt_vel_rad_s / peak)
+        soft2 = 2.0 * self.cfg.soft_limit_acc_rad_s2
+        up = np.sqrt(soft2 * np.maximum(lwr4.Q_MAX - self.q, 0.0))
+        down = np.sqrt(soft2 * np.maximum(self.q - lwr4.Q_MIN, 0.0))
+        qd = np.minimum(np.maximum(qd, -down), up)
         q = self.q + qd * dt_s
         hit = (q > lwr4.Q_MAX) | (q < lwr4.Q_MIN)
         if np.any(hit):
@@ -435,11 +445,30 @@ class ReferenceKrcSim:
         dtwist = np.concatenate([torque / inertia, force / m]) * dt_s
         # Only the velocity change goes through the damped pseudo-inverse (so DLS damping does
         # not drag the motion); the null-space (self-motion) velocity is damped separately.
+        qd = self._dls_step(J, self.qd, dtwist, dt_s)
+        # issue 11: joints braking onto a limit are constraints (their braking speed); the
+        # wrench accelerates the arm without their columns
+        soft2 = 2.0 * cfg.soft_limit_acc_rad_s2
+        up = np.sqrt(soft2 * np.maximum(lwr4.Q_MAX - self.q, 0.0))
+        down = np.sqrt(soft2 * np.maximum(self.q - lwr4.Q_MIN, 0.0))
+        braked = ((qd > 0.0) & (qd * qd > soft2 * (lwr4.Q_MAX - self.q))) | (
+            (qd < 0.0) & (qd * qd > soft2 * (self.q - lwr4.Q_MIN)))
+        if np.any(braked):
+            bv = np.where(qd > 0.0, up, -down)
+            Jr = J.copy()
+            Jr[:, braked] = 0.0
+            qd = self._dls_step(Jr, np.where(braked, bv, self.qd), dtwist, dt_s)
+            qd[braked] = bv[braked]
+        self._integrate_joints(qd, dt_s)
+
+    def _dls_step(self, J: np.ndarray, qd0: np.ndarray, dtwist: np.ndarray,
+                  dt_s: float) -> np.ndarray:
+        cfg = self.cfg
         A = J @ J.T + cfg.dls_damping ** 2 * np.eye(6)
-        qd = self.qd + J.T @ np.linalg.solve(A, dtwist)
+        qd = qd0 + J.T @ np.linalg.solve(A, dtwist)
         qd_task = J.T @ np.linalg.solve(A, J @ qd)
         qd -= min(1.0, cfg.null_damping_1_s * dt_s) * (qd - qd_task)
-        self._integrate_joints(qd, dt_s)
+        return qd
 
     # ------------------------------------------------------------------ accessors
 
