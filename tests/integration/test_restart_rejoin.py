@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,6 @@ def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
     lp.wait_for("-> prey", timeout=120)
     pid = next(int(m.group(1)) for m in (re.search(rf"started {node} \(pid (\d+)", ln)
                                           for ln in lp.lines) if m)
-    t_kill_ns = time.time_ns()
     os.kill(pid, signal.SIGKILL)
     lp.wait_for(f"restarting '{node}'", timeout=30)
     code = lp.wait(timeout=150)
@@ -65,10 +63,10 @@ def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
     # recorded samples are 10 ms apart: the recording lost none of them.
     assert seq_losses(rec, ["duav/sim/arm"])["duav/sim/arm"] == 0
     arms = [decode(p, SimArm) for _k, _l, _p, p in iter_recording(rec, ["duav/sim/arm"])]
-    # From the kill on: the restart must not move the arm.  (Before it, near joint 3's limit
-    # on the way to Spot, the simulated arm can move 10.6 mm in 10 ms -- a KRC simulator
-    # defect of its own, issue 11's note; not what this test is about.)
-    pos = np.array([a.g_T_h[:3, 3] for a in arms if a.stamp_ns >= t_kill_ns - 100_000_000])
+    # From the start: the arm follows its commands (the simulated arm that ran away near the
+    # shoulder singularity on the way to Spot, 10.6 mm in 10 ms, is fixed: test_krc_limits)
+    # and the restart does not move it.
+    pos = np.array([a.g_T_h[:3, 3] for a in arms])
     jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
     assert jumps.max() < 0.01, (jumps.max(), int(jumps.argmax()))
     trips = sum(max(0, b.counters["trips"] - a.counters["trips"])
