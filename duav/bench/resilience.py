@@ -66,6 +66,8 @@ PHASES = ("watch", "prey", "catch")
 # before the grab in the default mission.
 DELAY_RANGE_S = {"watch": (0.2, 3.0), "prey": (0.1, 1.5), "catch": (0.05, 0.6)}
 GRAB_TOL_M, GRAB_TOL_DEG = 0.01, 5.0
+FRI_CMD = 2  # FRI_STATE command mode
+QUALITY_NAMES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
 IMAGE_KEYS = ("camera/image",)
 
 
@@ -81,7 +83,9 @@ class Cell:
     duration_s: float = 0.0
     proxy: dict[str, float] = field(default_factory=dict)
     burner: bool = False
-    expect: str = "catch"  # catch, or stop (the fri loop: the graph stops, the arm is held)
+    # catch; stop (the fri loop: the graph stops, the arm is held); refuse (the KRC never
+    # grants command mode at the link's quality, and the arm is held)
+    expect: str = "catch"
 
 
 def matrix() -> dict[str, Cell]:
@@ -97,7 +101,13 @@ def matrix() -> dict[str, Cell]:
         Cell("imu-gap", "params", node="drone_sim", phase="prey",
              on={"imu_paused": True}, off={"imu_paused": False}, duration_s=0.5),
         Cell("krc-loss", "whole", proxy={"loss_burst_len": 5, "loss_burst_every_s": 2.0}),
-        Cell("krc-delay", "whole", proxy={"delay_ms": 0.3, "jitter_ms": 0.15}),
+        # A direct cable or one switch (the thesis's "as small as possible" network):
+        # ~0.1 ms each way, jitter +-0.05 ms; the round trip stays under the 0.5 ms the KRC
+        # allows PERFECT quality at a 1 ms cycle.  At 0.3 +- 0.15 ms each way the round trip
+        # (~0.7 ms) is OK quality: the KRL program refuses command mode, the arm is held.
+        Cell("krc-delay", "whole", proxy={"delay_ms": 0.1, "jitter_ms": 0.05}),
+        Cell("krc-delay-0.3", "whole", proxy={"delay_ms": 0.3, "jitter_ms": 0.15},
+             expect="refuse"),
         Cell("krc-dup", "whole", proxy={"dup_prob": 0.05}),
         Cell("krc-reorder", "whole", proxy={"reorder_prob": 0.02, "reorder_ms": 1.5}),
         Cell("cpu-burner", "whole", burner=True),
@@ -162,6 +172,11 @@ class Observer:
         self.max_step_urad = 0
         self.trips = 0
         self._last_trips = 0
+        # the FRI link as the KRC judged it: quality of every truth sample, command mode seen,
+        # the KRC's reply-latency histogram (cumulative, of the latest KRC process)
+        self.quality_counts: collections.Counter[int] = collections.Counter()
+        self.cmd_samples = 0
+        self.latency_hist_us: dict[str, int] = {}
         self.changed = threading.Event()
 
     def on_strategy(self, _key: str, payload: bytes, _recv_ns: int) -> None:
@@ -200,6 +215,9 @@ class Observer:
             return
         with self.lock:
             self.arm.append((m.stamp_ns, np.array(m.g_T_h)))
+            self.quality_counts[int(m.quality)] += 1
+            self.cmd_samples += int(m.fri_state == FRI_CMD)
+            self.latency_hist_us = dict(m.latency_hist_us)
             c = m.counters
             self.arm_counters = dict(c)
             self.max_step_um = max(self.max_step_um, int(c.get("max_cmd_step_um", 0)))
@@ -415,6 +433,88 @@ def _inject(cell: Cell, rng: np.random.Generator, launch: Launch, obs: Observer,
     return f
 
 
+def quality_tiers(sample_time_s: float = 0.001) -> dict[str, str]:
+    """The simulated KRC's quality tiers (its default thresholds) at ``sample_time_s``."""
+    from duav.sim.krc import KrcConfig
+
+    c = KrcConfig()
+    t_ms = sample_time_s * 1e3
+    return {
+        "PERFECT": f"answers >= {c.perfect_answer_rate:.0%} and mean reply latency <= "
+                   f"{c.perfect_latency_frac * t_ms:.2f} ms",
+        "OK": f"answers >= {c.ok_answer_rate:.0%} and mean reply latency <= "
+              f"{c.ok_latency_frac * t_ms:.2f} ms",
+        "BAD": f"answers >= {c.bad_answer_rate:.0%}",
+        "UNACCEPTABLE": f"answers < {c.bad_answer_rate:.0%} (a reply later than the next "
+                        f"MSR, {t_ms:g} ms, is a miss)",
+        "command mode": f"quality >= {c.command_quality.name} (friStart)",
+    }
+
+
+def link_summary(quality_counts: dict[int, int], cmd_samples: int,
+                 latency_hist_us: dict[str, int], counters: dict[str, int],
+                 sample_time_s: float = 0.001) -> dict[str, Any]:
+    """The FRI link of a run as the KRC saw it, and why command mode was or was not granted.
+
+    Parameters
+    ----------
+    quality_counts : truth samples per FRI_QUALITY value (0..3)
+    cmd_samples : truth samples in command mode
+    latency_hist_us : the KRC's reply-latency histogram, ``{bin start [us]: count}``
+    counters : the KRC's last counters (sent, replies, missed, late, refused_starts, ...)
+    """
+    from duav.sim.krc import KrcConfig
+
+    c = KrcConfig()
+    n = sum(quality_counts.values())
+    seen = {QUALITY_NAMES.get(q, str(q)): round(k / n, 3)
+            for q, k in sorted(quality_counts.items(), reverse=True) if k} if n else {}
+    best = max((q for q, k in quality_counts.items() if k), default=None)
+    lat = sorted((float(b), int(k)) for b, k in latency_hist_us.items() if int(k) > 0)
+    tot = sum(k for _b, k in lat)
+    mean_ms = p99_ms = None
+    if tot:
+        bin_us = c.hist_bin_us
+        mean_ms = sum((b + bin_us / 2) * k for b, k in lat) / tot / 1e3
+        acc, p99_ms = 0, lat[-1][0] / 1e3
+        for b, k in lat:
+            acc += k
+            if acc >= 0.99 * tot:
+                p99_ms = (b + bin_us) / 1e3
+                break
+    sent = int(counters.get("sent", 0))
+    answered = int(counters.get("replies", 0)) / sent if sent else None
+    out: dict[str, Any] = {
+        "command_mode": cmd_samples > 0, "quality_seen": seen,
+        "best_quality": QUALITY_NAMES.get(best) if best is not None else None,
+        "reply_latency_mean_ms": None if mean_ms is None else round(mean_ms, 3),
+        "reply_latency_p99_ms": None if p99_ms is None else round(p99_ms, 3),
+        "answered": None if answered is None else round(answered, 4),
+        "missed": int(counters.get("missed", 0)), "late": int(counters.get("late", 0)),
+        "refused_starts": int(counters.get("refused_starts", 0)),
+    }
+    need = c.command_quality
+    if cmd_samples:
+        out["why"] = f"command mode granted (quality {out['best_quality']})"
+    elif best is None:
+        out["why"] = "no KRC truth seen"
+    elif best >= need:
+        out["why"] = (f"quality reached {QUALITY_NAMES[best]} but command mode was not "
+                      f"granted ({out['refused_starts']} refused starts: pose, flags or "
+                      f"power)")
+    else:
+        lim = c.perfect_latency_frac * sample_time_s * 1e3
+        parts = [f"quality at best {QUALITY_NAMES[best]} < {need.name} required for "
+                 f"command mode"]
+        if mean_ms is not None and mean_ms > lim:
+            parts.append(f"mean reply latency {mean_ms:.3f} ms > {lim:.2f} ms")
+        if answered is not None and answered < c.perfect_answer_rate:
+            parts.append(f"answered {answered:.1%} < {c.perfect_answer_rate:.0%}")
+        out["why"] = ": ".join(parts[:1]) + (" (" + ", ".join(parts[1:]) + ")"
+                                             if parts[1:] else "")
+    return out
+
+
 def _evaluate(cell: Cell, launch: Launch, obs: Observer, fault: dict[str, Any],
               t_launch: float) -> dict[str, Any]:
     t0 = launch.ready_t
@@ -465,9 +565,21 @@ def _evaluate(cell: Cell, launch: Launch, obs: Observer, fault: dict[str, Any],
     r["max_cmd_step_mm"] = obs.max_step_um / 1e3
     r["max_cmd_step_mrad"] = obs.max_step_urad / 1e3
     r["krc_trips"] = obs.trips
+    with obs.lock:
+        r["fri_link"] = link_summary(dict(obs.quality_counts), obs.cmd_samples,
+                                     obs.latency_hist_us, obs.arm_counters)
+        arm = [T[:3, 3] for _s, T in obs.arm]
     if cell.expect == "stop":
         r.update(_judge_stop(launch, obs, fault))
-    r["pass"] = r["caught"] if cell.expect == "catch" else r.get("stopped_and_held", False)
+        r["pass"] = r.get("stopped_and_held", False)
+    elif cell.expect == "refuse":
+        # the KRC refuses command mode at this link quality: no motion, no catch, no trip
+        drift = (max(float(np.linalg.norm(p - arm[0])) for p in arm) * 1e3) if arm else None
+        r["arm_drift_mm"] = None if drift is None else round(drift, 2)
+        r["pass"] = bool(not r["fri_link"]["command_mode"] and not r["caught"]
+                         and r["krc_trips"] == 0 and drift is not None and drift < 1.0)
+    else:
+        r["pass"] = r["caught"]
     r["tail"] = [ln for ln in launch.lines if ln.startswith("[launcher]")][-12:]
     return r
 
@@ -558,6 +670,14 @@ def summarize(cell: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         "trips": sum(r.get("krc_trips", 0) for r in runs),
         "disagree": sum(r.get("disagreements", 0) for r in runs),
         "rec_lost_max": max(lost) if lost else float("nan"),
+        "fri_command_runs": sum(1 for r in runs if r.get("fri_link", {}).get("command_mode")),
+        "fri_best_quality": sorted({str(r.get("fri_link", {}).get("best_quality"))
+                                    for r in runs}),
+        "fri_latency_mean_ms_max": max((r["fri_link"]["reply_latency_mean_ms"] for r in runs
+                                        if r.get("fri_link", {}).get("reply_latency_mean_ms")
+                                        is not None), default=float("nan")),
+        "fri_why": sorted({r.get("fri_link", {}).get("why", "") for r in runs
+                           if not r.get("fri_link", {}).get("command_mode")}),
     }
 
 
@@ -587,10 +707,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                       f"{'PASS' if r['pass'] else 'FAIL'} catch {r.get('t_catch_s')} s, "
                       f"recovery {r.get('recovery_s')} s, step {r['max_cmd_step_mm']:.3f} mm, "
                       f"rec lost {r['recorder_lost'].get('lost')}, load "
-                      f"{r['load_before'][0]:.1f}", file=sys.stderr, flush=True)
+                      f"{r['load_before'][0]:.1f}; FRI: {r['fri_link']['why']}",
+                      file=sys.stderr, flush=True)
     rows = [summarize(c.name, [r for r in runs if r["cell"] == c.name]) for c in cells]
     return {"rows": rows, "runs": runs, "cells": [c.name for c in cells], "seeds": seeds,
             "skipped_for_budget": skipped, "loop_step_limit_mm": 0.5,
+            "fri_quality_tiers": quality_tiers(),
             "loop_step_limit_mrad": 1.0, "wall_s": round(time.monotonic() - t_start, 1),
             "percentiles_t_catch": percentiles([r["t_catch_s"] for r in runs
                                                 if r.get("t_catch_s") is not None])}

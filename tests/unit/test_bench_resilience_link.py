@@ -1,0 +1,118 @@
+"""The resilience bench's KRC-delay cells and its report of the FRI link (issue 11 item 2).
+
+The KRC grants command mode only at quality PERFECT, which at a 1 ms cycle needs the
+mean reply latency <= 0.5 ms.  The impairment proxy delays *both* directions, so the
+seed's 0.3 +- 0.15 ms cell made a ~0.7 ms round trip: quality OK, command mode refused --
+the KRC's correct behaviour, not a defect.  Here each cell's own impairment schedule
+(``duav.sim.netem.Impairment``, seeded) times the replies of an in-process KRC; the
+quality it reaches and the bench's explanation are checked against the thresholds.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from duav.bench.resilience import link_summary, matrix, quality_tiers
+from duav.fri import codec as C  # noqa: N812
+from duav.sim.krc import KrcConfig, KrcSim
+from duav.sim.netem import ImpairConfig, Impairment
+
+T_NS = 1_000_000
+ADDR = ("127.0.0.1", 49938)
+REMOTE_NS = 60_000  # the remote's own answer time and both loopback stacks (measured ~50 us)
+
+
+def _reply(w: C.CmdWriter, msr: tuple, seq: int) -> bytes:
+    v = w.values
+    v[C.I_SEND_SEQ] = seq
+    v[C.I_REFL_SEQ] = msr[C.I_SEND_SEQ]
+    v[C.CMD_I_FLAGS] = C.FLAGS_FOR_MODE[C.ControlMode.CART_IMPEDANCE]
+    v[C.I_KRL_INT0 + C.KRL_INT_STRATEGY] = int(C.ControlMode.CART_IMPEDANCE)
+    v[C.I_KRL_INT0 + C.KRL_INT_REQUEST] = int(C.KrlRequest.COMMAND)
+    v[C.CMD_S_CART] = list(msr[C.MSR_S_MSR_CART])
+    v[C.CMD_S_JNT] = list(msr[C.MSR_S_CMD_JNT])
+    v[C.CMD_S_CART_STIFF] = [2000.0, 2000.0, 2000.0, 200.0, 200.0, 200.0]
+    v[C.CMD_S_CART_DAMP] = [0.7] * 6
+    v[C.CMD_S_JNT_STIFF] = [1000.0] * 7
+    v[C.CMD_S_JNT_DAMP] = [0.7] * 7
+    return bytes(w.pack())
+
+
+def run_link(imp: dict[str, float], seed: int, cycles: int = 1500) -> dict:
+    """A KRC whose replies come back through the cell's impairment, both directions.
+
+    Returns the bench's link summary of the run (as the observer would build it).
+    """
+    cfg = ImpairConfig(**imp)
+    up, down = Impairment(cfg, seed), Impairment(cfg, seed + 1_000_003)
+    k = KrcSim(KrcConfig())
+    w = C.CmdWriter()
+    counts: dict[int, int] = {}
+    cmd = 0
+    now = 0
+    seq = 0
+    for _ in range(cycles):
+        data = k.on_cycle(now)
+        assert data is not None
+        msr = C.MSR_STRUCT.unpack_from(data)
+        for t_up in up.plan(now):  # MSR at the remote (maybe twice, maybe never)
+            for t_back in down.plan(t_up + REMOTE_NS):
+                seq = C.seq_next(seq)
+                k.on_cmd(_reply(w, msr, seq), ADDR, t_back)
+        k.step_dynamics(T_NS * 1e-9)
+        counts[int(k.quality)] = counts.get(int(k.quality), 0) + 1
+        cmd += int(k.fri_state == C.FriState.CMD)
+        now += T_NS
+    st = k.stats()
+    counters = {f: int(getattr(st, f)) for f in ("sent", "replies", "missed", "late",
+                                                 "refused_starts")}
+    hist = {f"{i * k.cfg.hist_bin_us:g}": n for i, n in enumerate(k.hist) if n}
+    return link_summary(counts, cmd, hist, counters)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_krc_delay_cell_is_a_small_network_and_gets_command_mode(seed: int) -> None:
+    cell = matrix()["krc-delay"]
+    assert cell.expect == "catch"
+    imp = cell.proxy
+    # a direct cable / one switch: at most 0.15 ms each way
+    assert imp["delay_ms"] + imp["jitter_ms"] <= 0.15 + 1e-12
+    s = run_link(imp, seed)
+    assert s["command_mode"], s
+    assert s["best_quality"] == "PERFECT"
+    assert s["reply_latency_mean_ms"] < 0.5 * 1.0  # the PERFECT limit at 1 ms
+    assert s["why"].startswith("command mode granted")
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_slow_link_cell_is_refused_command_mode_and_says_why(seed: int) -> None:
+    cell = matrix()["krc-delay-0.3"]
+    assert cell.expect == "refuse"
+    s = run_link(cell.proxy, seed)
+    assert not s["command_mode"], s
+    assert s["best_quality"] == "OK"
+    assert s["refused_starts"] > 0
+    # the round trip: 2 x 0.3 ms + the remote, well inside OK's 0.8 ms, above PERFECT's 0.5
+    assert 0.5 < s["reply_latency_mean_ms"] < 0.8
+    assert "OK < PERFECT" in s["why"] and "mean reply latency" in s["why"], s["why"]
+
+
+def test_losses_beyond_the_tiers_are_named() -> None:
+    """Half the replies lost: quality never above BAD, and the bench says so."""
+    s = run_link({"loss_prob": 0.5}, seed=4, cycles=600)
+    assert not s["command_mode"]
+    assert s["best_quality"] in ("UNACCEPTABLE", "BAD")
+    assert "answered" in s["why"]
+    assert s["answered"] == pytest.approx(0.25, abs=0.06)  # each direction loses half
+
+
+def test_quality_tiers_follow_the_krc_thresholds() -> None:
+    t = quality_tiers(0.001)
+    assert "0.50 ms" in t["PERFECT"] and "98%" in t["PERFECT"]
+    assert "0.80 ms" in t["OK"] and "PERFECT" in t["command mode"]
+    assert "2.50 ms" in quality_tiers(0.005)["PERFECT"]
+
+
+def test_link_summary_without_truth() -> None:
+    s = link_summary({}, 0, {}, {})
+    assert s["why"] == "no KRC truth seen" and s["best_quality"] is None
