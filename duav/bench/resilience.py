@@ -303,6 +303,16 @@ def _proxy(listen: int, to: int, seed: int, imp: dict[str, float]) -> subprocess
     return p
 
 
+def _operator_login() -> dict[str, str]:
+    """The observer's login on a graph with security on: the ``operator`` user of the
+    credentials directory (the bench's own, see :func:`run`), which the launcher made;
+    {} when there is none (a graph with security off)."""
+    from duav.security.credentials import load_users, security_dir
+
+    pw = load_users(security_dir()).get("operator")
+    return {"user": "operator", "password": pw} if pw else {}
+
+
 def _wait(pred: Any, timeout: float, ev: threading.Event, stop: threading.Event) -> bool:
     deadline = time.monotonic() + timeout
     while not stop.is_set():
@@ -353,7 +363,7 @@ def run_one(cell: Cell, seed: int, args: argparse.Namespace, workdir: Path) -> d
         ready = _wait(lambda: launch.ready_t is not None or launch.done.is_set(), 60.0,
                       threading.Event(), stop)
         if ready and launch.ready_t is not None:
-            client = GraphClient([f"tcp/127.0.0.1:{zport}"])
+            client = GraphClient([f"tcp/127.0.0.1:{zport}"], **_operator_login())
             client.subscribe("strategy/state", obs.on_strategy)
             client.subscribe("sim/drone", obs.on_drone)
             client.subscribe("sim/arm", obs.on_arm)
@@ -504,8 +514,9 @@ def link_summary(quality_counts: dict[int, int], cmd_samples: int,
                       f"power)")
     else:
         lim = c.perfect_latency_frac * sample_time_s * 1e3
+        most, share = max(seen.items(), key=lambda kv: kv[1])
         parts = [f"quality at best {QUALITY_NAMES[best]} < {need.name} required for "
-                 f"command mode"]
+                 f"command mode, {most} {share:.0%} of the time"]
         if mean_ms is not None and mean_ms > lim:
             parts.append(f"mean reply latency {mean_ms:.3f} ms > {lim:.2f} ms")
         if answered is not None and answered < c.perfect_answer_rate:
@@ -681,6 +692,19 @@ def summarize(cell: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+@contextlib.contextmanager
+def _env(name: str, value: str) -> Any:
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     cells = select_cells(args.cells)
     if args.list:
@@ -691,7 +715,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     t_start = time.monotonic()
     runs: list[dict[str, Any]] = []
     skipped = 0
-    with tempfile.TemporaryDirectory(prefix="duav-resil-") as tmp:
+    from duav.security.credentials import ENV_DIR
+
+    with tempfile.TemporaryDirectory(prefix="duav-resil-") as tmp, _env(
+            ENV_DIR, os.environ.get(ENV_DIR) or str(Path(tmp) / "security")):
+        # graphs with security on: the launchers make their credentials in the bench's own
+        # directory (never the user's ~/.config/duav), the observer logs in from it
         # Seed-major order: every cell gets its first seeds before any gets more, so a
         # budget that runs out leaves an even matrix.
         for seed in seeds:

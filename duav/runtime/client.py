@@ -20,9 +20,14 @@ from duav.runtime.zsession import open_session
 class GraphClient:
     """A client session on a running graph (``connect``: the launcher's endpoints)."""
 
-    def __init__(self, connect: list[str], prefix: str = "duav") -> None:
+    def __init__(self, connect: list[str], prefix: str = "duav", user: str | None = None,
+                 password: str | None = None) -> None:
+        """``user``/``password``: authenticate (a graph with security on)."""
+        from duav.security.launch import client_config
+
         self.prefix = prefix
-        self.session = open_session("client", (), connect)
+        self.session = open_session("client", (), connect,
+                                    client_config(user, password) if user else None)
         self._subs: list[Any] = []
 
     def subscribe(self, key_rel: str, callback: Callable[[str, bytes, int], None]) -> None:
