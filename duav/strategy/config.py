@@ -182,6 +182,8 @@ class StrategyConfig(BaseModel):
     # --- Prey -> Catch: the arm must be settled on the Prey target, marker slow enough
     settle_pos_m: float = Field(0.02, gt=0.0, le=0.5)
     settle_ang_rad: float = Field(0.10, gt=0.0, le=math.pi)
+    #: never stuck in Prey: not settled on its target this long -> Spot, approach again
+    prey_settle_timeout_s: float = Field(10.0, gt=0.0, le=600.0)
     catch_max_marker_speed_mps: float = Field(0.3, ge=0.0, le=5.0)
     #: Prey -> Catch only if the constant-velocity prediction is expected to hold:
     #: 0.5 |a_est| T^2 <= catch_max_pred_error_m, T the time the aim relies on prediction

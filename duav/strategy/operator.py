@@ -76,6 +76,7 @@ class StrategyOperator:
         self._g_T_cmd: np.ndarray | None = None
         self._adv: tuple[Strategy, int] | None = None
         self._demote_since_ns: int | None = None
+        self._unsettled_since_ns: int | None = None  # Prey: since when not settled
         self._events: list[StrategyEvent] = []
         self._catch: CatchPlanner | None = None
         self._outcome: CatchOutcome | None = None
@@ -495,6 +496,7 @@ class StrategyOperator:
         self._since_ns = now_ns
         self._adv = None
         self._demote_since_ns = None
+        self._unsettled_since_ns = None
         if to is not Strategy.CATCH:
             self._catch = None
         if to is not Strategy.SPOT:
@@ -825,7 +827,10 @@ class StrategyOperator:
                 break
         if cand is None:
             self._adv = None
+            if s is Strategy.PREY:
+                self._prey_stuck(now_ns, est, tg)
             return
+        self._unsettled_since_ns = None
         if self._adv is None or self._adv[0] is not cand:
             self._adv = (cand, now_ns)
         held = (now_ns - self._adv[1]) * 1e-9
@@ -841,6 +846,25 @@ class StrategyOperator:
             self._go(cand, now_ns, f"{reason} (estimator and setpoint generator agree)")
             if cand is Strategy.CATCH:
                 self._catch = CatchPlanner(cfg, est, now_ns)
+
+    def _prey_stuck(self, now_ns: int, est: Estimate, tg: dict[str, Any]) -> None:
+        """Never stuck in Prey: an arm that does not settle on its Prey target for
+        ``prey_settle_timeout_s`` (its joints on their limits, near the shoulder
+        singularity, can hold the flange 1-2 cm and 10-20 deg off for minutes) goes back to
+        Spot, whose way there unwinds the joints, and approaches again.  Waiting for a
+        calm marker or for a target at the edge of the reachable space is not stuck."""
+        ok, why = self._sp_ok(Strategy.CATCH, est, tg, now_ns, keep=False)
+        if ok or not why.startswith("not settled"):
+            self._unsettled_since_ns = None
+            return
+        if self._unsettled_since_ns is None:
+            self._unsettled_since_ns = now_ns
+            return
+        waited = (now_ns - self._unsettled_since_ns) * 1e-9
+        if waited >= self.cfg.prey_settle_timeout_s:
+            self._n["prey_unsettled"] += 1
+            self._go(Strategy.SPOT, now_ns, f"{why} for {waited:.1f} s: back to Spot to "
+                     "approach again")
 
     def _step_catch(self, now_ns: int, arm_ok: bool
                     ) -> tuple[np.ndarray | None, str, str, PathLimits]:

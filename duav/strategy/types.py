@@ -127,6 +127,7 @@ class StrategyCounters:
     releases: int = 0  # grabber opened (a held drone let go, or after a failed attempt)
     grabs_aborted: int = 0  # the trigger was reached but the predicted error was too large
     tracks_lost: int = 0  # a following strategy lost a usable pose
+    prey_unsettled: int = 0  # Prey never settled on its target: back to Spot
     tracks_reacquired: int = 0  # ... and got it back before lost_timeout_s
     reacquire_steps: int = 0  # steps spent aiming/backing off/searching for a lost track
     spot_search_steps: int = 0

@@ -453,3 +453,55 @@ def test_out_of_order_estimates_are_ignored() -> None:
     ok, why = op.on_estimate(T0 - 1, marker_pose(MID), np.zeros(3), COV_GOOD, True, 0.0)
     assert not ok and "out of order" in why
     assert op.counters.estimates_out_of_order == 1
+
+
+class _OffArm(Driver):
+    """An arm that reaches every commanded position but stays ``tilt_rad`` rotated about its
+    x axis (joints on their limits near the shoulder singularity: the real graph's soak held
+    the flange 1-2 cm and 11-17 deg off its Prey target for 5 minutes)."""
+
+    def __init__(self, tilt_rad: float, **cfg: object) -> None:
+        super().__init__(**cfg)
+        c, s = np.cos(tilt_rad), np.sin(tilt_rad)
+        self.off = np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+    def run(self, seconds, est, until=None):
+        out = None
+        for k in range(int(round(seconds * 100))):
+            self.now += DT_NS
+            e = est(k * 0.01) if callable(est) else est
+            self.op.on_arm_state(self.now, self.g_T_h)
+            self.op.on_estimate(self.now, marker_pose(e.p), np.zeros(3), COV_GOOD, True, 0.05)
+            out = self.op.step(self.now)
+            self.outs.append(out)
+            if out.g_T_s is not None:
+                self.g_T_h = np.array(out.g_T_s) @ self.off
+            if until is not None and until(out):
+                break
+        return out
+
+
+def test_an_arm_that_never_settles_in_prey_goes_back_to_spot_after_the_timeout() -> None:
+    """Issue 11 "never stuck": Prey waits for a calm marker or a target at the edge, but an
+    arm that cannot settle on its target leaves Prey after prey_settle_timeout_s."""
+    d = _OffArm(0.25, prey_settle_timeout_s=4.0)
+    d.start()
+    d.run(15.0, Est(NEAR), until=at(Strategy.PREY))
+    assert d.op.strategy is Strategy.PREY
+    t_prey = d.now
+    d.run(3.5, Est(NEAR))
+    assert d.op.strategy is Strategy.PREY  # waits within the timeout
+    d.run(2.0, Est(NEAR), until=at(Strategy.SPOT))
+    assert d.op.strategy is Strategy.SPOT
+    assert "not settled on prey target" in d.reasons()[-1], d.reasons()
+    assert 4.0 <= (d.now - t_prey) * 1e-9 <= 5.5
+    assert d.op.counters.prey_unsettled == 1
+    assert "catch" not in [t for _, t in d.transitions()]
+
+
+def test_an_arm_slightly_off_settles_and_catches_no_timeout() -> None:
+    """The control: 0.05 rad off is inside settle_ang_rad, the catch follows as usual."""
+    d = _OffArm(0.05, prey_settle_timeout_s=4.0)
+    d.start()
+    d.run(25.0, Est(NEAR), until=at(Strategy.CATCH))
+    assert d.op.strategy is Strategy.CATCH and d.op.counters.prey_unsettled == 0
