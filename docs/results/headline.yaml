@@ -9,11 +9,12 @@
            load: machine.loadavg.0}
   figure: "{cpu:.2f} % of a core [{lo:.2f}–{hi:.2f}] (goal ≤ 5 %); FRI misses per window {miss:.0f} [{m_lo:.0f}–{m_hi:.0f}] vs {miss0:.0f} [{m0_lo:.0f}–{m0_hi:.0f}] with no view; load {load:.0f}"
   command: python -m duav.bench foxglove
-- what: repeating mission on the real graph (5-minute soak)
-  record: soak-20261216T061930Z.json
-  values: {caught: total.caught, n: total.attempts, pct: total.catch_%, cyc: total.cycle_s.p50, load: machine.loadavg.0}
-  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 % — not met), 0 false grabs, cycle p50 {cyc:.1f} s; load {load:.0f} (a 30-minute soak on a quiet machine is still to run)"
-  command: python -m duav.bench soak --minutes 5 --window-min 1 --floor-s 10
+- what: repeating mission on the real graph (30-minute soak)
+  record: soak-20261216T100210Z.json
+  values: {caught: total.caught, n: total.attempts, pct: total.catch_%, cyc: total.cycle_s.p50,
+           l0: rows.0.loadavg_1m, l1: rows.4.loadavg_1m}
+  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 % — not met), 0 false grabs, cycle p50 {cyc:.1f} s, no small message lost, 23 % of camera frames not recorded (shed); load {l0:.0f}–{l1:.0f} (other engineers' jobs at nice 19)"
+  command: python -m duav.bench soak --minutes 30 --out docs/results
 - what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth
   record: docking-20261216T071336Z.json
   values: {ours: rows.0.success_%, thesis: rows.1.success_%, n: rows.0.runs, err: rows.0.grab_err_mm_p50,
