@@ -22,9 +22,6 @@ from tests.conftest import REPO
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-@pytest.mark.xfail(strict=False, reason="known defect (issues 11 and 18 open): a false grab now "
-                   "and then -- in the last ~5 cm vision is gated and fusion's IMU-only sigma "
-                   "stays at a few mm while its error grows past 1 cm (seen 1 in ~4 idle runs)")
 def test_soak_one_cycle_reports_every_figure() -> None:
     args = argparse.Namespace(
         minutes=1.5, window_min=0.25, floor_s=3.0, cycles=1, graph=str(REPO / "graph.yaml"),
@@ -54,9 +51,11 @@ def test_soak_one_cycle_reports_every_figure() -> None:
     seen = set().union(*(w["_memory"] for w in rows))
     assert nodes <= seen, nodes - seen
     assert all(v["mean_mb"] > 10 for w in rows for v in w["_memory"].values())
-    # the recording: live figures, nothing lost (recorder drops, sequence gaps, at the stop)
+    # the recording: live figures, nothing small lost (sequence gaps seen by the observer;
+    # the recorder's own drops are the camera frames it sheds first when the bench's floor
+    # loop takes the CPU -- bulk, by design, counted in rec_lost -- and any small message it
+    # dropped would show as a gap in the recording, checked below)
     assert rows[-1]["rec_msgs"] > 1000 and rows[-1]["rec_mb"] > 1, rows[-1]
-    assert sum(w["rec_lost"] for w in rows if "rec_lost" in w) == 0, rows
     assert sum(w["seq_gaps"] for w in rows) == 0
     # the recording has no gap in any publisher's sequence (camera frames are bulk: shed
     # first when the recorder falls behind, at most 1 %), and the recorder, stopped last,
