@@ -26,7 +26,6 @@ Steps of the colour detector (``method="dots"``):
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -234,18 +233,24 @@ def _nonzero_xy(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _regions(mask: np.ndarray, min_area: float, max_regions: int
              ) -> Iterator[tuple[np.ndarray, tuple[int, int, int, int], int]]:
     """Connected regions of ``mask`` with >= ``min_area`` pixels, largest first (at most
-    ``max_regions``), lazily: (0/255 mask of the region over the whole image, bbox (x, y, w,
-    h), area). The caller usually stops at the first (the marker)."""
-    n, labels = _labels(mask)
+    ``max_regions``), lazily: (0/255 mask of the region inside its bbox, bbox (x, y, w, h),
+    area). The caller usually stops at the first (the marker).
+
+    One labelling with stats; each region's mask is compared inside its own bbox only (a
+    comparison over the whole crop per region cost more than the rest of the region's tests
+    in cluttered frames)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n < 2:
         return
-    area = np.bincount(labels.ravel(), minlength=n)
+    area = stats[:, cv2.CC_STAT_AREA].copy()
     area[0] = 0
     for lab in np.argsort(-area, kind="stable")[:max_regions]:
         if area[lab] < min_area or area[lab] == 0:
             return
-        comp = cv2.compare(labels, int(lab), cv2.CMP_EQ)
-        yield comp, cv2.boundingRect(comp), int(area[lab])
+        x, y, w, h = (int(v) for v in stats[lab, :4])
+        comp = cv2.compare(labels[y:y + h, x:x + w], int(lab), cv2.CMP_EQ)
+        yield comp, (x, y, w, h), int(area[lab])
 
 
 @dataclass
@@ -267,15 +272,17 @@ def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.nda
     the plate's rim onto other magenta things)."""
     px, py, hit = (a[..., sel] for a in samples)
     k = len(sel)
-    col = np.full(px.shape + (3,), np.nan)
+    col = np.full(px.shape + (3,), np.inf)
     col[hit] = crop[py[hit], px[hit]]
-    col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
+    col = np.sort(col.transpose(2, 0, 1, 3).reshape(k, -1, 3), axis=1)  # misses (inf) last
+    cnt = hit.sum(axis=(0, 1))  # (k,) samples per blob
     ring = np.zeros((k, 3))
-    anyhit = hit.any(axis=(0, 1))
-    if anyhit.any():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
+    has = cnt > 0
+    if has.any():
+        # the median of the first cnt sorted samples (as np.nanmedian, without its cost)
+        ar = np.flatnonzero(has)
+        lo, hi = (cnt[has] - 1) // 2, cnt[has] // 2
+        ring[has] = 0.5 * (col[ar, lo] + col[ar, hi])
     return ring
 
 
@@ -305,24 +312,31 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
     alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
              & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
              & (d < 24.0 * rmax))
+    # two ways to grow from each dot i (all seeds at once): nearest to i first; nearest to the
+    # whole group chosen so far (the most compact cluster)
+    ar = np.arange(k)
+    chosen = np.empty((2, k, n), np.int64)
+    valid = np.ones((2, k), bool)
+    for m, grow in enumerate(("seed", "group")):
+        free = alike.copy()
+        free[ar, ar] = False
+        cost = d.copy()
+        chosen[m, :, 0] = ar
+        for step in range(1, n):
+            valid[m] &= free.any(axis=1)
+            j = np.argmin(np.where(free, cost, np.inf), axis=1)
+            chosen[m, :, step] = j
+            free &= alike[j]
+            free[ar, j] = False
+            if grow == "group":
+                cost += d[j]
     seen: set[tuple[int, ...]] = set()
     groups: list[tuple[float, np.ndarray]] = []
     for i in range(k):
-        # two ways to grow from dot i: nearest to i first; nearest to the whole group chosen
-        # so far (the most compact cluster)
-        for grow in ("seed", "group"):
-            chosen = [i]
-            free = alike[i].copy()
-            free[i] = False
-            while len(chosen) < n and free.any():
-                cost = d[i] if grow == "seed" else d[chosen].sum(axis=0)
-                j = int(np.argmin(np.where(free, cost, np.inf)))
-                chosen.append(j)
-                free &= alike[j]
-                free[j] = False
-            if len(chosen) < n:
+        for m in range(2):
+            if not valid[m, i]:
                 continue
-            key = tuple(sorted(chosen))
+            key = tuple(sorted(chosen[m, i].tolist()))
             if key in seen:
                 continue
             seen.add(key)
@@ -429,10 +443,21 @@ class MarkerPipeline:
             mag_raw = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                                 cfg.magenta_v_min)
             mag = _open(mag_raw, cfg.magenta_open_px)
-            for comp_full, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px,
-                                                           cfg.max_regions):
-                comp = comp_full[by:by + bh, bx:bx + bw]
-                out = self._region(crop, hsv, mag_raw, comp, (bx, by, bw, bh), (x, y))
+            yel_crop = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
+                                 cfg.yellow_v_min)
+            i_yel: np.ndarray | None = None
+            for comp, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px,
+                                                      cfg.max_regions):
+                # early rejection: too little yellow in the region's box for the marker's dots
+                if i_yel is None:
+                    i_yel = cv2.integral(cv2.bitwise_and(yel_crop, 1))
+                n_yel = int(i_yel[by + bh, bx + bw] - i_yel[by, bx + bw] - i_yel[by + bh, bx]
+                            + i_yel[by, bx])
+                if n_yel < self.marker.n_dots * cfg.dot_min_area_px:
+                    if best.reason == Reason.NO_MAGENTA:
+                        best = _RegionOutcome(Reason.DOT_COUNT, 0)
+                    continue
+                out = self._region(crop, yel_crop, mag_raw, comp, (bx, by, bw, bh), (x, y))
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
@@ -502,7 +527,8 @@ class MarkerPipeline:
             x1, y1 = min(X1, gx0 + (bx + bw) * s + pad), min(Y1, gy0 + (by + bh) * s + pad)
             yield (x0, y0, x1 - x0, y1 - y0)
 
-    def _region(self, crop: np.ndarray, hsv: np.ndarray, mag_raw: np.ndarray, comp: np.ndarray,
+    def _region(self, crop: np.ndarray, yel_crop: np.ndarray, mag_raw: np.ndarray,
+                comp: np.ndarray,
                 bbox: tuple[int, int, int, int], origin: tuple[int, int]) -> _RegionOutcome:
         """Yellow dots inside one magenta region (bbox in crop coordinates).
 
@@ -512,9 +538,7 @@ class MarkerPipeline:
         cfg = self.config
         nd_model = self.marker.n_dots
         bx, by, bw, bh = bbox
-        sub_hsv = hsv[by:by + bh, bx:bx + bw]
-        yel = _hue_mask(sub_hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
-                        cfg.yellow_v_min)
+        yel = yel_crop[by:by + bh, bx:bx + bw].copy()
         # cut out: the convex hull of the magenta region (holes = dots filled, and dots whose
         # thin magenta margin the opening ate are kept as well)
         contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -567,12 +591,16 @@ class MarkerPipeline:
         ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
               & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
                  >= cfg.dot_min_roundness))
+        if np.count_nonzero(ok) < nd_model:  # early rejection: the dot count cannot be met
+            return _RegionOutcome(Reason.DOT_COUNT, int(np.count_nonzero(ok)))
         # surrounded by plate colour: along every ray out of the blob's moment ellipse a
         # magenta pixel within a short band (a dot cut by an occluder, by the search region's
         # edge or lying on the plate's rim has rays that meet none)
         failed, ring_samples = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
                                                 my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
         ok &= failed <= cfg.dot_ring_max_failed_rays
+        if np.count_nonzero(ok) < nd_model:
+            return _RegionOutcome(Reason.DOT_COUNT, int(np.count_nonzero(ok)))
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
         idimg[ys, xs] = ids + 1
