@@ -159,15 +159,16 @@ def run(args: argparse.Namespace) -> dict:
     rows.append({"exp": "a time", "case": "dots full frame", "p50_ms": pf["p50"],
                  "p99_ms": pf["p99"], "tag_p50_ms": pt["p50"],
                  "ratio_to_tag": pf["p50"] / pt["p50"], "aruco_p50_ms": pa["p50"]})
-    rows.append({"exp": "a time", "case": "dots ROI tracking", "p50_ms": pr["p50"],
+    rows.append({"exp": "a time", "case": "dots ROI, same frame again", "p50_ms": pr["p50"],
                  "p99_ms": pr["p99"], "tag_p50_ms": pt["p50"],
                  "ratio_to_tag": pr["p50"] / pt["p50"]})
     rows.append({"exp": "a time", "case": "dots full frame, best of 3", "p50_ms": bf["p50"],
                  "p99_ms": bf["p99"], "tag_p50_ms": bt["p50"],
                  "ratio_to_tag": bf["p50"] / bt["p50"]})
-    rows.append({"exp": "a time", "case": "dots ROI tracking, best of 3", "p50_ms": br["p50"],
-                 "p99_ms": br["p99"], "tag_p50_ms": bt["p50"],
+    rows.append({"exp": "a time", "case": "dots ROI, same frame again, best of 3",
+                 "p50_ms": br["p50"], "p99_ms": br["p99"], "tag_p50_ms": bt["p50"],
                  "ratio_to_tag": br["p50"] / bt["p50"]})
+    rows += roi_tracking_rows(cam, m, tag, max(n // 2, 20), rng)
 
     # (a') marker-free cluttered frames: the cost of finding nothing
     t_none, t_none_tag = [], []
@@ -272,8 +273,57 @@ def run(args: argparse.Namespace) -> dict:
             "baselines": {"tag": "AprilTag 3 (pupil-apriltags), recommended settings",
                           "aruco": "cv2.aruco tag36h11, CORNER_REFINE_APRILTAG"},
             "loadavg_1min": _loadavg(),
-            "goals": {"full_vs_tag": "<= 0.5", "roi_p50_ms": "< 1", "t_med_mm_0.5-1m": "< 1",
-                      "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
+            "goals": {"full_vs_tag": "<= 0.5", "roi_tracking_p50_ms": "< 1",
+                      "t_med_mm_0.5-1m": "< 1", "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
+
+
+def roi_tracking_rows(cam: CameraModel, m, tag, n: int, rng: np.random.Generator
+                      ) -> list[dict]:
+    """(a'') ROI tracking as the vision node runs it: sequences of consecutive frames of a
+    moving marker (30 fps, up to 0.3 m/s and 40 deg/s), the region of interest predicted from
+    the previous poses, a full-frame search when the ROI loses the marker. Per frame our
+    pipeline, then AprilTag 3 on the same frame (interleaved); ROI frames judged by the
+    absolute rule."""
+    r = Renderer(RenderConfig(scene="office", seed=21), cam, m)
+    det = MarkerPipeline(VisionConfig(), cam, m)
+    t_roi, t_tag, t_full = [], [], []
+    frames = tracked = wrong = ok = 0
+    fallbacks0 = det.roi_fallbacks
+    seq = 20
+    for _ in range(max(n // seq, 1)):
+        T = _pose(rng, 0.4, 1.0, 35.0)
+        xi = np.concatenate([rng.uniform(-1, 1, 3) * math.radians(40.0) / 30.0,
+                             rng.uniform(-1, 1, 3) * 0.3 / 30.0 / math.sqrt(3)])
+        step = exp_se3(xi)
+        det.reset_tracking()
+        for _k in range(seq):
+            img = r.render(T).copy()
+            t0 = time.perf_counter()
+            res = det.process(img)
+            dt = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            tag(img)
+            tt = time.perf_counter() - t0
+            frames += 1
+            ok += res.ok
+            if res.roi is not None:
+                tracked += 1
+                t_roi.append(dt)
+                t_tag.append(tt)
+                wrong += res.ok and is_wrong_absolute(T, res.c_T_m)
+            else:
+                t_full.append(dt)
+            T = T @ step
+            if T[2, 3] < 0.3 or T[2, 3] > 1.3:
+                break
+    pr, pt = percentiles(np.array(t_roi) * 1e3), percentiles(np.array(t_tag) * 1e3)
+    return [{"exp": "a time", "case": "dots ROI tracking (moving marker, previous pose)",
+             "frames": frames, "roi_frames": tracked, "detected": ok,
+             "roi_fallbacks": det.roi_fallbacks - fallbacks0, "wrong_abs": wrong,
+             "p50_ms": pr.get("p50", float("nan")), "p99_ms": pr.get("p99", float("nan")),
+             "tag_p50_ms": pt.get("p50", float("nan")),
+             "ratio_to_tag": pr.get("p50", float("nan")) / pt.get("p50", float("nan"))
+             if t_roi else float("nan")}]
 
 
 def _loadavg() -> float:

@@ -82,6 +82,10 @@ class VisionConfig(BaseModel):
     coarse_downscale: int = Field(4, ge=1, le=8, description="magenta search resolution divisor")
     min_region_area_px: int = Field(300, ge=1, description="smallest magenta region, full res")
     max_regions: int = Field(24, ge=1, le=200)
+    group_swaps: bool = Field(
+        True, description="every 8-dot group of a region with more dots refused: try its "
+                          "single-swap variants with the marker's structure (hull of 4, "
+                          "no other dot inside)")
     max_dot_groups: int = Field(
         12, ge=1, le=200, description="candidate 8-dot groups tried in a region with more "
                                       "dots than the marker (clutter touching the plate)")
@@ -110,13 +114,30 @@ class VisionConfig(BaseModel):
     sigma_common_px: float = Field(
         0.05, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
                                            "px): demosaic/compression/lighting")
+    dot_sigma_floor_px: float = Field(
+        0.04, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
+                                           "tag path keeps pixel_sigma_px)")
+    sigma_dot_k: float = Field(
+        0.15, ge=0.0, le=20.0, description="per-dot 1-sigma floor grows as dots shrink: at "
+                                          "least this / sqrt(minor semi-axis [px]) px")
+    sigma_common_k: float = Field(
+        0.1, ge=0.0, le=20.0, description="common shift grows as dots shrink: at least this / "
+                                           "sqrt(median minor semi-axis [px]) px")
+    sigma_scale_k: float = Field(
+        0.05, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
+                                          "this / sqrt(median minor semi-axis [px]) px at "
+                                          "their RMS radius, times the residual scale")
+    perspective_centroid: bool = Field(
+        True, description="fit the centroid of each dot's projected disc, not the projection "
+                          "of its centre (they differ by up to ~0.2 px at 0.3 m, tilted)")
     sigma_common_per_soft_px: float = Field(
-        0.5, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
+        1.2, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
                                           "soft_sharp_px)^2 (motion blur)")
-    soft_sharp_px: float = Field(0.6, ge=0.0, le=5.0,
+    soft_sharp_px: float = Field(0.7, ge=0.0, le=5.0,
                                  description="edge softness of sharp dots [px]")
-    max_pos_std_m: float = Field(0.005, gt=0.0, description="largest 1-sigma position "
-                                 "(norm): a pose this unsure is no pose (2 x < 1 cm)")
+    max_pos_std_m: float = Field(0.008, gt=0.0, description="largest 1-sigma position "
+                                 "(norm of the 3 axes, mostly range): a pose this unsure is "
+                                 "no pose")
     max_rot_std_rad: float = Field(0.05, gt=0.0, description="largest 1-sigma rotation (norm)")
     subpixel: bool = True
     subpixel_signal: Literal["luma", "yellowness"] = Field(
@@ -263,6 +284,9 @@ class _RegionOutcome:
     others_px: list[np.ndarray] = field(default_factory=list)
     #: per set: (8, 3) blob second moments l1 >= l2 [px^2] and failed surround rays
     dot_info: list[np.ndarray] = field(default_factory=list)
+    #: more dots than the marker's: (pool centres (k, 2), pool info (k, 4), pool index of each
+    #: set (8,), (M, 2) the region's other yellow blobs) for :func:`_swap_groups`
+    pool: tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray] | None = None
 
 
 def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -346,6 +370,59 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
     return [g for _, g in groups[:max_groups]]
 
 
+def _inside_quad(q: np.ndarray, p: np.ndarray, margin: float) -> np.ndarray:
+    """(M,) True where points ``p`` (M, 2) lie more than ``margin`` px inside the convex
+    quadrilateral ``q`` (4, 2) (either winding)."""
+    e = np.roll(q, -1, axis=0) - q  # (4, 2) edges
+    cr = e[None, :, 0] * (p[:, None, 1] - q[None, :, 1]) - e[None, :, 1] * (p[:, None, 0]
+                                                                          - q[None, :, 0])
+    cr = cr / np.linalg.norm(e, axis=1)[None, :]  # signed distance to each edge's line
+    return np.all(cr > margin, axis=1) | np.all(cr < -margin, axis=1)
+
+
+def _swap_groups(c: np.ndarray, r: np.ndarray, tried: list[np.ndarray], n: int,
+                 n_seed_groups: int = 12, max_variants: int = 24) -> list[np.ndarray]:
+    """Single-swap variants of the first ``n_seed_groups`` candidate groups (the greedy
+    growth's groups, all refused): one member out, one nearby dot in.
+
+    Parameters
+    ----------
+    c : (k, 2) dot centres [px]; r : (k,) major semi-axes [px]; tried : groups already tried.
+
+    The nearest-first growth takes a clutter dot just beside the plate before the plate's
+    own far corner dot (found on seeded clutter renders: all 8 dots found, the best group 7
+    of 8). A variant is kept only if it has the marker's structure: its convex hull has
+    exactly 4 corners and no other dot of the region lies inside it (the plate hides what is
+    behind it). Most compact first.
+    """
+    seen = {tuple(g.tolist()) for g in tried}
+    out: list[tuple[float, np.ndarray]] = []
+    for g in tried[:n_seed_groups]:
+        cen = c[g].mean(axis=0)
+        dist = np.linalg.norm(c - cen, axis=1)
+        rm = float(np.median(r[g]))
+        near = (dist < 1.3 * float(dist[g].max())) & (r < 1.6 * rm) & (r > rm / 1.6)
+        near[g] = False
+        for q in np.flatnonzero(near)[np.argsort(dist[near])][:8]:
+            for j in range(n):
+                v = np.sort(np.concatenate([np.delete(g, j), [q]]))
+                key = tuple(v.tolist())
+                if key in seen:
+                    continue
+                seen.add(key)
+                pts = c[v].astype(np.float32)
+                hull = cv2.convexHull(pts, returnPoints=False).ravel()
+                if len(hull) != 4:
+                    continue
+                rest = np.setdiff1d(np.arange(len(c)), v)
+                if rest.size and _inside_quad(c[v][hull], c[rest], 1.0).any():
+                    continue
+                dd = np.linalg.norm(c[v][:, None] - c[v][None], axis=2)
+                out.append((float(dd.sum() / np.mean(r[v])), v))
+    out.sort(key=lambda t: t[0])
+    return [v for _, v in out[:max_variants]]
+
+
 class MarkerPipeline:
     """Detector + pose estimator for one camera (stateful: ROI tracking).
 
@@ -366,11 +443,14 @@ class MarkerPipeline:
         self._K = camera.K.copy()
         self.counts: dict[str, int] = {r.value: 0 for r in Reason}
         self.frames = 0
+        #: frames whose ROI search failed and were searched again in full
+        self.roi_fallbacks = 0
         self._last_pts: np.ndarray | None = None
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
+        self._dot_outline_m = self.marker.dot_outline_m(16)  # (N, 16, 3)
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
@@ -394,6 +474,12 @@ class MarkerPipeline:
         """Detect the marker in one frame (H, W, 3) uint8 BGR of ``camera``'s size."""
         self.frames += 1
         res = self._process(image_bgr)
+        if not res.ok and res.roi is not None:
+            # lost inside the predicted region (fast motion, occlusion at the ROI's edge): the
+            # full frame at once, in the same frame
+            self.roi_fallbacks += 1
+            self.reset_tracking()
+            res = self._process(image_bgr)
         self.counts[res.reason] = self.counts.get(res.reason, 0) + 1
         if res.ok and self.config.roi_tracking:
             self._prev_pts = self._last_pts
@@ -436,7 +522,10 @@ class MarkerPipeline:
         cfg = self.config
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
         self._magenta_without_dots = False
-        for rect in self._coarse_candidates(img, roi):
+        # while tracking, the predicted region is the one candidate (no coarse search: the
+        # ROI is already about the plate's size)
+        rects = [roi] if roi is not None else self._coarse_candidates(img, None)
+        for rect in rects:
             x, y, w, h = rect
             crop = img[y:y + h, x:x + w]
             hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)  # only this candidate, never the frame
@@ -461,8 +550,7 @@ class MarkerPipeline:
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
-                for centres, others, info in zip(out.centres_px, out.others_px, out.dot_info,
-                                                 strict=True):
+                for centres, others, info in self._candidate_sets(out):
                     res = self._pose(centres, roi, others, info)
                     if res.ok:
                         return res
@@ -471,6 +559,19 @@ class MarkerPipeline:
         if best.reason == Reason.NO_MAGENTA and self._magenta_without_dots:
             return _fail(Reason.DOT_COUNT, roi, 0)
         return _fail(best.reason, roi, best.n_dots)
+
+    def _candidate_sets(self, out: _RegionOutcome
+                        ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(centres (8, 2), others (M, 2), info (8, 4)) of a region's candidate dot sets: the
+        groups found, then (more dots than the marker's, every group refused) their
+        single-swap variants (:func:`_swap_groups`)."""
+        yield from zip(out.centres_px, out.others_px, out.dot_info, strict=True)
+        if out.pool is None or not self.config.group_swaps:
+            return
+        c, info, tried, rest = out.pool
+        for v in _swap_groups(c, 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0)), tried,
+                              self.marker.n_dots):
+            yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
 
     def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
                            ) -> Iterator[tuple[int, int, int, int]]:
@@ -705,7 +806,8 @@ class MarkerPipeline:
             sets.append(centres[idx[g]])
             infos.append(info[idx[g]])
             others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
-        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos)
+        pool = (centres[idx], info[idx], subsets, centres[np.setdiff1d(np.flatnonzero(big), idx)])
+        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
 
     def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                     l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
@@ -797,14 +899,23 @@ class MarkerPipeline:
         cfg, K = self.config, self._K
         sig_dot = None
         if info is not None:
-            # a-priori per-dot sigma: the floor; a dot whose surround test failed on some rays
-            # (grazed, blurred over the rim) at least dot_suspect_sigma_frac x its semi-axis
+            # a-priori per-dot sigma: the floor, larger for small dots (minor semi-axis b); a
+            # dot whose surround test failed on some rays (grazed, blurred over the rim) at
+            # least dot_suspect_sigma_frac x its semi-axis
             a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+            b = 2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))
+            floor = np.maximum(cfg.dot_sigma_floor_px, cfg.sigma_dot_k / np.sqrt(b))
             sig_dot = np.where(info[:, 2] > 0,
-                               np.maximum(cfg.pixel_sigma_px, cfg.dot_suspect_sigma_frac * a),
-                               cfg.pixel_sigma_px)
-        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter,
-                            weights=None if sig_dot is None else 1.0 / sig_dot)
+                               np.maximum(floor, cfg.dot_suspect_sigma_frac * a), floor)
+        w = None if sig_dot is None else 1.0 / sig_dot
+        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter, weights=w)
+        if info is not None and cfg.perspective_centroid and np.all(np.isfinite(fit.c_T_m)) \
+                and fit.c_T_m[2, 3] > 0:
+            # a dot's image centroid is its projected disc's, not its projected centre: fit
+            # the measured centres less that offset at the pose found
+            off = self._disc_centroid_offset(fit.c_T_m)
+            if off is not None:
+                fit = pnp.refine_lm(fit.c_T_m, p_m, uv_o - off, K, cfg.lm_max_iter, weights=w)
         T = fit.c_T_m
         if not np.all(np.isfinite(T)) or T[2, 3] <= 0:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
@@ -840,18 +951,46 @@ class MarkerPipeline:
             return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
 
+    def _disc_centroid_offset(self, c_T_m: np.ndarray) -> np.ndarray | None:
+        """(N, 2) area centroid of each dot's projected disc minus the projection of its centre
+        (ideal px) at ``c_T_m``; None if a dot is behind the camera."""
+        ol = self._dot_outline_m
+        p_c = ol.reshape(-1, 3) @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+        if np.any(p_c[:, 2] <= 1e-3):
+            return None
+        K = self._K
+        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / p_c[:, 2] + K[0, 2]
+        v = K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2]
+        ctr = pnp.project_ideal(c_T_m, self.marker.dots_m, K)
+        x = u.reshape(ol.shape[:2]) - ctr[:, :1]  # relative to the centre (precision)
+        y = v.reshape(ol.shape[:2]) - ctr[:, 1:]
+        x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+        cr = x * y1 - x1 * y
+        A = cr.sum(axis=1)
+        if np.any(np.abs(A) < 1e-9):
+            return None
+        return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
+            / (3.0 * A[:, None])
+
     def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
                         sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
         """The image-noise model of the dots and the pose covariance it gives.
 
-        * per dot: ``sig_dot`` (floor / down-weighted), scaled up by the fit's normalised
-          residual when that is > 1 (``sigma_from_residual``): what this frame's noise is;
-        * shared by all dots: ``sigma_common_px + sigma_common_per_soft_px * (soft -
-          soft_sharp_px)+^2``, ``soft`` the median dot's yellow coverage in its 2-px border
-          per px of perimeter (edge softness: measured on renders 0.56 px sharp, 1.0 Bayer +
-          JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px blur, where the dots' common shift
-          was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px). A common shift moves the pose, not the
-          residuals: the residual cannot reveal it.
+        * per dot: ``sig_dot`` (the floor ``max(dot_sigma_floor_px, sigma_dot_k / sqrt(b))``, b the
+          dot's minor semi-axis [px]: small dots are noisier; down-weighted when grazed);
+        * shared by all dots, a shift: ``max(sigma_common_px, sigma_common_k / sqrt(b_med)) +
+          sigma_common_per_soft_px * (soft - soft_sharp_px)+^2``, ``soft`` the median dot's
+          yellow coverage in its 2-px border per px of perimeter (edge softness: measured on
+          renders 0.56 px sharp, 1.0 Bayer + JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px
+          blur, where the dots' common shift was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px);
+        * shared by all dots, a radial displacement (scale, read as range):
+          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius;
+        * all of it scaled up by the fit's normalised residual when that is > 1
+          (``sigma_from_residual``): a frame whose dots scatter more is noisier in every mode.
+
+        A common shift or scale moves the pose, not the residuals: the residual alone cannot
+        reveal it. Constants fitted on seeded renders (office, clutter 0.3-1.2 m, exposure
+        gain 0.5, Bayer + JPEG, 4-16 px blur) for the NEES band, checked on other seeds.
         """
         cfg = self.config
         dof = fit.residual.size - 6
@@ -861,11 +1000,16 @@ class MarkerPipeline:
             scale = max(1.0, math.sqrt(float(np.sum((fit.residual * w) ** 2)) / dof))
         sharp = info[:, 2] == 0
         soft = float(np.median(info[sharp if sharp.any() else slice(None), 3]))
-        sig_c = cfg.sigma_common_px + cfg.sigma_common_per_soft_px * max(
-            0.0, soft - cfg.soft_sharp_px) ** 2
+        b_med = float(np.median(2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))))
+        sig_c = max(cfg.sigma_common_px, cfg.sigma_common_k / math.sqrt(b_med)) \
+            + cfg.sigma_common_per_soft_px * max(0.0, soft - cfg.soft_sharp_px) ** 2
         sig = sig_dot * scale
-        cov = pnp.covariance_image_noise(fit.J, sig, sig_c)
+        sig_c *= scale
+        sig_s = cfg.sigma_scale_k / math.sqrt(b_med) * scale
+        uv = pnp.project_ideal(T, p_m, self._K)
+        cov = pnp.covariance_image_noise(fit.J, sig, sig_c, uv, sig_s)
         return cov, {"sigma_px": float(np.median(sig)), "sigma_common_px": sig_c,
+                     "sigma_scale_px": sig_s, "residual_scale": scale,
                      "soft": soft, "down_weighted": int(np.count_nonzero(~sharp))}
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:

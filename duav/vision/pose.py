@@ -192,7 +192,8 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
     return PoseFit(T, r, J, it, converged)
 
 
-def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px: float
+def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px: float,
+                           uv: np.ndarray | None = None, sigma_scale_px: float = 0.0
                            ) -> np.ndarray:
     """Pose covariance (6, 6) of the weighted least-squares fit under an image-noise model.
 
@@ -203,6 +204,10 @@ def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px:
         ``1 / sigma_px``).
     sigma_common_px : 1-sigma of a shift shared by every point (per coordinate) [px]: what
         blur, compression and demosaicing move all dots by alike, invisible in the residuals.
+    uv : (N, 2) the points [px], needed with ``sigma_scale_px``.
+    sigma_scale_px : 1-sigma of a common radial displacement (every point moved away from the
+        points' centroid by this x its distance / the RMS distance) [px]: a shared scale
+        error (edge contrast, exposure), which the pose reads as range.
 
     The estimate is ``dx = A r`` with ``A = (J^T W J)^-1 J^T W``; its covariance is
     ``A S A^T`` with ``S = diag(sigma^2) + sigma_c^2 U U^T`` (``U`` (2N, 2): the common shift).
@@ -220,6 +225,11 @@ def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px:
     if sigma_common_px > 0:
         AU = np.stack([A[:, 0::2].sum(axis=1), A[:, 1::2].sum(axis=1)], axis=1)  # (6, 2)
         cov = cov + sigma_common_px ** 2 * (AU @ AU.T)
+    if sigma_scale_px > 0 and uv is not None:
+        q = np.asarray(uv, float) - np.mean(uv, axis=0)
+        q = q / max(math.sqrt(float(np.mean(np.sum(q * q, axis=1)))), 1e-9)
+        AV = A @ q.ravel()  # (6,)
+        cov = cov + sigma_scale_px ** 2 * np.outer(AV, AV)
     return 0.5 * (cov + cov.T)
 
 
