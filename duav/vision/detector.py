@@ -450,7 +450,7 @@ class MarkerPipeline:
         self._last_T: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
-        self._dot_outline_m = self.marker.dot_outline_m(16)  # (N, 16, 3)
+        self._dot_outline_m = self.marker.dot_outline_m(32)  # (N, 32, 3)
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
