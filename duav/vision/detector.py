@@ -6,21 +6,26 @@ exceptions (only a wrong config or camera raises, at construction / :meth:`updat
 
 Steps of the colour detector (``method="dots"``):
 
-1. candidates: the predicted region of interest while tracking, else the magenta regions of a
+1. candidates: the predicted region of interest while tracking (the one candidate; a miss
+   searches the full frame in the same frame), else the magenta regions of a
    ``coarse_downscale``-times smaller copy of the frame (``coarse_downscale=1``: the thesis's
-   full-resolution threshold);
+   full-resolution threshold), ranked by how near their yellow spot count is to 8;
 2. per candidate, full resolution: BGR->HSV, magenta threshold (hue band that may wrap past
    179: two ``inRange`` ORed), morphological opening, connected magenta regions, largest first;
+   a region whose box holds too little yellow for 8 dots is rejected before any blob work;
 3. per magenta region ("cut out"): yellow threshold, opening, blobs tested for area, aspect
-   ratio (second moments), roundness (area / moment-ellipse area), a magenta ring around, and
-   the surround test (rays out of the blob must meet plate colour: partly covered / truncated
-   dots are refused or down-weighted);
+   ratio (second moments), roundness (area / moment-ellipse area), the surround test (rays
+   out of the blob must meet plate colour: partly covered / truncated dots are refused or
+   down-weighted; fewer than 8 left: rejected here), a magenta ring around;
 4. exactly 8 dots -> sub-pixel centres (coverage-weighted moments), undistorted, sorted into the
    model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`); more
-   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`);
-5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots,
-   covariance from the image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates
-   (reprojection RMS, covariance, range, no other yellow blob on the plate).
+   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`), and if
+   all are refused their single-swap variants with the marker's structure
+   (:func:`_swap_groups`);
+5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots
+   (fitting each dot's projected-disc centroid, not its projected centre), covariance from the
+   image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates (reprojection RMS,
+   covariance, range, no other yellow blob on the plate).
 """
 
 from __future__ import annotations
@@ -257,9 +262,22 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
     ``max_regions``), lazily: (0/255 mask of the region inside its bbox, bbox (x, y, w, h),
     area). The caller usually stops at the first (the marker).
 
-    One labelling with stats; each region's mask is compared inside its own bbox only (a
-    comparison over the whole crop per region cost more than the rest of the region's tests
-    in cluttered frames)."""
+    Large crops: one labelling with stats, each region's mask compared inside its own bbox only
+    (a comparison over the whole crop per region cost more than the rest of the region's tests
+    in cluttered frames); small crops (ROI): plain labelling, cheaper there."""
+    if mask.size <= 200_000:  # small (ROI) crops: plain labelling is cheaper than with stats
+        n, labels = _labels(mask)
+        if n < 2:
+            return
+        area = np.bincount(labels.ravel(), minlength=n)
+        area[0] = 0
+        for lab in np.argsort(-area, kind="stable")[:max_regions]:
+            if area[lab] < min_area or area[lab] == 0:
+                return
+            comp = cv2.compare(labels, int(lab), cv2.CMP_EQ)
+            x, y, w, h = cv2.boundingRect(comp)
+            yield comp[y:y + h, x:x + w], (x, y, w, h), int(area[lab])
+        return
     n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
         mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n < 2:
@@ -915,7 +933,9 @@ class MarkerPipeline:
             # the measured centres less that offset at the pose found
             off = self._disc_centroid_offset(fit.c_T_m)
             if off is not None:
-                fit = pnp.refine_lm(fit.c_T_m, p_m, uv_o - off, K, cfg.lm_max_iter, weights=w)
+                # a sub-pixel correction from the optimum: a few steps suffice
+                fit = pnp.refine_lm(fit.c_T_m, p_m, uv_o - off, K, min(cfg.lm_max_iter, 4),
+                                    weights=w)
         T = fit.c_T_m
         if not np.all(np.isfinite(T)) or T[2, 3] <= 0:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
