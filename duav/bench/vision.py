@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> dict:
     rows.append({"exp": "a time", "case": "dots ROI, same frame again, best of 3",
                  "p50_ms": br["p50"], "p99_ms": br["p99"], "tag_p50_ms": bt["p50"],
                  "ratio_to_tag": br["p50"] / bt["p50"]})
-    rows += roi_tracking_rows(cam, m, tag, max(n // 2, 20), rng)
+    rows += roi_tracking_rows(cam, m, tag, max(n // 5, 20), rng)
 
     # (a') marker-free cluttered frames: the cost of finding nothing
     t_none, t_none_tag = [], []
