@@ -6,27 +6,31 @@ exceptions (only a wrong config or camera raises, at construction / :meth:`updat
 
 Steps of the colour detector (``method="dots"``):
 
-1. candidates: the predicted region of interest while tracking, else the magenta regions of a
+1. candidates: the predicted region of interest while tracking (the one candidate; a miss
+   searches the full frame in the same frame), else the magenta regions of a
    ``coarse_downscale``-times smaller copy of the frame (``coarse_downscale=1``: the thesis's
-   full-resolution threshold);
+   full-resolution threshold), ranked by how near their yellow spot count is to 8;
 2. per candidate, full resolution: BGR->HSV, magenta threshold (hue band that may wrap past
    179: two ``inRange`` ORed), morphological opening, connected magenta regions, largest first;
+   a region whose box holds too little yellow for 8 dots is rejected before any blob work;
 3. per magenta region ("cut out"): yellow threshold, opening, blobs tested for area, aspect
-   ratio (second moments), roundness (area / moment-ellipse area), a magenta ring around, and
-   the surround test (rays out of the blob must meet plate colour: partly covered / truncated
-   dots are refused or down-weighted);
+   ratio (second moments), roundness (area / moment-ellipse area), the surround test (rays
+   out of the blob must meet plate colour: partly covered / truncated dots are refused or
+   down-weighted; fewer than 8 left: rejected here), a magenta ring around;
 4. exactly 8 dots -> sub-pixel centres (coverage-weighted moments), undistorted, sorted into the
    model's order (hull corners + IPPE rotation test, :func:`duav.vision.pose.order_dots`); more
-   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`);
-5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots,
-   covariance from the image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates
-   (reprojection RMS, covariance, range, no other yellow blob on the plate).
+   than 8 (clutter merged with the plate): groups of 8 alike dots (:func:`_dot_groups`), and if
+   all are refused their single-swap variants with the marker's structure
+   (:func:`_swap_groups`);
+5. pose: initial IPPE pose of the ordering (or SQPnP), weighted Levenberg-Marquardt on all dots
+   (fitting each dot's projected-disc centroid, not its projected centre), covariance from the
+   image-noise model (:meth:`MarkerPipeline._dot_covariance`), gates (reprojection RMS,
+   covariance, range, no other yellow blob on the plate).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -83,6 +87,10 @@ class VisionConfig(BaseModel):
     coarse_downscale: int = Field(4, ge=1, le=8, description="magenta search resolution divisor")
     min_region_area_px: int = Field(300, ge=1, description="smallest magenta region, full res")
     max_regions: int = Field(24, ge=1, le=200)
+    group_swaps: bool = Field(
+        True, description="every 8-dot group of a region with more dots refused: try its "
+                          "single-swap variants with the marker's structure (hull of 4, "
+                          "no other dot inside)")
     max_dot_groups: int = Field(
         12, ge=1, le=200, description="candidate 8-dot groups tried in a region with more "
                                       "dots than the marker (clutter touching the plate)")
@@ -111,13 +119,30 @@ class VisionConfig(BaseModel):
     sigma_common_px: float = Field(
         0.05, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
                                            "px): demosaic/compression/lighting")
+    dot_sigma_floor_px: float = Field(
+        0.04, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
+                                           "tag path keeps pixel_sigma_px)")
+    sigma_dot_k: float = Field(
+        0.15, ge=0.0, le=20.0, description="per-dot 1-sigma floor grows as dots shrink: at "
+                                          "least this / sqrt(minor semi-axis [px]) px")
+    sigma_common_k: float = Field(
+        0.1, ge=0.0, le=20.0, description="common shift grows as dots shrink: at least this / "
+                                           "sqrt(median minor semi-axis [px]) px")
+    sigma_scale_k: float = Field(
+        0.05, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
+                                          "this / sqrt(median minor semi-axis [px]) px at "
+                                          "their RMS radius, times the residual scale")
+    perspective_centroid: bool = Field(
+        True, description="fit the centroid of each dot's projected disc, not the projection "
+                          "of its centre (they differ by up to ~0.2 px at 0.3 m, tilted)")
     sigma_common_per_soft_px: float = Field(
-        0.5, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
+        1.2, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
                                           "soft_sharp_px)^2 (motion blur)")
-    soft_sharp_px: float = Field(0.6, ge=0.0, le=5.0,
+    soft_sharp_px: float = Field(0.7, ge=0.0, le=5.0,
                                  description="edge softness of sharp dots [px]")
-    max_pos_std_m: float = Field(0.005, gt=0.0, description="largest 1-sigma position "
-                                 "(norm): a pose this unsure is no pose (2 x < 1 cm)")
+    max_pos_std_m: float = Field(0.008, gt=0.0, description="largest 1-sigma position "
+                                 "(norm of the 3 axes, mostly range): a pose this unsure is "
+                                 "no pose")
     max_rot_std_rad: float = Field(0.05, gt=0.0, description="largest 1-sigma rotation (norm)")
     subpixel: bool = True
     subpixel_signal: Literal["luma", "yellowness"] = Field(
@@ -234,18 +259,37 @@ def _nonzero_xy(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _regions(mask: np.ndarray, min_area: float, max_regions: int
              ) -> Iterator[tuple[np.ndarray, tuple[int, int, int, int], int]]:
     """Connected regions of ``mask`` with >= ``min_area`` pixels, largest first (at most
-    ``max_regions``), lazily: (0/255 mask of the region over the whole image, bbox (x, y, w,
-    h), area). The caller usually stops at the first (the marker)."""
-    n, labels = _labels(mask)
+    ``max_regions``), lazily: (0/255 mask of the region inside its bbox, bbox (x, y, w, h),
+    area). The caller usually stops at the first (the marker).
+
+    Large crops: one labelling with stats, each region's mask compared inside its own bbox only
+    (a comparison over the whole crop per region cost more than the rest of the region's tests
+    in cluttered frames); small crops (ROI): plain labelling, cheaper there."""
+    if mask.size <= 200_000:  # small (ROI) crops: plain labelling is cheaper than with stats
+        n, labels = _labels(mask)
+        if n < 2:
+            return
+        area = np.bincount(labels.ravel(), minlength=n)
+        area[0] = 0
+        for lab in np.argsort(-area, kind="stable")[:max_regions]:
+            if area[lab] < min_area or area[lab] == 0:
+                return
+            comp = cv2.compare(labels, int(lab), cv2.CMP_EQ)
+            x, y, w, h = cv2.boundingRect(comp)
+            yield comp[y:y + h, x:x + w], (x, y, w, h), int(area[lab])
+        return
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n < 2:
         return
-    area = np.bincount(labels.ravel(), minlength=n)
+    area = stats[:, cv2.CC_STAT_AREA].copy()
     area[0] = 0
     for lab in np.argsort(-area, kind="stable")[:max_regions]:
         if area[lab] < min_area or area[lab] == 0:
             return
-        comp = cv2.compare(labels, int(lab), cv2.CMP_EQ)
-        yield comp, cv2.boundingRect(comp), int(area[lab])
+        x, y, w, h = (int(v) for v in stats[lab, :4])
+        comp = cv2.compare(labels[y:y + h, x:x + w], int(lab), cv2.CMP_EQ)
+        yield comp, (x, y, w, h), int(area[lab])
 
 
 @dataclass
@@ -258,6 +302,9 @@ class _RegionOutcome:
     others_px: list[np.ndarray] = field(default_factory=list)
     #: per set: (8, 3) blob second moments l1 >= l2 [px^2] and failed surround rays
     dot_info: list[np.ndarray] = field(default_factory=list)
+    #: more dots than the marker's: (pool centres (k, 2), pool info (k, 4), pool index of each
+    #: set (8,), (M, 2) the region's other yellow blobs) for :func:`_swap_groups`
+    pool: tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray] | None = None
 
 
 def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -267,15 +314,17 @@ def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.nda
     the plate's rim onto other magenta things)."""
     px, py, hit = (a[..., sel] for a in samples)
     k = len(sel)
-    col = np.full(px.shape + (3,), np.nan)
+    col = np.full(px.shape + (3,), np.inf)
     col[hit] = crop[py[hit], px[hit]]
-    col = col.transpose(2, 0, 1, 3).reshape(k, -1, 3)
+    col = np.sort(col.transpose(2, 0, 1, 3).reshape(k, -1, 3), axis=1)  # misses (inf) last
+    cnt = hit.sum(axis=(0, 1))  # (k,) samples per blob
     ring = np.zeros((k, 3))
-    anyhit = hit.any(axis=(0, 1))
-    if anyhit.any():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            ring[anyhit] = np.nanmedian(col[anyhit], axis=1)
+    has = cnt > 0
+    if has.any():
+        # the median of the first cnt sorted samples (as np.nanmedian, without its cost)
+        ar = np.flatnonzero(has)
+        lo, hi = (cnt[has] - 1) // 2, cnt[has] // 2
+        ring[has] = 0.5 * (col[ar, lo] + col[ar, hi])
     return ring
 
 
@@ -305,24 +354,31 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
     alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
              & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
              & (d < 24.0 * rmax))
+    # two ways to grow from each dot i (all seeds at once): nearest to i first; nearest to the
+    # whole group chosen so far (the most compact cluster)
+    ar = np.arange(k)
+    chosen = np.empty((2, k, n), np.int64)
+    valid = np.ones((2, k), bool)
+    for m, grow in enumerate(("seed", "group")):
+        free = alike.copy()
+        free[ar, ar] = False
+        cost = d.copy()
+        chosen[m, :, 0] = ar
+        for step in range(1, n):
+            valid[m] &= free.any(axis=1)
+            j = np.argmin(np.where(free, cost, np.inf), axis=1)
+            chosen[m, :, step] = j
+            free &= alike[j]
+            free[ar, j] = False
+            if grow == "group":
+                cost += d[j]
     seen: set[tuple[int, ...]] = set()
     groups: list[tuple[float, np.ndarray]] = []
     for i in range(k):
-        # two ways to grow from dot i: nearest to i first; nearest to the whole group chosen
-        # so far (the most compact cluster)
-        for grow in ("seed", "group"):
-            chosen = [i]
-            free = alike[i].copy()
-            free[i] = False
-            while len(chosen) < n and free.any():
-                cost = d[i] if grow == "seed" else d[chosen].sum(axis=0)
-                j = int(np.argmin(np.where(free, cost, np.inf)))
-                chosen.append(j)
-                free &= alike[j]
-                free[j] = False
-            if len(chosen) < n:
+        for m in range(2):
+            if not valid[m, i]:
                 continue
-            key = tuple(sorted(chosen))
+            key = tuple(sorted(chosen[m, i].tolist()))
             if key in seen:
                 continue
             seen.add(key)
@@ -330,6 +386,59 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
             groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
     groups.sort(key=lambda t: t[0])
     return [g for _, g in groups[:max_groups]]
+
+
+def _inside_quad(q: np.ndarray, p: np.ndarray, margin: float) -> np.ndarray:
+    """(M,) True where points ``p`` (M, 2) lie more than ``margin`` px inside the convex
+    quadrilateral ``q`` (4, 2) (either winding)."""
+    e = np.roll(q, -1, axis=0) - q  # (4, 2) edges
+    cr = e[None, :, 0] * (p[:, None, 1] - q[None, :, 1]) - e[None, :, 1] * (p[:, None, 0]
+                                                                          - q[None, :, 0])
+    cr = cr / np.linalg.norm(e, axis=1)[None, :]  # signed distance to each edge's line
+    return np.all(cr > margin, axis=1) | np.all(cr < -margin, axis=1)
+
+
+def _swap_groups(c: np.ndarray, r: np.ndarray, tried: list[np.ndarray], n: int,
+                 n_seed_groups: int = 12, max_variants: int = 24) -> list[np.ndarray]:
+    """Single-swap variants of the first ``n_seed_groups`` candidate groups (the greedy
+    growth's groups, all refused): one member out, one nearby dot in.
+
+    Parameters
+    ----------
+    c : (k, 2) dot centres [px]; r : (k,) major semi-axes [px]; tried : groups already tried.
+
+    The nearest-first growth takes a clutter dot just beside the plate before the plate's
+    own far corner dot (found on seeded clutter renders: all 8 dots found, the best group 7
+    of 8). A variant is kept only if it has the marker's structure: its convex hull has
+    exactly 4 corners and no other dot of the region lies inside it (the plate hides what is
+    behind it). Most compact first.
+    """
+    seen = {tuple(g.tolist()) for g in tried}
+    out: list[tuple[float, np.ndarray]] = []
+    for g in tried[:n_seed_groups]:
+        cen = c[g].mean(axis=0)
+        dist = np.linalg.norm(c - cen, axis=1)
+        rm = float(np.median(r[g]))
+        near = (dist < 1.3 * float(dist[g].max())) & (r < 1.6 * rm) & (r > rm / 1.6)
+        near[g] = False
+        for q in np.flatnonzero(near)[np.argsort(dist[near])][:8]:
+            for j in range(n):
+                v = np.sort(np.concatenate([np.delete(g, j), [q]]))
+                key = tuple(v.tolist())
+                if key in seen:
+                    continue
+                seen.add(key)
+                pts = c[v].astype(np.float32)
+                hull = cv2.convexHull(pts, returnPoints=False).ravel()
+                if len(hull) != 4:
+                    continue
+                rest = np.setdiff1d(np.arange(len(c)), v)
+                if rest.size and _inside_quad(c[v][hull], c[rest], 1.0).any():
+                    continue
+                dd = np.linalg.norm(c[v][:, None] - c[v][None], axis=2)
+                out.append((float(dd.sum() / np.mean(r[v])), v))
+    out.sort(key=lambda t: t[0])
+    return [v for _, v in out[:max_variants]]
 
 
 class MarkerPipeline:
@@ -352,11 +461,14 @@ class MarkerPipeline:
         self._K = camera.K.copy()
         self.counts: dict[str, int] = {r.value: 0 for r in Reason}
         self.frames = 0
+        #: frames whose ROI search failed and were searched again in full
+        self.roi_fallbacks = 0
         self._last_pts: np.ndarray | None = None
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
+        self._dot_outline_m = self.marker.dot_outline_m(32)  # (N, 32, 3)
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
@@ -380,6 +492,12 @@ class MarkerPipeline:
         """Detect the marker in one frame (H, W, 3) uint8 BGR of ``camera``'s size."""
         self.frames += 1
         res = self._process(image_bgr)
+        if not res.ok and res.roi is not None:
+            # lost inside the predicted region (fast motion, occlusion at the ROI's edge): the
+            # full frame at once, in the same frame
+            self.roi_fallbacks += 1
+            self.reset_tracking()
+            res = self._process(image_bgr)
         self.counts[res.reason] = self.counts.get(res.reason, 0) + 1
         if res.ok and self.config.roi_tracking:
             self._prev_pts = self._last_pts
@@ -422,22 +540,35 @@ class MarkerPipeline:
         cfg = self.config
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
         self._magenta_without_dots = False
-        for rect in self._coarse_candidates(img, roi):
+        # while tracking, the predicted region is the one candidate (no coarse search: the
+        # ROI is already about the plate's size)
+        rects = [roi] if roi is not None else self._coarse_candidates(img, None)
+        for rect in rects:
             x, y, w, h = rect
             crop = img[y:y + h, x:x + w]
             hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)  # only this candidate, never the frame
             mag_raw = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
                                 cfg.magenta_v_min)
             mag = _open(mag_raw, cfg.magenta_open_px)
-            for comp_full, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px,
-                                                           cfg.max_regions):
-                comp = comp_full[by:by + bh, bx:bx + bw]
-                out = self._region(crop, hsv, mag_raw, comp, (bx, by, bw, bh), (x, y))
+            yel_crop = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
+                                 cfg.yellow_v_min)
+            i_yel: np.ndarray | None = None
+            for comp, (bx, by, bw, bh), _ in _regions(mag, cfg.min_region_area_px,
+                                                      cfg.max_regions):
+                # early rejection: too little yellow in the region's box for the marker's dots
+                if i_yel is None:
+                    i_yel = cv2.integral(cv2.bitwise_and(yel_crop, 1))
+                n_yel = int(i_yel[by + bh, bx + bw] - i_yel[by, bx + bw] - i_yel[by + bh, bx]
+                            + i_yel[by, bx])
+                if n_yel < self.marker.n_dots * cfg.dot_min_area_px:
+                    if best.reason == Reason.NO_MAGENTA:
+                        best = _RegionOutcome(Reason.DOT_COUNT, 0)
+                    continue
+                out = self._region(crop, yel_crop, mag_raw, comp, (bx, by, bw, bh), (x, y))
                 if abs(out.n_dots - self.marker.n_dots) < abs(best.n_dots - self.marker.n_dots) \
                         or best.reason == Reason.NO_MAGENTA:
                     best = out
-                for centres, others, info in zip(out.centres_px, out.others_px, out.dot_info,
-                                                 strict=True):
+                for centres, others, info in self._candidate_sets(out):
                     res = self._pose(centres, roi, others, info)
                     if res.ok:
                         return res
@@ -446,6 +577,19 @@ class MarkerPipeline:
         if best.reason == Reason.NO_MAGENTA and self._magenta_without_dots:
             return _fail(Reason.DOT_COUNT, roi, 0)
         return _fail(best.reason, roi, best.n_dots)
+
+    def _candidate_sets(self, out: _RegionOutcome
+                        ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(centres (8, 2), others (M, 2), info (8, 4)) of a region's candidate dot sets: the
+        groups found, then (more dots than the marker's, every group refused) their
+        single-swap variants (:func:`_swap_groups`)."""
+        yield from zip(out.centres_px, out.others_px, out.dot_info, strict=True)
+        if out.pool is None or not self.config.group_swaps:
+            return
+        c, info, tried, rest = out.pool
+        for v in _swap_groups(c, 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0)), tried,
+                              self.marker.n_dots):
+            yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
 
     def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
                            ) -> Iterator[tuple[int, int, int, int]]:
@@ -502,7 +646,8 @@ class MarkerPipeline:
             x1, y1 = min(X1, gx0 + (bx + bw) * s + pad), min(Y1, gy0 + (by + bh) * s + pad)
             yield (x0, y0, x1 - x0, y1 - y0)
 
-    def _region(self, crop: np.ndarray, hsv: np.ndarray, mag_raw: np.ndarray, comp: np.ndarray,
+    def _region(self, crop: np.ndarray, yel_crop: np.ndarray, mag_raw: np.ndarray,
+                comp: np.ndarray,
                 bbox: tuple[int, int, int, int], origin: tuple[int, int]) -> _RegionOutcome:
         """Yellow dots inside one magenta region (bbox in crop coordinates).
 
@@ -512,9 +657,7 @@ class MarkerPipeline:
         cfg = self.config
         nd_model = self.marker.n_dots
         bx, by, bw, bh = bbox
-        sub_hsv = hsv[by:by + bh, bx:bx + bw]
-        yel = _hue_mask(sub_hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
-                        cfg.yellow_v_min)
+        yel = yel_crop[by:by + bh, bx:bx + bw].copy()
         # cut out: the convex hull of the magenta region (holes = dots filled, and dots whose
         # thin magenta margin the opening ate are kept as well)
         contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -567,12 +710,16 @@ class MarkerPipeline:
         ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
               & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
                  >= cfg.dot_min_roundness))
+        if np.count_nonzero(ok) < nd_model:  # early rejection: the dot count cannot be met
+            return _RegionOutcome(Reason.DOT_COUNT, int(np.count_nonzero(ok)))
         # surrounded by plate colour: along every ray out of the blob's moment ellipse a
         # magenta pixel within a short band (a dot cut by an occluder, by the search region's
         # edge or lying on the plate's rim has rays that meet none)
         failed, ring_samples = self._surrounded(crop, mag_raw, mx + st[:, 0] + bx,
                                                 my + st[:, 1] + by, l1, l2, cxx - cyy, cxy)
         ok &= failed <= cfg.dot_ring_max_failed_rays
+        if np.count_nonzero(ok) < nd_model:
+            return _RegionOutcome(Reason.DOT_COUNT, int(np.count_nonzero(ok)))
         # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
         idimg = np.zeros((bh, bw), np.uint16)
         idimg[ys, xs] = ids + 1
@@ -677,7 +824,8 @@ class MarkerPipeline:
             sets.append(centres[idx[g]])
             infos.append(info[idx[g]])
             others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
-        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos)
+        pool = (centres[idx], info[idx], subsets, centres[np.setdiff1d(np.flatnonzero(big), idx)])
+        return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
 
     def _surrounded(self, crop: np.ndarray, mag: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                     l1: np.ndarray, l2: np.ndarray, dxx_yy: np.ndarray, cxy: np.ndarray
@@ -769,14 +917,25 @@ class MarkerPipeline:
         cfg, K = self.config, self._K
         sig_dot = None
         if info is not None:
-            # a-priori per-dot sigma: the floor; a dot whose surround test failed on some rays
-            # (grazed, blurred over the rim) at least dot_suspect_sigma_frac x its semi-axis
+            # a-priori per-dot sigma: the floor, larger for small dots (minor semi-axis b); a
+            # dot whose surround test failed on some rays (grazed, blurred over the rim) at
+            # least dot_suspect_sigma_frac x its semi-axis
             a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+            b = 2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))
+            floor = np.maximum(cfg.dot_sigma_floor_px, cfg.sigma_dot_k / np.sqrt(b))
             sig_dot = np.where(info[:, 2] > 0,
-                               np.maximum(cfg.pixel_sigma_px, cfg.dot_suspect_sigma_frac * a),
-                               cfg.pixel_sigma_px)
-        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter,
-                            weights=None if sig_dot is None else 1.0 / sig_dot)
+                               np.maximum(floor, cfg.dot_suspect_sigma_frac * a), floor)
+        w = None if sig_dot is None else 1.0 / sig_dot
+        fit = pnp.refine_lm(T0, p_m, uv_o, K, cfg.lm_max_iter, weights=w)
+        if info is not None and cfg.perspective_centroid and np.all(np.isfinite(fit.c_T_m)) \
+                and fit.c_T_m[2, 3] > 0:
+            # a dot's image centroid is its projected disc's, not its projected centre: fit
+            # the measured centres less that offset at the pose found
+            off = self._disc_centroid_offset(fit.c_T_m)
+            if off is not None:
+                # a sub-pixel correction from the optimum: a few steps suffice
+                fit = pnp.refine_lm(fit.c_T_m, p_m, uv_o - off, K, min(cfg.lm_max_iter, 4),
+                                    weights=w)
         T = fit.c_T_m
         if not np.all(np.isfinite(T)) or T[2, 3] <= 0:
             return _fail(Reason.PNP_FAILED, roi, n, pts)
@@ -812,18 +971,46 @@ class MarkerPipeline:
             return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
 
+    def _disc_centroid_offset(self, c_T_m: np.ndarray) -> np.ndarray | None:
+        """(N, 2) area centroid of each dot's projected disc minus the projection of its centre
+        (ideal px) at ``c_T_m``; None if a dot is behind the camera."""
+        ol = self._dot_outline_m
+        p_c = ol.reshape(-1, 3) @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+        if np.any(p_c[:, 2] <= 1e-3):
+            return None
+        K = self._K
+        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / p_c[:, 2] + K[0, 2]
+        v = K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2]
+        ctr = pnp.project_ideal(c_T_m, self.marker.dots_m, K)
+        x = u.reshape(ol.shape[:2]) - ctr[:, :1]  # relative to the centre (precision)
+        y = v.reshape(ol.shape[:2]) - ctr[:, 1:]
+        x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+        cr = x * y1 - x1 * y
+        A = cr.sum(axis=1)
+        if np.any(np.abs(A) < 1e-9):
+            return None
+        return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
+            / (3.0 * A[:, None])
+
     def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
                         sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
         """The image-noise model of the dots and the pose covariance it gives.
 
-        * per dot: ``sig_dot`` (floor / down-weighted), scaled up by the fit's normalised
-          residual when that is > 1 (``sigma_from_residual``): what this frame's noise is;
-        * shared by all dots: ``sigma_common_px + sigma_common_per_soft_px * (soft -
-          soft_sharp_px)+^2``, ``soft`` the median dot's yellow coverage in its 2-px border
-          per px of perimeter (edge softness: measured on renders 0.56 px sharp, 1.0 Bayer +
-          JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px blur, where the dots' common shift
-          was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px). A common shift moves the pose, not the
-          residuals: the residual cannot reveal it.
+        * per dot: ``sig_dot`` (the floor ``max(dot_sigma_floor_px, sigma_dot_k / sqrt(b))``, b the
+          dot's minor semi-axis [px]: small dots are noisier; down-weighted when grazed);
+        * shared by all dots, a shift: ``max(sigma_common_px, sigma_common_k / sqrt(b_med)) +
+          sigma_common_per_soft_px * (soft - soft_sharp_px)+^2``, ``soft`` the median dot's
+          yellow coverage in its 2-px border per px of perimeter (edge softness: measured on
+          renders 0.56 px sharp, 1.0 Bayer + JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px
+          blur, where the dots' common shift was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px);
+        * shared by all dots, a radial displacement (scale, read as range):
+          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius;
+        * all of it scaled up by the fit's normalised residual when that is > 1
+          (``sigma_from_residual``): a frame whose dots scatter more is noisier in every mode.
+
+        A common shift or scale moves the pose, not the residuals: the residual alone cannot
+        reveal it. Constants fitted on seeded renders (office, clutter 0.3-1.2 m, exposure
+        gain 0.5, Bayer + JPEG, 4-16 px blur) for the NEES band, checked on other seeds.
         """
         cfg = self.config
         dof = fit.residual.size - 6
@@ -833,11 +1020,16 @@ class MarkerPipeline:
             scale = max(1.0, math.sqrt(float(np.sum((fit.residual * w) ** 2)) / dof))
         sharp = info[:, 2] == 0
         soft = float(np.median(info[sharp if sharp.any() else slice(None), 3]))
-        sig_c = cfg.sigma_common_px + cfg.sigma_common_per_soft_px * max(
-            0.0, soft - cfg.soft_sharp_px) ** 2
+        b_med = float(np.median(2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))))
+        sig_c = max(cfg.sigma_common_px, cfg.sigma_common_k / math.sqrt(b_med)) \
+            + cfg.sigma_common_per_soft_px * max(0.0, soft - cfg.soft_sharp_px) ** 2
         sig = sig_dot * scale
-        cov = pnp.covariance_image_noise(fit.J, sig, sig_c)
+        sig_c *= scale
+        sig_s = cfg.sigma_scale_k / math.sqrt(b_med) * scale
+        uv = pnp.project_ideal(T, p_m, self._K)
+        cov = pnp.covariance_image_noise(fit.J, sig, sig_c, uv, sig_s)
         return cov, {"sigma_px": float(np.median(sig)), "sigma_common_px": sig_c,
+                     "sigma_scale_px": sig_s, "residual_scale": scale,
                      "soft": soft, "down_weighted": int(np.count_nonzero(~sharp))}
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:
