@@ -36,3 +36,9 @@
            fps: graph.1.camera_fps, gbh30: graph.1.GB_per_hour_at_30fps, load: graph.1.loadavg_1min_mean}
   figure: "default mission {mission:.1f} MB (goal ≤ 150); 10-minute repeating run {mpm:.1f} MB/min, {gbh:.1f} GB an hour in its second half (goal ≤ 3), but the recorder kept only {fps:.1f} of 30 frames/s on 2 cores — every frame projected: {gbh30:.1f} GB an hour (not met); load {load:.0f}"
   command: python -m duav.bench recording --parts graph --graph-runs 1 --keep-running-s 600
+- what: transport, process to process on loopback (Node + codec vs raw zenoh-python)
+  record: transport-20261216T100948Z.json
+  values: {ours: rows.1.p50_us, raw: rows.0.p50_us, x: rows.1.x_raw_p50, xb: rows.2.x_raw_p50,
+           img: rows.5.p50_ms, drops: rows.5.drops, load: machine.loadavg.0}
+  figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.1f}× (goal ≤ 1.5× — not met; the event-loop hop alone {xb:.1f}×); 720p at 30 Hz {img:.2f} ms p50, {drops} drops (goal < 3 ms, met); load {load:.0f}"
+  command: python -m duav.bench transport

@@ -253,6 +253,8 @@ class FriShm:
         resource_tracker.register = lambda *a, **k: None  # type: ignore[assignment]
         try:
             seg = shared_memory.SharedMemory(name=name)
+        except ValueError:  # created but not sized yet (between shm_open and ftruncate)
+            raise ShmLayoutError(f"segment {name!r} is not sized yet (being created)") from None
         finally:
             resource_tracker.register = register  # type: ignore[assignment]
         return cls(seg, owner=False)

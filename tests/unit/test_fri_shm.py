@@ -108,6 +108,20 @@ def test_layout_mismatch_rejected(seg) -> None:
         S.FriShm.attach(seg.name)
 
 
+def test_a_segment_not_sized_yet_is_a_layout_error_to_retry() -> None:
+    """Between the loop's shm_open and its ftruncate the segment exists with size 0: the
+    bridge (and the FRI bench's stand-in) retry on ShmLayoutError; a ValueError from mmap
+    crashed the bench's setpoint writer in a run."""
+    name = f"duav_test_empty_{os.getpid()}_{time.monotonic_ns() % 10**9}"
+    fd = os.open(f"/dev/shm/{name}", os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+    try:
+        with pytest.raises(S.ShmLayoutError, match="not sized yet"):
+            S.FriShm.attach(name)
+    finally:
+        os.close(fd)
+        os.unlink(f"/dev/shm/{name}")
+
+
 def test_read_cost_is_microseconds(seg) -> None:
     seg.write_setpoint([1.0] * 12, 1, 1)
     sp = S.Setpoint()
