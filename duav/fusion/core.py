@@ -99,6 +99,13 @@ class FusionConfig(BaseModel):
     # gating, initialisation, reliability (thesis 3.1.1, improved)
     gate_chi2: float = Field(22.46, gt=0.0, description="6-dof chi2 gate, p = 0.999")
     gate_reinit_count: int = Field(15, ge=2, description="consecutive gated -> re-init")
+    #: after coasting (no fused vision for gate_coast_after_s) the gate scales the IMU
+    #: prediction's sigma by gate_coast_sigma_scale: the IMU-only covariance grows slower
+    #: than the coasting error does (measured 2.4x over a 2 s occlusion), and a gate on it
+    #: rejected the marker's true pose after an occlusion (a re-initialisation and its
+    #: confirmation then took 2 s more, issue 11 item 4)
+    gate_coast_after_s: float = Field(0.5, gt=0.0, le=30.0)
+    gate_coast_sigma_scale: float = Field(3.0, ge=1.0, le=20.0)
     init_frames: int = Field(3, ge=2)
     init_window_s: float = Field(0.5, gt=0.0)
     init_max_speed_mps: float = Field(2.0, gt=0.0)

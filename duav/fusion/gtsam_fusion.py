@@ -401,7 +401,9 @@ class GtsamFusion(EstimatorBase):
         Jb = np.zeros((6, 6))
         Jb[:3, :3] = R.T
         Jb[3:, 3:] = R.T
-        S = Jb @ P[:6, :6] @ Jb.T + m.cov_i
+        k2 = (self.config.gate_coast_sigma_scale ** 2
+              if horizon_s > self.config.gate_coast_after_s else 1.0)
+        S = k2 * (Jb @ P[:6, :6] @ Jb.T) + m.cov_i
         Tp = pred.pose().matrix()
         Rr = Tp[:3, :3].T @ m.g_T_i[:3, :3]
         r = np.concatenate([log_so3(Rr), Tp[:3, :3].T @ (m.g_T_i[:3, 3] - Tp[:3, 3])])

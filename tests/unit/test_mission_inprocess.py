@@ -8,6 +8,7 @@ against simulation truth.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from duav.sim.drone import DroneConfig
 from duav.sim.mission import MissionConfig, run_mission
@@ -62,3 +63,17 @@ def test_lost_track_is_reacquired_when_the_drone_moves_while_occluded() -> None:
     assert res.losses and all(x["reacquired"] and x["lost_for_s"] < 3.0 for x in res.losses)
     assert any(m[2].startswith("reacquire") for m in res.methods)
     assert res.strategy_counters["tracks_reacquired"] == res.strategy_counters["tracks_lost"]
+
+
+@pytest.mark.parametrize("seed", [308, 320])
+def test_the_docking_bench_occlusion_is_reacquired_within_3_s(seed: int) -> None:
+    """The docking bench's ``occluded_2s_during_y_move`` on development seeds where the
+    re-acquisition took the whole 3 s lost timeout (back to Spot): the fusion's gate
+    rejected the reappearing marker after its 2 s coast (test_fusion_reacquire)."""
+    from duav.bench.docking import condition_config
+
+    cfg = condition_config("occluded_2s_during_y_move", seed, baseline=False)
+    res = run_mission(cfg.model_copy(update={"duration_s": 11.0}))
+    assert res.losses, res.transitions
+    assert all(x["reacquired"] and x["lost_for_s"] < 3.0 for x in res.losses), res.losses
+    assert "spot" not in [t[2] for t in res.transitions][1:], res.transitions
