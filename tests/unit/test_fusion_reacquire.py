@@ -76,6 +76,8 @@ def test_the_marker_reappearing_after_an_occlusion_is_fused_at_once(seed: int) -
     assert rec.counters["reinit_gating"] == 0, rec.counters  # ... and was not abandoned
     back = t[(t > END_S) & rec.reliable]
     assert back.size and back[0] - END_S < DELAY_S + 0.35, back[:1]
+    # once the marker is back: never reliable beyond the catch tolerance
+    assert not (rec.reliable & (e > 0.01) & (t > END_S)).any()
     after = t > END_S + DELAY_S + 0.5
     assert rec.reliable[after].all() and e[after].max() < 0.01  # the catch tolerance
 
