@@ -42,3 +42,9 @@
            img: rows.5.p50_ms, drops: rows.5.drops, load: machine.loadavg.0}
   figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.1f}× (goal ≤ 1.5× — not met; the event-loop hop alone {xb:.1f}×); 720p at 30 Hz {img:.2f} ms p50, {drops} drops (goal < 3 ms, met); load {load:.0f}"
   command: python -m duav.bench transport
+- what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor in the same run
+  record: fri-20261216T101946Z.json
+  values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us,
+           plain: rows.2.missed_per_min, r0: rows.1.missed_per_min_rounds.0, f0: rows.0.missed_per_min_rounds.0}
+  figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (but {r0:.0f} vs {f0:.0f} in the quiet first round — not met), p99 {p99:.0f} µs vs the floor's {fp99:.0f} µs (goal < 120 µs or ≤ 1.1× the floor — not met); the same loop at the normal scheduler: {plain:.0f}/min"
+  command: python -m duav.bench fri --load graph --out docs/results
