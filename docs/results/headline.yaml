@@ -16,19 +16,19 @@
   figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 % — not met), 0 false grabs, cycle p50 {cyc:.1f} s, no small message lost, 23 % of camera frames not recorded (shed); load {l0:.0f}–{l1:.0f} (other engineers' jobs at nice 19)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
 - what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth
-  record: docking-20261216T071336Z.json
+  record: docking-20261216T105027Z.json
   values: {ours: rows.0.success_%, thesis: rows.1.success_%, n: rows.0.runs, err: rows.0.grab_err_mm_p50,
            emax: rows.0.grab_err_mm_max, s0: catch.seeds.0}
   figure: "{ours:.0f} % of {n} seeded missions (grab error p50 {err:.1f} mm, max {emax:.1f} mm) vs {thesis:.0f} % for the thesis's saved-pose rule; seeds {s0}+ (disjoint from development)"
   command: python -m duav.bench docking --runs 10 --cond-runs 10 --cond-baseline-runs 5 --graph-runs 0 --jobs 2
 - what: the issue-11 conditions (moving drone 8 cm RMS, gusts 4 cm, Y move in Prey with yaw, camera 50/400 ms ±30 ms, 2 s occlusion in the thesis Y move), in-process
-  record: docking-20261216T071336Z.json
+  record: docking-20261216T105027Z.json
   values: {a: rows.2.success_%, b: rows.4.success_%, c: rows.6.success_%, d: rows.8.success_%, e: rows.10.success_%,
            f: rows.12.success_%, g: rows.14.success_%, fb: rows.13.success_%, rb: rows.5.success_%,
            re: rows.14.reacq_3s_%, n: rows.2.runs, s0: conditions.seeds.first,
            da: rows.2.disagree, db: rows.4.disagree, dc: rows.6.disagree, dd: rows.8.disagree,
            de: rows.10.disagree, df: rows.12.disagree, dg: rows.14.disagree}
-  figure: "ours {a:.0f}/{b:.0f}/{c:.0f}/{d:.0f}/{e:.0f}/{f:.0f}/{g:.0f} % caught ({n} seeds each from {s0}); strategy verdicts that disagree with truth {da}/{db}/{dc}/{dd}/{de}/{df}/{dg}; issue-11 features off: {rb:.0f} % moving, {fb:.0f} % at 400 ms; re-acquired within 3 s after the occlusion: {re:.0f} % (goal 95 % — not met)"
+  figure: "ours {a:.0f}/{b:.0f}/{c:.0f}/{d:.0f}/{e:.0f}/{f:.0f}/{g:.0f} % caught ({n} seeds each from {s0}); strategy verdicts that disagree with truth {da}/{db}/{dc}/{dd}/{de}/{df}/{dg}; issue-11 features off: {rb:.0f} % moving, {fb:.0f} % at 400 ms; re-acquired within 3 s after the occlusion: {re:.0f} % (goal ≥ 95 %)"
   command: python -m duav.bench docking --runs 10 --cond-runs 10 --cond-baseline-runs 5 --graph-runs 0 --jobs 2
 - what: recording of the default graph end to end (every frame JPEG, rate-controlled to 45 MB/min)
   record: recording-20261216T084635Z.json
