@@ -109,6 +109,22 @@ def port() -> int:
     return free_port()
 
 
+@pytest.fixture(scope="module")
+def cam() -> Any:
+    """The simulated webcam's calibration (``duav/data/camera_sim.yaml``)."""
+    from duav.vision.camera import CameraModel
+
+    return CameraModel.load()
+
+
+@pytest.fixture(scope="module")
+def marker() -> Any:
+    """The thesis marker (``duav/data/marker.yaml``)."""
+    from duav.vision.marker import load_marker
+
+    return load_marker()
+
+
 @pytest.fixture(autouse=True, scope="session")
 def security_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """Credentials of graphs with security on: a private directory per test session

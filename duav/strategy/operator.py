@@ -820,15 +820,20 @@ class StrategyOperator:
         # ---- advance: both advisers agree on the next allowed strategy.  Beyond the
         # thesis, a following strategy whose target is infeasible is skipped (e.g. Watch ->
         # Prey when the Stalk pose runs into the arm's body); Catch only follows Prey.
-        cand = None
+        cand, why_catch = None, None
         for t in self._ups(s):
-            if self._est_ok(est, t, now_ns)[0] and self._sp_ok(t, est, tg, now_ns, False)[0]:
+            if not self._est_ok(est, t, now_ns)[0]:
+                continue
+            ok_s, why_s = self._sp_ok(t, est, tg, now_ns, False)
+            if t is Strategy.CATCH:
+                why_catch = why_s
+            if ok_s:
                 cand = t
                 break
         if cand is None:
             self._adv = None
             if s is Strategy.PREY:
-                self._prey_stuck(now_ns, est, tg)
+                self._prey_stuck(now_ns, est, tg, why_catch)
             return
         self._unsettled_since_ns = None
         if self._adv is None or self._adv[0] is not cand:
@@ -847,14 +852,17 @@ class StrategyOperator:
             if cand is Strategy.CATCH:
                 self._catch = CatchPlanner(cfg, est, now_ns)
 
-    def _prey_stuck(self, now_ns: int, est: Estimate, tg: dict[str, Any]) -> None:
+    def _prey_stuck(self, now_ns: int, est: Estimate, tg: dict[str, Any],
+                    why: str | None = None) -> None:
         """Never stuck in Prey: an arm that does not settle on its Prey target for
         ``prey_settle_timeout_s`` (its joints on their limits, near the shoulder
         singularity, can hold the flange 1-2 cm and 10-20 deg off for minutes) goes back to
         Spot, whose way there unwinds the joints, and approaches again.  Waiting for a
-        calm marker or for a target at the edge of the reachable space is not stuck."""
-        ok, why = self._sp_ok(Strategy.CATCH, est, tg, now_ns, keep=False)
-        if ok or not why.startswith("not settled"):
+        calm marker or for a target at the edge of the reachable space is not stuck.
+        ``why``: the Catch setpoint advice's reason if this step already asked for it."""
+        if why is None:
+            why = self._sp_ok(Strategy.CATCH, est, tg, now_ns, keep=False)[1]
+        if not why.startswith("not settled"):
             self._unsettled_since_ns = None
             return
         if self._unsettled_since_ns is None:

@@ -5,25 +5,12 @@ fallback in the same frame. Seeded renders with known truth."""
 import math
 
 import numpy as np
-import pytest
 
 from duav.bench.vision import _pose, is_wrong_absolute
 from duav.geometry import R_from_rpy, exp_se3, make_T
 from duav.sim.camera import RenderConfig, Renderer
 from duav.vision import pose as pnp
-from duav.vision.camera import CameraModel
 from duav.vision.detector import MarkerPipeline, VisionConfig, _inside_quad, _swap_groups
-from duav.vision.marker import load_marker
-
-
-@pytest.fixture(scope="module")
-def cam():
-    return CameraModel.load()
-
-
-@pytest.fixture(scope="module")
-def marker():
-    return load_marker()
 
 
 def test_swap_groups_recover_the_marker_from_a_group_with_one_clutter_dot(cam, marker):

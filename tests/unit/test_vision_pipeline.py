@@ -18,19 +18,7 @@ from duav.sim.camera import (
 )
 from duav.vision import pose as pnp
 from duav.vision.calibrate import CalibrationError, calibrate
-from duav.vision.camera import CameraModel
 from duav.vision.detector import MarkerPipeline, Reason, VisionConfig, _hue_mask
-from duav.vision.marker import load_marker
-
-
-@pytest.fixture(scope="module")
-def cam():
-    return CameraModel.load()
-
-
-@pytest.fixture(scope="module")
-def marker():
-    return load_marker()
 
 
 def random_pose(rng, max_tilt_deg=60.0, d_lo=0.2, d_hi=1.5):

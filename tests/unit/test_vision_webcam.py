@@ -18,19 +18,7 @@ from duav.bench.vision import (
 from duav.geometry import interpolate
 from duav.sim.camera import ImageRect, RenderConfig, Renderer
 from duav.vision import pose as pnp
-from duav.vision.camera import CameraModel
 from duav.vision.detector import MarkerPipeline, VisionConfig
-from duav.vision.marker import load_marker
-
-
-@pytest.fixture(scope="module")
-def cam():
-    return CameraModel.load()
-
-
-@pytest.fixture(scope="module")
-def marker():
-    return load_marker()
 
 
 def _run(cam, marker, rcfg, n, d_lo, d_hi, seed, blur=0.0, graze=False):
