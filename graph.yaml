@@ -49,6 +49,9 @@ nodes:
         seed: 1
         # IMU positions in g [t_s, x, y, z]: wait far away, then approach and hover (gusts on top)
         waypoints: [[0, 1.30, 0.12, 0.52], [6, 1.30, 0.12, 0.52], [12, 0.76, 0.0, 0.45]]
+        # the hover point, so that `--set drone_sim.drone.motion=random` (or hover, y_move)
+        # moves the drone about the point the mission docks at, within the arm's reach
+        center_g: [0.76, 0.0, 0.45]
         gust_amplitude_m: 0.004
         gust_bandwidth_hz: 0.5
       imu: {profile: mti-28, rate_hz: 200, seed: 1}

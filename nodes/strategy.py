@@ -13,8 +13,9 @@ import time
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import BaseModel, Field
 
+from duav.fri.limiter import LimiterConfig
 from duav.runtime.clock import ClockMapping
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
@@ -37,6 +38,22 @@ class StrategyNode(Node):
     Config = StrategyNodeConfig
     INPUTS = ("estimate", "arm")
     OUTPUTS = ("setpoint", "state")  # optional: grabber (arm/grabber)
+
+    @staticmethod
+    def graph_check(config: StrategyNodeConfig, configs: dict[str, BaseModel]) -> list[str]:
+        """Conflicts with every arm limiter in the graph (a node with a ``limiter``)."""
+        out = []
+        for node_id, c in configs.items():
+            lim = getattr(c, "limiter", None)
+            if isinstance(lim, LimiterConfig):
+                out += [f"{p} (node {node_id!r} params.limiter)" for p in config.limit_conflicts(
+                    lin_vel_mps=lim.max_lin_vel_m_s, lin_acc_mps2=lim.max_lin_acc_m_s2,
+                    ang_vel_radps=lim.max_ang_vel_rad_s, ang_acc_radps2=lim.max_ang_acc_rad_s2,
+                    workspace_sphere=((lim.sphere_center_m, lim.sphere_radius_m)
+                                      if lim.workspace == "sphere" else None),
+                    workspace_box=((lim.box_min_m, lim.box_max_m)
+                                   if lim.workspace == "box" else None))]
+        return out
 
     def setup(self) -> None:
         self.op = StrategyOperator(StrategyConfig.model_validate(

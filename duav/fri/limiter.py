@@ -41,15 +41,23 @@ class LimiterConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    max_lin_vel_m_s: float = Field(0.5, gt=0.0, le=2.0)
-    max_lin_acc_m_s2: float = Field(2.0, gt=0.0, le=20.0)
-    max_ang_vel_rad_s: float = Field(1.0, gt=0.0, le=4.0)
-    max_ang_acc_rad_s2: float = Field(5.0, gt=0.0, le=50.0)
-    max_jnt_vel_rad_s: float = Field(1.0, gt=0.0, le=2.0)
-    max_jnt_acc_rad_s2: float = Field(5.0, gt=0.0, le=50.0)
+    #: The limits bound the catch's fast approach (strategy: 0.8 m/s, 4 m/s^2, 1.5 rad/s,
+    #: 6 rad/s^2), which must lie inside them (the strategy's graph check).  At 0.5 m/s and
+    #: joints at 1 rad/s the stretched arm's radial motion was clipped to 0.1-0.3 m/s: the
+    #: blind last 20 cm of a catch took ~1 s and 2 in 6 real-graph catches failed, against
+    #: 6 of 6 at these limits.  The joint speed is the LWR4+'s slowest rated axis (A1/A2,
+    #: 110 deg/s), as the KRC simulator's ``max_jnt_vel_rad_s``.
+    max_lin_vel_m_s: float = Field(1.0, gt=0.0, le=2.0)
+    max_lin_acc_m_s2: float = Field(5.0, gt=0.0, le=20.0)
+    max_ang_vel_rad_s: float = Field(2.0, gt=0.0, le=4.0)
+    max_ang_acc_rad_s2: float = Field(10.0, gt=0.0, le=50.0)
+    max_jnt_vel_rad_s: float = Field(1.9, gt=0.0, le=2.0)
+    max_jnt_acc_rad_s2: float = Field(10.0, gt=0.0, le=50.0)
     workspace: Literal["sphere", "box"] = "sphere"
     sphere_center_m: Vec3 = (0.0, 0.0, 0.31)  # LWR4+ shoulder
-    sphere_radius_m: float = Field(0.75, gt=0.0, le=1.2)
+    #: the outer safety envelope: it contains the strategy's reachable space (0.78 m about
+    #: the same centre; a node's graph check refuses a graph where it does not)
+    sphere_radius_m: float = Field(0.80, gt=0.0, le=1.2)
     box_min_m: Vec3 = (-0.8, -0.8, 0.05)
     box_max_m: Vec3 = (0.8, 0.8, 1.1)
     min_z_m: float = Field(0.05, ge=-0.5, le=1.0)

@@ -168,6 +168,7 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
     configs = {}
     procs = []
     checks: list[tuple[NodeSpec, Any]] = []
+    peer_checks: list[tuple[NodeSpec, Any]] = []
     for spec in chosen:
         cls = node_class(spec, graph.source, base_dir)
         configs[spec.id] = validate_params(spec, cls, graph.source)
@@ -176,6 +177,7 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
         procs.append(Proc(spec, resolve_run(spec.run, base_dir),
                           zenoh=bool(getattr(cls, "ZENOH", True))))
         checks.append((spec, getattr(cls, "preflight", None)))
+        peer_checks.append((spec, getattr(cls, "graph_check", None)))
     # Once every node's params are valid: the nodes' own checks of the outside world
     # (replay: does the recording hold the keys, undecimated?).
     for spec, preflight in checks:
@@ -185,6 +187,15 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
             preflight(configs[spec.id], graph.prefix, spec.id)
         except ValueError as exc:
             raise GraphError(f"{graph.source}: node {spec.id!r} ({spec.run}): {exc}") from None
+    # ... and their checks against the other nodes' params (the strategy against the FRI
+    # loop's limiter): one line per conflict, naming the file, the node and the field.
+    problems = []
+    for spec, graph_check in peer_checks:
+        if graph_check is not None:
+            problems += [f"{graph.source}: node {spec.id!r}: {p}"
+                         for p in graph_check(configs[spec.id], configs)]
+    if problems:
+        raise GraphError("\n".join(problems))
     return graph, procs, configs
 
 

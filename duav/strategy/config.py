@@ -173,6 +173,9 @@ class StrategyConfig(BaseModel):
         (0.0, 0.0, 0.0), (0.25, 0.0, 0.0), (-0.25, 0.0, 0.0), (0.0, 0.3, 0.0),
         (0.0, -0.3, 0.0))
     spot_search_back_m: float = Field(0.08, ge=0.0, le=0.5)
+    #: a restarted operator's Spot holds the measured pose (resume) this long without a
+    #: usable estimate, then drives to the Spot pose (the old pose may not show the marker)
+    resume_hold_s: float = Field(3.0, gt=0.0, le=600.0)
 
     # --- dwell / hysteresis of the machine
     min_dwell_s: float = Field(0.5, ge=0.0, le=30.0)
@@ -217,10 +220,19 @@ class StrategyConfig(BaseModel):
     #: high gain: the last centimetres converge in ~1/k_p_catch instead of a long
     #: exponential tail (the braking curve and the limits still bound the motion)
     k_p_catch: float = Field(20.0, gt=0.0, le=100.0)
+    #: the catch limits stay inside the FRI loop's limiter (1 m/s, 5 m/s^2, 2 rad/s,
+    #: 10 rad/s^2, joints 1.9 rad/s by default; :meth:`limit_conflicts`): a path faster than
+    #: the loop lets the flange follow runs ahead of it until re-anchored, a sawtooth
     v_max_catch_mps: float = Field(0.8, gt=0.0, le=2.0)
     w_max_catch_radps: float = Field(1.5, gt=0.0, le=5.0)
     a_max_catch_mps2: float = Field(4.0, gt=0.0, le=20.0)
     alpha_max_catch_radps2: float = Field(6.0, gt=0.0, le=50.0)
+    #: in Catch the commanded path is re-anchored on the measured flange only beyond this
+    #: gap (plus arm_lag_s |v|): measured on the real graph, the flange trails a catch path
+    #: accelerating to 0.8 m/s by up to 10 cm (the impedance's lag, the loop's interpolation
+    #: and the arm state's age); re-anchoring at resync_pos_m threw the pull away twice per
+    #: approach (the flange slowed from 0.56 to 0.06 m/s), stretching the blind approach
+    catch_resync_pos_m: float = Field(0.15, gt=0.0, le=1.0)
     #: "saved": thesis, the last reliable estimate is saved and predicted at constant
     #: velocity; "tracked": also re-seed from new reliable estimates within catch_gate_m
     catch_aim: Literal["saved", "tracked"] = "tracked"
@@ -301,6 +313,58 @@ class StrategyConfig(BaseModel):
         if strategy is Strategy.STALK:
             return self.stalk_sigma_pos_m, self.stalk_sigma_ang_rad
         return self.watch_sigma_pos_m, self.watch_sigma_ang_rad
+
+    def limit_conflicts(
+        self, *, lin_vel_mps: float, lin_acc_mps2: float, ang_vel_radps: float,
+        ang_acc_radps2: float, workspace_sphere: tuple[Vec3, float] | None = None,
+        workspace_box: tuple[Vec3, Vec3] | None = None,
+    ) -> list[str]:
+        """What of this config the arm's command limiter (the FRI loop's) would not allow.
+
+        A path limit above the limiter's makes the loop clip the path: the flange falls
+        behind the command, which the path then re-anchors on (``resync_*``), a sawtooth.
+        A reachable space beyond the limiter's workspace makes the strategy aim at poses
+        the loop clamps: a dock pose that looks reachable is never reached.
+
+        Parameters
+        ----------
+        lin_vel_mps, lin_acc_mps2, ang_vel_radps, ang_acc_radps2 : the limiter's limits.
+        workspace_sphere : (centre (3,) [m], radius [m]) of a spherical workspace in g.
+        workspace_box : (min corner (3,), max corner (3,)) [m] of a box workspace in g.
+
+        Returns
+        -------
+        One line per conflict (field, value, the limiter's value); empty if none.
+        """
+        out = []
+        for names, lim, what in (
+                (("v_max_mps", "v_max_catch_mps"), lin_vel_mps, "linear velocity"),
+                (("a_max_mps2", "a_max_catch_mps2"), lin_acc_mps2, "linear acceleration"),
+                (("w_max_radps", "w_max_catch_radps"), ang_vel_radps, "angular velocity"),
+                (("alpha_max_radps2", "alpha_max_catch_radps2"), ang_acc_radps2,
+                 "angular acceleration")):
+            for name in names:
+                v = float(getattr(self, name))
+                if v > lim:
+                    out.append(f"field '{name}' = {v:g} exceeds the arm limiter's {what} "
+                               f"{lim:g}: the loop would clip the path")
+        for i, sp in enumerate(self.reach_spheres):
+            c, r = np.asarray(sp.center_m, dtype=float), float(sp.radius_m)
+            if workspace_sphere is not None:
+                wc, wr = np.asarray(workspace_sphere[0], dtype=float), float(workspace_sphere[1])
+                if float(np.linalg.norm(c - wc)) + r > wr + 1e-9:
+                    out.append(f"field 'reach_spheres[{i}]' (centre {tuple(sp.center_m)}, "
+                               f"radius {r:g} m) reaches beyond the arm limiter's workspace "
+                               f"sphere (centre {tuple(workspace_sphere[0])}, radius {wr:g} m): "
+                               "the loop would clamp poses the strategy thinks reachable")
+            if workspace_box is not None:
+                lo, hi = (np.asarray(b, dtype=float) for b in workspace_box)
+                lo_s = np.maximum(c - r, [-np.inf, -np.inf, self.reach_floor_z_m])
+                if np.any(lo_s < lo - 1e-9) or np.any(c + r > hi + 1e-9):
+                    out.append(f"field 'reach_spheres[{i}]' (centre {tuple(sp.center_m)}, "
+                               f"radius {r:g} m) reaches beyond the arm limiter's workspace "
+                               f"box {tuple(workspace_box[0])}..{tuple(workspace_box[1])}")
+        return out
 
     def follow_frame(self, strategy: Strategy) -> FollowFrame:
         if strategy is Strategy.PREY:

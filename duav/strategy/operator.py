@@ -758,14 +758,23 @@ class StrategyOperator:
                      ) -> tuple[np.ndarray | None, str]:
         """Spot; without a usable estimate for spot_search_after_s a cyclic scan around it
         (the marker may be just out of the image, or cut off at its border).  A resumed
-        operator holds the measured pose instead (no scan)."""
+        operator holds the measured pose instead, for at most resume_hold_s without a
+        usable estimate: the previous operator may have left the arm where the marker is
+        cut off (it died mid-motion), so the configured Spot pose and its scan follow."""
         cfg = self.cfg
         base = self._spot_target()
-        if est is not None or self._resume_at_arm:
+        if est is not None:
             self._spot_since_ns = None
             return base, "spot"
         if self._spot_since_ns is None:
             self._spot_since_ns = now_ns
+        if self._resume_at_arm:
+            if (now_ns - self._spot_since_ns) * 1e-9 < cfg.resume_hold_s:
+                return base, "spot"
+            self._resume_at_arm = False
+            self._spot_since_ns = now_ns
+            self._n["resume_holds_given_up"] += 1
+            return self._spot_target(), "spot"
         t = (now_ns - self._spot_since_ns) * 1e-9 - cfg.spot_search_after_s
         if t < 0.0:
             return base, "spot"
@@ -1045,7 +1054,9 @@ class StrategyOperator:
             # gap is expected, re-anchoring on it would throw the progress away
             v_cmd = float(np.linalg.norm(self._xi_prev[3:]))
             w_cmd = float(np.linalg.norm(self._xi_prev[:3]))
-            if (dp <= self.cfg.resync_pos_m + self.cfg.arm_lag_s * v_cmd
+            gap = (self.cfg.catch_resync_pos_m if self.strategy is Strategy.CATCH
+                   else self.cfg.resync_pos_m)
+            if (dp <= gap + self.cfg.arm_lag_s * v_cmd
                     and da <= self.cfg.resync_ang_rad + self.cfg.arm_lag_s * w_cmd):
                 return self._g_T_cmd
         return self._arm_T

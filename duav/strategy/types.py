@@ -131,6 +131,7 @@ class StrategyCounters:
     tracks_reacquired: int = 0  # ... and got it back before lost_timeout_s
     reacquire_steps: int = 0  # steps spent aiming/backing off/searching for a lost track
     spot_search_steps: int = 0
+    resume_holds_given_up: int = 0  # a resumed Spot saw no usable estimate: to the Spot pose
 
 
 @dataclass(frozen=True)

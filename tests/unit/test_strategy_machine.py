@@ -230,6 +230,28 @@ def test_resumed_operator_holds_the_measured_pose_in_spot() -> None:
     assert d.op.strategy is Strategy.WATCH
 
 
+def test_resumed_spot_without_a_usable_estimate_drives_to_the_spot_pose() -> None:
+    """The previous operator died mid-motion where the marker is cut off (the real graph:
+    vision reported dot_count for 45 s there and the arm held on): after resume_hold_s
+    without a usable estimate the resumed Spot gives the measured pose up for the Spot
+    pose, from which the marker is in view, and the chain starts again."""
+    d = Driver(resume_hold_s=2.0)
+    d.g_T_h = d.op.cfg.g_T_spot()
+    d.g_T_h[:3, 3] += (0.10, 0.0, -0.05)
+    g_T_h0 = d.g_T_h.copy()
+    d.op.resume(d.now)
+    d.run(1.8, Est(MID, reliable=False))  # an estimate, but never usable
+    assert np.linalg.norm(d.g_T_h[:3, 3] - g_T_h0[:3, 3]) < 1e-3  # still holding
+    assert d.op.counters.resume_holds_given_up == 0
+    d.run(4.0, Est(MID, reliable=False))
+    assert d.op.counters.resume_holds_given_up == 1
+    spot = d.op.cfg.g_T_spot()
+    assert np.linalg.norm(d.g_T_h[:3, 3] - spot[:3, 3]) < 1e-3  # at the Spot pose
+    assert d.op.strategy is Strategy.SPOT
+    d.run(8.0, Est(MID), until=at(Strategy.WATCH))
+    assert d.op.strategy is Strategy.WATCH
+
+
 @pytest.mark.parametrize("bad", ["unreliable", "nan", "stale_vision"])
 def test_bad_estimates_never_move_the_arm_and_lead_to_spot(bad: str) -> None:
     d = Driver()
