@@ -11,7 +11,9 @@
 3. start each node as its own OS process in its own process group (the node pins
    itself and sets its realtime policy before Zenoh starts its threads); wait for each
    node's liveliness token, never sleeping; a node that exits or times out before it is
-   ready fails the start (with its last error output).
+   ready fails the start (with its last error output).  Nodes whose class sets
+   ``START_FIRST`` (the recorder) are started and ready before the others, so that a
+   recording holds every message from each publisher's first.
 4. supervise: restart by policy with backoff; a node that keeps failing stops the graph;
    a live status line; ``--duration`` bounds the run.
 5. stop in order: a stop request on ``<prefix>/control/stop``, then SIGTERM to each
@@ -77,6 +79,7 @@ class Proc:
     restart_at: float | None = None
     health: Health | None = None
     zenoh: bool = True  # False: a plain process (the FRI loop): stopped by SIGTERM directly
+    first: bool = False  # started, and ready, before the others (the recorder: START_FIRST)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -175,7 +178,8 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
         # The node process gets exactly what was validated (defaults and run argument included).
         spec.params = configs[spec.id].model_dump(mode="json")
         procs.append(Proc(spec, resolve_run(spec.run, base_dir),
-                          zenoh=bool(getattr(cls, "ZENOH", True))))
+                          zenoh=bool(getattr(cls, "ZENOH", True)),
+                          first=bool(getattr(cls, "START_FIRST", False))))
         checks.append((spec, getattr(cls, "preflight", None)))
         peer_checks.append((spec, getattr(cls, "graph_check", None)))
     # Once every node's params are valid: the nodes' own checks of the outside world
@@ -359,14 +363,20 @@ class Launcher:
         self.stop_requested = signal.Signals(signum).name
 
     def _start_all(self) -> bool:
-        for p in self.procs:
+        """Start every node: first those that must see the others' first messages (the
+        recorder: its subscriptions are declared when it is ready), then the rest."""
+        waves = [[p for p in self.procs if p.first], [p for p in self.procs if not p.first]]
+        return all(self._start_wave(w) for w in waves if w)
+
+    def _start_wave(self, procs: list[Proc]) -> bool:
+        for p in procs:
             self.start(p)
-        pending = {p.spec.id for p in self.procs}
+        pending = {p.spec.id for p in procs}
         while pending:
             if self.stop_requested:
                 return False
             now = time.monotonic()
-            for p in self.procs:
+            for p in procs:
                 if p.spec.id not in pending:
                     continue
                 if p.ready:

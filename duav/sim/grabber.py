@@ -26,6 +26,7 @@ two samples.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 
 import numpy as np
@@ -190,6 +191,7 @@ class DockedDrone:
         self.grabs = 0
         self.releases = 0
         self._h_T_i: np.ndarray | None = None
+        self._last_truth_ns: int | None = None
         self._g = self.drone_cfg.gravity_mps2
         self.i_T_m = np.array(self.drone_cfg.i_T_m, dtype=float)
         #: (stamp_ns, "grab" | "release", g_T_m (4, 4) true marker then); the node drains it
@@ -219,6 +221,7 @@ class DockedDrone:
     def truth(self, stamp_ns: int) -> DroneTruth:
         """The drone at ``stamp_ns`` (non-decreasing calls); a grab happens here."""
         stamp_ns = int(stamp_ns)
+        prev_ns, self._last_truth_ns = self._last_truth_ns, stamp_ns
         if self.attached:
             return self._held(stamp_ns)
         tr = self.free.truth(stamp_ns)
@@ -234,8 +237,24 @@ class DockedDrone:
                     self.attached = True
                     self.grabs += 1
                     self.events.append((stamp_ns, "grab", tr.g_T_m))
-                    return self._held(stamp_ns)
+                    return self._seating_impulse(self._held(stamp_ns), tr, prev_ns)
         return tr
+
+    def _seating_impulse(self, held: DroneTruth, free: DroneTruth, prev_ns: int | None
+                         ) -> DroneTruth:
+        """The held truth at the grab, with the magnet's snap in its acceleration.
+
+        The drone's velocity jumps from its own to the flange's at the grab; a real
+        accelerometer reads that as an impulse.  It is spread over the interval since the
+        previous truth (the tick the IMU sample integrates), so the IMU's integral of the
+        acceleration carries the velocity step (without it a fusion coasting on the IMU
+        kept the old velocity: its estimate drifted at the flange's speed, 0.1-0.2 m/s).
+        """
+        if prev_ns is None or not 0 < held.stamp_ns - prev_ns <= 50_000_000:
+            return held
+        a_imp = (held.v_g - free.v_g) / ((held.stamp_ns - prev_ns) * 1e-9)
+        return dataclasses.replace(held, a_g=held.a_g + a_imp,
+                                   f_i=held.f_i + held.g_T_i[:3, :3].T @ a_imp)
 
     def _held(self, stamp_ns: int) -> DroneTruth:
         assert self._h_T_i is not None

@@ -7,7 +7,10 @@ still end in a catch judged against simulation truth:
 * ``krc_sim`` -- the KRC: the arm outlives its controller (no jump in the arm's truth
   across the restart), the FRI link re-synchronises (command mode again, no safety trip);
 * ``fusion`` -- the estimator: the strategy holds the arm while the estimator is silent,
-  the restarted estimator re-initialises from the next frames.
+  the restarted estimator re-initialises from the next frames;
+* ``strategy`` -- the operator: the restarted one resumes in Spot holding the arm where it
+  is, and if the marker is not usable from there (the old operator died mid-motion, the
+  marker cut off) it drives to the Spot pose after ``resume_hold_s``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from tests.conftest import REPO, LauncherProc, free_port
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-@pytest.mark.parametrize("node", ["krc_sim", "fusion"])
+@pytest.mark.parametrize("node", ["krc_sim", "fusion", "strategy"])
 def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
         tmp_path: Path, launcher_proc: list[LauncherProc], node: str) -> None:
     rec = tmp_path / "mission.mcap"

@@ -70,11 +70,10 @@ def test_soak_one_cycle_reports_every_figure() -> None:
     assert gaps["duav/camera/image"] <= 0.15 * (n_img + gaps["duav/camera/image"]), gaps
     assert any(math.isfinite(w["vision_ms_p50"]) for w in rows)
     assert any(math.isfinite(w["fusion_ms_p50"]) for w in rows)
-    # last: the recorder, stopped last, has what each node published up to its last health
-    # -- but for the messages a node had in flight as it stopped.  A known, undiagnosed
-    # defect (docs/reliability.md, issue 18 open): 1-2 arm/state (250 Hz) now and then.
-    # Only that outcome is an expected failure; every check above stays strict.
-    lost = {k: v for k, v in r["published_vs_recorded"].items() if v["lost_at_least"] > 1
+    # last: the recorder, started first and stopped last, has every message each node
+    # published up to its last health (the final one, sent at its stop).  Before the
+    # recorder started first, the first 1-2 arm/state (250 Hz) of a run were published
+    # before its subscription existed (seq 3 was the first recorded).
+    lost = {k: v for k, v in r["published_vs_recorded"].items() if v["lost_at_least"] > 0
             and not k.endswith("image")}
-    if lost:
-        pytest.xfail(f"known defect: messages in flight at the stop not recorded: {lost}")
+    assert not lost, lost

@@ -129,6 +129,40 @@ def test_held_drone_moves_with_the_flange_and_its_imu_sees_it() -> None:
     assert max(errs_w) < 0.03  # the gyro sees the yaw (peak 0.63 rad/s)
 
 
+def test_the_grab_snap_is_an_impulse_the_imu_integrates() -> None:
+    """At the grab the drone's velocity jumps from its own (hover: 0) to the flange's: the
+    acceleration of that tick carries the step, so an IMU integrating it keeps the right
+    velocity (the fusion coasting on it after the grab had drifted at the flange's speed)."""
+    d = _drone()
+    target = dock_pose(d.free.truth(T0).g_T_m, 0.0)
+    start = target.copy()
+    start[:3, 3] -= 0.10 * target[:3, 2]
+    v_flange = 0.15  # m/s along the flange z, still moving through the dock pose
+    t_prev, v_int, grab_tick = None, None, None
+    for k in range(200):
+        t = T0 + k * 5_000_000  # 200 Hz, the IMU's rate
+        T = start.copy()
+        T[:3, 3] = start[:3, 3] + v_flange * (k * 0.005) * target[:3, 2]
+        d.on_flange(t, T)
+        tr = d.truth(t + 1_000_000)
+        if t_prev is not None and v_int is not None:
+            v_int = v_int + tr.a_g * (tr.stamp_ns - t_prev) * 1e-9
+        if d.attached and grab_tick is None:
+            grab_tick = k
+            assert v_int is not None
+            # the tick's acceleration integrates to the step (free hover: 0 before)
+            assert np.linalg.norm(v_int - tr.v_g) < 2e-3, (v_int, tr.v_g)
+            # and the accelerometer reads it: specific force = R^T (a + g e_z)
+            f_g = tr.g_T_i[:3, :3] @ tr.f_i - GRAVITY_MPS2 * np.array([0.0, 0.0, 1.0])
+            assert np.linalg.norm(f_g - tr.a_g) < 1e-6 * np.linalg.norm(tr.a_g) + 1e-6
+        if v_int is None:
+            v_int = tr.v_g.copy()
+        t_prev = tr.stamp_ns
+    assert grab_tick is not None and 0 < grab_tick < 180
+    assert np.linalg.norm(tr.v_g - v_flange * target[:3, 2]) < 2e-3  # held: the flange's
+    assert np.linalg.norm(v_int - tr.v_g) < 5e-3  # and the IMU's integral still agrees
+
+
 def test_release_flies_off_and_returns_seeded() -> None:
     def run(seed: int) -> tuple[DockedDrone, list[np.ndarray]]:
         cfg = DroneConfig(motion="hover", center_g=HOVER, gust_amplitude_m=0.004, seed=seed)
