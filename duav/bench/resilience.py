@@ -434,6 +434,7 @@ def _inject(cell: Cell, rng: np.random.Generator, launch: Launch, obs: Observer,
         except ProcessLookupError:
             return {"error": f"{cell.node} (pid {pid}) already gone"}
         f["pid"] = pid
+        f["stamp_ns"] = time.time_ns()  # the clock of the KRC simulator's stamps (one host)
         with obs.lock:
             f["arm_at_fault"] = obs.arm[-1][1][:3, 3].copy() if obs.arm else None
     else:
@@ -596,15 +597,20 @@ def _evaluate(cell: Cell, launch: Launch, obs: Observer, fault: dict[str, Any],
 
 
 def _judge_stop(launch: Launch, obs: Observer, fault: dict[str, Any]) -> dict[str, Any]:
-    """fri killed: the launcher must stop the graph (exit 1) and the arm must not move."""
-    p0 = fault.get("arm_at_fault")
+    """fri killed: the launcher must stop the graph (exit 1) and the KRC must hold the arm:
+    it trips (drives off, brakes) and the arm moves < 20 mm after the kill.  Only the arm
+    samples stamped after the kill count (the arm may have been moving right before it)."""
+    p0, t0 = fault.get("arm_at_fault"), fault.get("stamp_ns")
     with obs.lock:
-        after = [T[:3, 3] for _s, T in obs.arm]
-    drift = (max(float(np.linalg.norm(p - p0)) for p in after[-200:]) * 1e3
+        after = [T[:3, 3] for s, T in obs.arm if t0 is not None and s >= t0]
+        trips = obs.trips
+    drift = (max(float(np.linalg.norm(p - p0)) for p in after) * 1e3
              if p0 is not None and after else None)
     stopped = launch.proc.returncode == 1 and any("FAILED: fri" in ln for ln in launch.lines)
     return {"graph_stopped": stopped, "arm_drift_mm": None if drift is None else round(drift, 2),
-            "stopped_and_held": bool(stopped and drift is not None and drift < 20.0)}
+            "arm_samples_after": len(after), "krc_held": trips > 0,
+            "stopped_and_held": bool(stopped and trips > 0 and drift is not None
+                                     and drift < 20.0)}
 
 
 def recorder_lost(rec: Path) -> dict[str, Any]:

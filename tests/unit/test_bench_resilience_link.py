@@ -116,3 +116,41 @@ def test_quality_tiers_follow_the_krc_thresholds() -> None:
 def test_link_summary_without_truth() -> None:
     s = link_summary({}, 0, {}, {})
     assert s["why"] == "no KRC truth seen" and s["best_quality"] is None
+
+
+def _fri_killed(arm: list[tuple[int, tuple[float, float, float]]], trips: int,
+                t_kill: int = 1_000) -> dict:
+    import subprocess
+
+    import numpy as np
+
+    from duav.bench.resilience import Launch, Observer, _judge_stop
+
+    obs = Observer()
+    for s, p in arm:
+        T = np.eye(4)
+        T[:3, 3] = p
+        obs.arm.append((s, T))
+    obs.trips = trips
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    proc.returncode = 1  # what the launcher exits with when fri fails
+    launch = Launch(proc, lines=["[launcher] FAILED: fri"])
+    at = np.array(next(p for s, p in reversed(arm) if s < t_kill))
+    return _judge_stop(launch, obs, {"arm_at_fault": at, "stamp_ns": t_kill})
+
+
+def test_the_fri_kill_judge_counts_only_the_arm_after_the_kill() -> None:
+    """The arm was moving right up to the kill (16 cm in the last 2 s, as in a real run
+    judged 'not held' for it); the KRC tripped and held it within 4 mm after: held."""
+    moving = [(k, (0.70 - 0.0008 * k, 0.0, 0.5)) for k in range(0, 1000, 5)]
+    held = [(1000 + k, (0.70 - 0.0008 * 995 - 0.004, 0.0, 0.5)) for k in range(5)]
+    r = _fri_killed(moving + held, trips=1)
+    assert r["stopped_and_held"] and r["arm_samples_after"] == 5 and r["arm_drift_mm"] < 5
+    # no trip: not held, however still; moving on after the kill: not held
+    assert not _fri_killed(moving + held, trips=0)["stopped_and_held"]
+    drifting = [(1000 + k, (0.70 - 0.0008 * (995 + 40 * k), 0.0, 0.5)) for k in range(5)]
+    r = _fri_killed(moving + drifting, trips=1)
+    assert not r["stopped_and_held"] and r["arm_drift_mm"] > 20
+    # no arm sample after the kill: no evidence, not held
+    assert not _fri_killed(moving, trips=1)["stopped_and_held"]
