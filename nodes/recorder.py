@@ -57,9 +57,7 @@ class Recorder(Node):
 
     Config = RecorderConfig
     DRAIN_ON_STOP = True
-    # ready (subscribed) before the other nodes start: the recording holds every message
-    # from each publisher's first (a 250 Hz arm/state published its first 2 before)
-    START_FIRST = True
+    START_FIRST = True  # ready (subscribed) before the others start: every message from the 1st
     DRAIN_TIMEOUT_S = 8.0  # frames still being compressed at the stop request are kept
 
     def setup(self) -> None:

@@ -2,9 +2,8 @@
 
 Commands (idle, start, allow/disallow a strategy, release) are JSON queries on
 ``<prefix>/strategy/command``; parameters change on ``<prefix>/config/strategy``.  The grabber
-command goes out on ``grabber`` (if wired) on every change and with the state.  Estimate and
-arm stamps are put on this host's clock with their publishers' measured offsets
-(``duav.runtime.clock``; docs/architecture.md, clocks)."""
+command goes out on ``grabber`` (if wired) on every change and with the state.  Estimate and arm
+stamps go on this host's clock with their publishers' measured offsets (``duav.runtime.clock``)."""
 
 from __future__ import annotations
 
@@ -13,12 +12,11 @@ import time
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import Field
 
-from duav.fri.limiter import LimiterConfig
 from duav.runtime.clock import ClockMapping
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
-from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput
+from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput, graph_limiter_conflicts
 from schemas import ArmState, Estimate, GrabberCommand, Setpoint, StrategyState
 
 _NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s", "clock"}
@@ -38,22 +36,7 @@ class StrategyNode(Node):
     Config = StrategyNodeConfig
     INPUTS = ("estimate", "arm")
     OUTPUTS = ("setpoint", "state")  # optional: grabber (arm/grabber)
-
-    @staticmethod
-    def graph_check(config: StrategyNodeConfig, configs: dict[str, BaseModel]) -> list[str]:
-        """Conflicts with every arm limiter in the graph (a node with a ``limiter``)."""
-        out = []
-        for node_id, c in configs.items():
-            lim = getattr(c, "limiter", None)
-            if isinstance(lim, LimiterConfig):
-                out += [f"{p} (node {node_id!r} params.limiter)" for p in config.limit_conflicts(
-                    lin_vel_mps=lim.max_lin_vel_m_s, lin_acc_mps2=lim.max_lin_acc_m_s2,
-                    ang_vel_radps=lim.max_ang_vel_rad_s, ang_acc_radps2=lim.max_ang_acc_rad_s2,
-                    workspace_sphere=((lim.sphere_center_m, lim.sphere_radius_m)
-                                      if lim.workspace == "sphere" else None),
-                    workspace_box=((lim.box_min_m, lim.box_max_m)
-                                   if lim.workspace == "box" else None))]
-        return out
+    graph_check = staticmethod(graph_limiter_conflicts)  # the FRI limiter's, if any
 
     def setup(self) -> None:
         self.op = StrategyOperator(StrategyConfig.model_validate(

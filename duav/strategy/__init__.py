@@ -13,7 +13,7 @@ Node-facing API::
 """
 
 from duav.strategy.catch import CatchPlanner, catch_error
-from duav.strategy.config import CHAIN, Sphere, Strategy, StrategyConfig
+from duav.strategy.config import CHAIN, Sphere, Strategy, StrategyConfig, graph_limiter_conflicts
 from duav.strategy.operator import StrategyOperator
 from duav.strategy.path import (
     PathLimits,
@@ -59,6 +59,7 @@ __all__ = [
     "brake_step",
     "catch_error",
     "dock_pose",
+    "graph_limiter_conflicts",
     "limit_acceleration",
     "limit_velocity",
     "look_at_R",

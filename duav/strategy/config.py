@@ -12,8 +12,9 @@ z = 0.31 m with a ~0.78 m reach, camera 6 cm beside the grabber along the flange
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from enum import StrEnum
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -372,3 +373,24 @@ class StrategyConfig(BaseModel):
         if strategy is Strategy.STALK:
             return self.stalk_frame
         return self.watch_frame
+
+
+def graph_limiter_conflicts(cfg: StrategyConfig, configs: Mapping[str, Any]) -> list[str]:
+    """The strategy node's graph check: :meth:`StrategyConfig.limit_conflicts` against every
+    arm limiter of the graph, i.e. every node whose validated params carry a ``limiter``
+    with the fields of ``duav.fri.limiter.LimiterConfig`` (the FRI loop's).
+
+    Returns one line per conflict, naming the limiter's node.
+    """
+    out = []
+    for node_id, c in configs.items():
+        lim = getattr(c, "limiter", None)
+        if lim is None or not hasattr(lim, "max_lin_vel_m_s"):
+            continue
+        box = lim.workspace == "box"
+        out += [f"{p} (node {node_id!r} params.limiter)" for p in cfg.limit_conflicts(
+            lin_vel_mps=lim.max_lin_vel_m_s, lin_acc_mps2=lim.max_lin_acc_m_s2,
+            ang_vel_radps=lim.max_ang_vel_rad_s, ang_acc_radps2=lim.max_ang_acc_rad_s2,
+            workspace_sphere=None if box else (lim.sphere_center_m, lim.sphere_radius_m),
+            workspace_box=(lim.box_min_m, lim.box_max_m) if box else None)]
+    return out

@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from duav.fri.limiter import LimiterConfig
+from duav.runtime.graph import load_graph, node_class, validate_params
 from duav.runtime.launcher import main
 from duav.strategy import StrategyConfig
 from duav.strategy.config import Sphere
@@ -76,9 +77,19 @@ def test_a_box_workspace_is_checked_above_the_floor() -> None:
 
 
 @pytest.mark.parametrize("graph", GRAPHS, ids=lambda p: p.name)
-def test_every_shipped_graph_passes_the_check(graph: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
-    assert main([str(graph), "--check"]) == 0, capsys.readouterr().err
+def test_every_shipped_graph_passes_the_check(graph: Path) -> None:
+    """Every node's graph check on the shipped graphs' validated params (the launcher's
+    ``--check`` would also need the replay graph's recording, absent on a fresh checkout)."""
+    g = load_graph(graph)
+    specs = [n for n in g.nodes if n.enabled]
+    classes = {n.id: node_class(n, g.source, graph.parent) for n in specs}
+    configs = {n.id: validate_params(n, classes[n.id], g.source) for n in specs}
+    checked = [n.id for n in specs if getattr(classes[n.id], "graph_check", None)]
+    for i in checked:
+        assert classes[i].graph_check(configs[i], configs) == [], (graph.name, i)
+    has_fri = any(hasattr(getattr(c, "limiter", None), "max_lin_vel_m_s")
+                  for c in configs.values())
+    assert not has_fri or checked, f"{graph.name}: a limiter but no strategy check"
 
 
 @pytest.mark.parametrize("sets,expect", [
