@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -47,7 +48,7 @@ _COV_IMU_NS = 50_000_000  # the IMU path propagates a covariance older than this
 _GRAVITY_DIR = np.array([0.0, 0.0, -1.0])
 
 
-@dataclass
+@dataclass(slots=True)
 class _Base:
     """Prediction base: state at keyframe time + preintegration up to the last sample."""
 
@@ -55,10 +56,10 @@ class _Base:
     bias: gtsam.imuBias.ConstantBias
     bias_a: np.ndarray
     bias_g: np.ndarray
-    pim: gtsam.PreintegratedCombinedMeasurements
+    pim: gtsam.PreintegratedImuMeasurements
     kf_ns: int
     last_ns: int
-    last_a: np.ndarray
+    last_a: np.ndarray  # the last integrated sample (accel, gyro), set by _set_last
     last_w: np.ndarray
     P: np.ndarray  # (15, 15) error state (theta_g, p_g, v_g, b_a, b_g) at last_ns
     cov_dt: float
@@ -68,6 +69,26 @@ class _Base:
     pose_cov: np.ndarray
     vel_cov: np.ndarray
     pos_sigma_max: float
+    #: the reliability terms of pose_cov (kept with it): position sigma bounded, and the
+    #: coasting test of :meth:`EstimatorBase._honest`
+    sigma_ok: bool = False
+    honest_ok: bool = False
+    #: last_a, last_w as lists of floats (the IMU path's midpoint sums)
+    last_al: list[float] | None = None
+    last_wl: list[float] | None = None
+    #: pim.integrateMeasurement and pim.predict, bound once (the IMU-rate path)
+    integrate: Callable[..., None] | None = None
+    predict: Callable[..., gtsam.NavState] | None = None
+
+    def __post_init__(self) -> None:
+        self.integrate = self.pim.integrateMeasurement
+        self.predict = self.pim.predict
+        self.set_last(self.last_ns, self.last_a, self.last_w)
+
+    def set_last(self, t_ns: int, a: np.ndarray, w: np.ndarray) -> None:
+        """The last integrated sample: stamp, accel (3,), gyro (3,)."""
+        self.last_ns, self.last_a, self.last_w = t_ns, a, w
+        self.last_al, self.last_wl = a.tolist(), w.tolist()
 
 
 def propagate_cov(P: np.ndarray, R: np.ndarray, f_i: np.ndarray, dt: float,
@@ -129,6 +150,7 @@ class GtsamFusion(EstimatorBase):
         self._t0_ns: int | None = None
         self._lag_ns = int(c.smoother_lag_s * 1e9)
         self._reset_smoother()
+        self._refresh_output()
 
     # -- smoother lifecycle ----------------------------------------------------------------
     def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
@@ -213,14 +235,35 @@ class GtsamFusion(EstimatorBase):
         return pim
 
     # -- the IMU-rate path (under the lock) ----------------------------------------------------
+    def _new_base_pim(self, bias: gtsam.imuBias.ConstantBias):
+        """The base's preintegration, used only to predict: the 9-state
+        ``PreintegratedImuMeasurements`` integrates the same deltas as the combined one
+        (the same ``update`` of the same preintegration type, so the same predictions) and
+        skips the 15 x 15 covariance step nothing reads here (the base propagates its own
+        covariance, :func:`propagate_cov`)."""
+        return gtsam.PreintegratedImuMeasurements(self._pparams, bias)
+
     def _predict_now(self, stamp_ns, a, w, q) -> Estimate | None:
+        """Integrate one sample into the base and return the estimate for ``stamp_ns``.
+
+        The same figures as :class:`duav.fusion.reference.ReferenceGtsamFusion` (its
+        readable form, tested equal) for less: the midpoint sums in floats, the 9-state
+        preintegration (:meth:`_new_base_pim`), bound ``pim`` methods, and the
+        reliability terms that change only in ``update`` taken from its snapshot
+        (:meth:`_refresh_output`) instead of being recomputed per sample.
+        """
         b = self._base
         if b is None or stamp_ns <= b.last_ns:
             return None
-        dt = (stamp_ns - b.last_ns) * 1e-9
-        b.pim.integrateMeasurement((b.last_a + a) * 0.5, (b.last_w + w) * 0.5, dt)
-        b.last_ns, b.last_a, b.last_w = stamp_ns, a, w
-        nav = b.pim.predict(b.nav, b.bias)
+        # the trapezoid's midpoints in floats (the same IEEE sums as (b.last_a + a) * 0.5);
+        # the binding converts the lists as it copies arrays
+        la, lw = b.last_al, b.last_wl
+        al, wl = a.tolist(), w.tolist()
+        b.integrate([(la[0] + al[0]) * 0.5, (la[1] + al[1]) * 0.5, (la[2] + al[2]) * 0.5],
+                    [(lw[0] + wl[0]) * 0.5, (lw[1] + wl[1]) * 0.5, (lw[2] + wl[2]) * 0.5],
+                    (stamp_ns - b.last_ns) * 1e-9)
+        b.last_ns, b.last_a, b.last_w, b.last_al, b.last_wl = stamp_ns, a, w, al, wl
+        nav = b.predict(b.nav, b.bias)
         b.nav_now = nav
         if stamp_ns - b.cov_ns >= _COV_IMU_NS:
             # no update() for a while (a frozen camera sends nothing): the covariance
@@ -229,7 +272,34 @@ class GtsamFusion(EstimatorBase):
             b.P = propagate_cov(b.P, R, a - b.bias_a, (stamp_ns - b.cov_ns) * 1e-9, self.noise)
             b.cov_ns = stamp_ns
             self._publish_cov(b, R)
-        return self._estimate(stamp_ns, nav, w, b)
+        lv = self._out_last_vision_ns
+        age = (stamp_ns - lv) * 1e-9 if lv else math.inf
+        if self._out_lost:
+            status, reliable = "lost", False
+        elif age <= self._out_tracking_s:
+            status, reliable = "tracking", self._out_ok and b.sigma_ok
+        else:
+            status, reliable = "coasting", self._out_ok and b.sigma_ok and b.honest_ok
+        if not self._out_initialised and status != "lost":
+            status = "init"
+        return make_estimate(stamp_ns, nav.pose().compose(self._P_im).matrix(),
+                             nav.velocity(), w - b.bias_g, b.bias_a, b.bias_g, b.pose_cov,
+                             b.vel_cov, reliable, status, age, self._out_rate, self.name,
+                             self.m_T_i)
+
+    def _refresh_output(self) -> None:
+        """Snapshot the terms of the estimate's status and reliability that only ``update``
+        changes (the success window, the last fused exposure, the measured camera delay,
+        initialisation and re-init confirmation); called at the end of ``update``."""
+        s = self._success
+        self._out_lost = s.lost
+        self._out_rate = s.rate
+        self._out_last_vision_ns = self._last_vision_ns
+        self._out_tracking_s = self._delay_s + self.config.tracking_age_s
+        self._out_initialised = self._initialised
+        self._out_ok = self._initialised and (
+            self._confirm_until_ns is None
+            or (self._last_vision_ns or 0) >= self._confirm_until_ns)
 
     def _step_cov(self, b: _Base, nav: gtsam.NavState, a: np.ndarray) -> None:
         R = nav.attitude().matrix()
@@ -240,24 +310,15 @@ class GtsamFusion(EstimatorBase):
     def _publish_cov(self, b: _Base, R: np.ndarray) -> None:
         pc = self._marker_cov(R, b.P[:6, :6])
         vc = b.P[6:9, 6:9].copy()
+        self._set_cov(b, pc, vc, math.sqrt(max(float(np.max(np.diag(pc)[3:])), 0.0)))
+
+    def _set_cov(self, b: _Base, pc: np.ndarray, vc: np.ndarray, sigma_max: float) -> None:
+        """The base's output covariances and the reliability terms that depend on them."""
         pc.setflags(write=False)
         vc.setflags(write=False)
-        b.pose_cov, b.vel_cov = pc, vc
-        b.pos_sigma_max = math.sqrt(max(float(np.max(np.diag(pc)[3:])), 0.0))
-
-    def _estimate(self, stamp_ns: int, nav: gtsam.NavState, w: np.ndarray, b: _Base) -> Estimate:
-        g_T_m = nav.pose().compose(self._P_im).matrix()
-        age, status = self._status(stamp_ns)
-        reliable = (self._initialised and status != "lost"
-                    and b.pos_sigma_max <= self.config.max_position_sigma_m
-                    and self._honest(status, b.pose_cov)
-                    and (self._confirm_until_ns is None
-                         or (self._last_vision_ns or 0) >= self._confirm_until_ns))
-        if not self._initialised:
-            status = "init" if status != "lost" else status
-        return make_estimate(stamp_ns, g_T_m, nav.velocity(), w - b.bias_g, b.bias_a,
-                             b.bias_g, b.pose_cov, b.vel_cov, reliable, status, age,
-                             self._success.rate, self.name, self.m_T_i)
+        b.pose_cov, b.vel_cov, b.pos_sigma_max = pc, vc, sigma_max
+        b.sigma_ok = sigma_max <= self.config.max_position_sigma_m
+        b.honest_ok = self._honest("coasting", pc)
 
     # -- the smoother path -------------------------------------------------------------------
     def update(self) -> int:
@@ -302,6 +363,7 @@ class GtsamFusion(EstimatorBase):
             self._advance_cov()
         with self._lock:
             self._trim_imu()
+            self._refresh_output()
         return added
 
     def _process(self, m: LiftedVision, n: int) -> bool:
@@ -591,10 +653,11 @@ class GtsamFusion(EstimatorBase):
         self._kf_P = P
         bv = bias.vector()
         b = _Base(nav=nav, bias=bias, bias_a=bv[:3].copy(), bias_g=bv[3:].copy(),
-                  pim=gtsam.PreintegratedCombinedMeasurements(self._pparams, bias),
+                  pim=self._new_base_pim(bias),
                   kf_ns=t_k, last_ns=t_k, last_a=np.zeros(3), last_w=np.zeros(3), P=P,
                   cov_dt=0.0, n=0, cov_ns=t_k, nav_now=nav, pose_cov=np.zeros((6, 6)),
                   vel_cov=np.zeros((3, 3)), pos_sigma_max=math.inf)
+        self._set_cov(b, b.pose_cov, b.vel_cov, b.pos_sigma_max)
         for _b_set in (b.bias_a, b.bias_g):
             _b_set.setflags(write=False)
         self._reintegrate(b, n)
@@ -626,12 +689,11 @@ class GtsamFusion(EstimatorBase):
             t_prev = tn
         pc = self._marker_cov(R, P[:6, :6])
         vc = P[6:9, 6:9].copy()
-        pc.setflags(write=False)
-        vc.setflags(write=False)
         sig = math.sqrt(max(float(np.max(np.diag(pc)[3:])), 0.0))
         with self._lock:
             if self._base is b:
-                b.P, b.cov_ns, b.pose_cov, b.vel_cov, b.pos_sigma_max = P, t1, pc, vc, sig
+                b.P, b.cov_ns = P, t1
+                self._set_cov(b, pc, vc, sig)
 
     def _reintegrate(self, b: _Base, n: int, start_ns: int | None = None) -> None:
         """Integrate buffered samples into the base from ``start_ns`` (default: the
@@ -642,7 +704,7 @@ class GtsamFusion(EstimatorBase):
             if start_ns is None:
                 j = bisect.bisect_right(self._imu_t, t0, self._imu_start, n)
                 a0, w0 = self._interp(j, t0) if 0 < j < n else (np.zeros(3), np.zeros(3))
-                b.last_a, b.last_w = a0, w0
+                b.set_last(b.last_ns, a0, w0)
                 self._publish_cov(b, b.nav.attitude().matrix())
             return
         nav = b.nav
@@ -652,7 +714,7 @@ class GtsamFusion(EstimatorBase):
             b.pim.integrateMeasurement(a, w, dt)
             b.cov_dt += dt
             b.n += 1
-            b.last_ns, b.last_a, b.last_w = tn, an, wn
+            b.set_last(tn, an, wn)
             if b.n >= self.config.cov_every:
                 nav = b.pim.predict(b.nav, b.bias)
                 self._step_cov(b, nav, an)
