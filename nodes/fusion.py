@@ -14,8 +14,10 @@ the IMU stamp on this host's clock first.
 from __future__ import annotations
 
 import time
+from collections import deque
 from typing import Literal
 
+import numpy as np
 from pydantic import Field
 
 from duav.fusion import FusionConfig, make_estimator
@@ -48,6 +50,10 @@ class FusionNode(Node):
         self.arm_clock, self.imu_clock = ClockMapping(), ClockMapping()
         # The sensors' host as the IMU input (else the marker input) measures it.
         self.sensor_offset_ns: dict[str, int | None] = {"imu": None, "marker": None}
+        # the node's own cost over the last minute (health "cost"): keyframe updates at 30 Hz
+        # and on_imu calls at 200 Hz, as the running graph sees them (issue 15)
+        self.update_ms: deque[float] = deque(maxlen=1800)
+        self.on_imu_us: deque[float] = deque(maxlen=12000)
         self.advertise("estimate")
         self.subscribe("arm", ArmState, self.on_arm)
         self.subscribe("imu", ImuSample, self.on_imu)
@@ -77,14 +83,19 @@ class FusionNode(Node):
         self.sensor_offset_ns["marker"] = rx.offset_ns
         self.f.on_vision(m.stamp_ns, m.ok, m.c_T_m, m.cov, m.reason)
         t0 = time.perf_counter_ns()
-        self.f.update()
-        self.count("update_us_total", (time.perf_counter_ns() - t0) // 1000)
+        added = self.f.update()
+        dt_ns = time.perf_counter_ns() - t0
+        self.count("update_us_total", dt_ns // 1000)
+        if added:
+            self.update_ms.append(dt_ns * 1e-6)
         if m.ok:
             self.vision_trace = {**m.trace, "fusion_rx": rx.recv_ns}
 
     def on_imu(self, m: ImuSample, rx: Rx) -> None:
         self.sensor_offset_ns["imu"] = rx.offset_ns
+        t0 = time.perf_counter_ns()
         est = self.f.on_imu(m.stamp_ns, m.accel_i, m.gyro_i, m.q_w_i)
+        self.on_imu_us.append((time.perf_counter_ns() - t0) * 1e-3)
         if est is None:
             return
         now = time.time_ns() - self.imu_clock.shift_ns(rx.offset_ns)  # on the IMU's clock
@@ -110,6 +121,13 @@ class FusionNode(Node):
 
     def report(self) -> None:
         self.extra_health["counters"] = {k: v for k, v in self.f.counters.items() if v}
+        cost: dict[str, float | int] = {"keyframes": len(self.update_ms),
+                                        "imu_samples": len(self.on_imu_us)}
+        for name, window in (("update_ms", self.update_ms), ("on_imu_us", self.on_imu_us)):
+            if window:
+                p50, p99 = np.percentile(np.fromiter(window, float), (50, 99))
+                cost[f"{name}_p50"], cost[f"{name}_p99"] = float(p50), float(p99)
+        self.extra_health["cost"] = cost
 
 
 NODE = FusionNode

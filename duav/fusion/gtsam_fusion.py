@@ -91,6 +91,12 @@ class _Base:
         self.last_al, self.last_wl = a.tolist(), w.tolist()
 
 
+#: (row, column) offsets of the diagonal 3x3 blocks of propagate_cov's process noise:
+#: theta, p, p-v, v-p, v, b_a, b_g (flat indices into the 15 x 15 covariance)
+_Q_BLOCKS = ((0, 0), (3, 3), (3, 6), (6, 3), (6, 6), (9, 9), (12, 12))
+_Q_FLAT = np.array([(r + i) * 15 + c + i for r, c in _Q_BLOCKS for i in range(3)])
+
+
 def propagate_cov(P: np.ndarray, R: np.ndarray, f_i: np.ndarray, dt: float,
                   noise: dict[str, float]) -> np.ndarray:
     """Propagate a (15, 15) error-state covariance over ``dt``.
@@ -113,14 +119,11 @@ def propagate_cov(P: np.ndarray, R: np.ndarray, f_i: np.ndarray, dt: float,
     F[3:6, 12:15] = (dt / 6.0) * (Sdt @ Rdt)  # third-order term, keeps the tilt coupling
     out = F @ P @ F.T
     Na2, Ng2 = noise["Na"] ** 2, noise["Ng"] ** 2
-    d = np.arange(3)
-    out[d, d] += Ng2 * dt
-    out[d + 3, d + 3] += Na2 * dt ** 3 / 3.0
-    out[d + 3, d + 6] += Na2 * dt ** 2 / 2.0
-    out[d + 6, d + 3] += Na2 * dt ** 2 / 2.0
-    out[d + 6, d + 6] += Na2 * dt
-    out[d + 9, d + 9] += noise["Ka"] ** 2 * dt
-    out[d + 12, d + 12] += noise["Kg"] ** 2 * dt
+    q_pv = Na2 * dt ** 2 / 2.0
+    # the process noise, added entry by entry in one indexed add (blocks as in _Q_BLOCKS)
+    out.reshape(-1)[_Q_FLAT] += np.repeat(
+        (Ng2 * dt, Na2 * dt ** 3 / 3.0, q_pv, q_pv, Na2 * dt, noise["Ka"] ** 2 * dt,
+         noise["Kg"] ** 2 * dt), 3)
     return out
 
 
@@ -301,11 +304,13 @@ class GtsamFusion(EstimatorBase):
             self._confirm_until_ns is None
             or (self._last_vision_ns or 0) >= self._confirm_until_ns)
 
-    def _step_cov(self, b: _Base, nav: gtsam.NavState, a: np.ndarray) -> None:
+    def _step_cov(self, b: _Base, nav: gtsam.NavState, a: np.ndarray) -> np.ndarray:
+        """Propagate the base covariance over the samples since the last step; returns the
+        attitude (3, 3) it used (for :meth:`_publish_cov`)."""
         R = nav.attitude().matrix()
         b.P = propagate_cov(b.P, R, a - b.bias_a, b.cov_dt, self.noise)
         b.cov_dt, b.n = 0.0, 0
-        self._publish_cov(b, R)
+        return R
 
     def _publish_cov(self, b: _Base, R: np.ndarray) -> None:
         pc = self._marker_cov(R, b.P[:6, :6])
@@ -708,21 +713,27 @@ class GtsamFusion(EstimatorBase):
                 self._publish_cov(b, b.nav.attitude().matrix())
             return
         nav = b.nav
+        R_pub = None  # the output covariances are made once, from the last step (b is not
+        # the estimator's base yet: nothing reads the intermediate ones)
+        every = self.config.cov_every
         for a, w, dt, tn, an, wn in self._segments(t0, t1, n):
             if dt <= 0.0:
                 continue
-            b.pim.integrateMeasurement(a, w, dt)
+            b.integrate(a, w, dt)
             b.cov_dt += dt
             b.n += 1
-            b.set_last(tn, an, wn)
-            if b.n >= self.config.cov_every:
-                nav = b.pim.predict(b.nav, b.bias)
-                self._step_cov(b, nav, an)
+            b.last_ns, b.last_a, b.last_w = tn, an, wn
+            if b.n >= every:
+                nav = b.predict(b.nav, b.bias)
+                R_pub = self._step_cov(b, nav, an)
                 b.cov_ns = tn
-        nav = b.pim.predict(b.nav, b.bias)
+        b.set_last(b.last_ns, b.last_a, b.last_w)
+        nav = b.predict(b.nav, b.bias)
         if b.n > 0:
-            self._step_cov(b, nav, b.last_a)
+            R_pub = self._step_cov(b, nav, b.last_a)
             b.cov_ns = b.last_ns
-        elif start_ns is None:
-            self._publish_cov(b, nav.attitude().matrix())
+        elif start_ns is None and R_pub is None:
+            R_pub = nav.attitude().matrix()
+        if R_pub is not None:
+            self._publish_cov(b, R_pub)
         b.nav_now = nav
