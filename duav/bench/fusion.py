@@ -6,7 +6,12 @@ Section ``cost`` (issue 15): ``on_imu`` p50/p99 and keyframe ``update`` p50/p99 
 EKF (``ekf``, the baseline), measured with :mod:`duav.bench.method`: every round replays the
 same seeded stream (a Y move with occlusions, precomputed: the estimators alone) once per
 variant in a shuffled order, after an unmeasured warm-up; per-round figures, their spread,
-the per-round ratios and the load/steal of every slice.  ``--graph`` runs the rounds with
+the per-round ratios and the load/steal of every slice.  on_imu is timed in the replay
+(an arm state or an update between most calls, as in the node) and back to back (1000
+calls in a row after the replay: warm caches); keyframes also in thread CPU time (their
+own cost, without the waits a loaded machine adds).  ``before`` shares ``update`` with
+ours: its keyframe figures are ours (the keyframe before/after is against git history,
+docs/benchmarks.md).  ``--graph`` runs the rounds with
 ``python launcher.py graph.yaml`` running (own ports) and also reports the graph's fusion
 node's own cost and resident size from its health (the keyframe cost as the graph sees it).
 
@@ -36,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from duav.bench.common import percentiles
-from duav.bench.method import LoadProbe, plan, spread
+from duav.bench.method import LoadProbe, fmt_spread, plan, spread
 from duav.fusion import FusionConfig, make_estimator
 from duav.fusion.gtsam_fusion import GtsamFusion
 from duav.fusion.reference import ReferenceGtsamFusion
@@ -175,9 +180,10 @@ def _cost_estimator(variant: str, profile: str):
 def _cost_slice(f, events: list[tuple[str, Any]], warm_ns: int) -> dict[str, Any]:
     """Replay the stream into ``f``: the cost of every on_imu and of every update that fused
     a frame (a keyframe), from ``warm_ns`` on (start-up and initialisation left out)."""
-    pc = time.perf_counter_ns
+    pc, cpu = time.perf_counter_ns, time.thread_time_ns
     imu: list[int] = []
     kf: list[int] = []
+    kf_cpu: list[int] = []
     on_imu, on_arm, on_vision, update = f.on_imu, f.on_arm_state, f.on_vision, f.update
     for kind, pl in events:
         if kind == "imu":
@@ -190,13 +196,27 @@ def _cost_slice(f, events: list[tuple[str, Any]], warm_ns: int) -> dict[str, Any
             on_arm(*pl)
         else:
             on_vision(*pl)
-            t = pc()
+            c, t = cpu(), pc()
             n = update()
-            d = pc() - t
+            d, dc = pc() - t, cpu() - c
             if n and pl[0] >= warm_ns:
                 kf.append(d)
+                kf_cpu.append(dc)
+    # then on_imu back to back (no arm state or update between the calls: warm caches, the
+    # "isolated" figure), 1000 samples continuing the stream's last one at 200 Hz
+    last = next(pl for kind, pl in reversed(events) if kind == "imu")
+    burst = np.empty(1000)
+    for k in range(burst.size):
+        t_ns = last.stamp_ns + (k + 1) * 5_000_000
+        t = pc()
+        on_imu(t_ns, last.accel_i, last.gyro_i, last.q_w_i)
+        burst[k] = pc() - t
     return {"on_imu_us": percentiles(np.array(imu) * 1e-3, (50, 99)),
+            "on_imu_back_to_back_us": percentiles(burst * 1e-3, (50, 99)),
             "kf_ms": percentiles(np.array(kf) * 1e-6, (50, 99)),
+            # the thread's CPU time: the keyframe's own cost, without the time it waited
+            # for the CPU (which a loaded machine adds to the wall-clock figure)
+            "kf_cpu_ms": percentiles(np.array(kf_cpu) * 1e-6, (50, 99)),
             "counters": {k: v for k, v in f.counters.items() if v}}
 
 
@@ -317,7 +337,9 @@ def _cost(args: argparse.Namespace, profile: str) -> tuple[list[dict], dict[str,
                           - (time.monotonic() - t_start)]
     per: dict[str, dict[str, list[float]]] = {v: {} for v in COST_VARIANTS}
     keys = {"on_imu_us_p50": ("on_imu_us", "p50"), "on_imu_us_p99": ("on_imu_us", "p99"),
-            "kf_ms_p50": ("kf_ms", "p50"), "kf_ms_p99": ("kf_ms", "p99")}
+            "on_imu_b2b_us_p50": ("on_imu_back_to_back_us", "p50"),
+            "kf_ms_p50": ("kf_ms", "p50"), "kf_ms_p99": ("kf_ms", "p99"),
+            "kf_cpu_ms_p50": ("kf_cpu_ms", "p50"), "kf_cpu_ms_p99": ("kf_cpu_ms", "p99")}
     for sl in sorted(slices, key=lambda s: s["round"]):
         for k, (a, b) in keys.items():
             per[sl["variant"]].setdefault(k, []).append(sl[a].get(b, float("nan")))
@@ -327,9 +349,8 @@ def _cost(args: argparse.Namespace, profile: str) -> tuple[list[dict], dict[str,
         sp = {k: spread(per[v][k]) for k in keys}
         summary[v] = sp
         row: dict[str, Any] = {"section": "cost", "profile": profile, "estimator": v}
-        for k in keys:
-            row[k] = sp[k]["mean"]
-            row[k + "_min"], row[k + "_max"] = sp[k]["min"], sp[k]["max"]
+        for k in keys:  # "mean [min-max]" over the rounds (numbers: detail "cost")
+            row[k] = fmt_spread(sp[k])
         rows.append(row)
     ratios = {}
     for other in ("before", "ekf"):
@@ -338,8 +359,9 @@ def _cost(args: argparse.Namespace, profile: str) -> tuple[list[dict], dict[str,
             ratios[f"ours/{other} {k}"] = spread(r)
     for row in rows:
         if row["estimator"] == "ours":
-            row["on_imu_p50_x_before"] = ratios["ours/before on_imu_us_p50"]["mean"]
-            row["kf_p99_x_ekf"] = ratios["ours/ekf kf_ms_p99"]["mean"]
+            row["on_imu_p50_x_before"] = fmt_spread(ratios["ours/before on_imu_us_p50"])
+            row["on_imu_p50_x_ekf"] = fmt_spread(ratios["ours/ekf on_imu_us_p50"])
+            row["b2b_p50_x_before"] = fmt_spread(ratios["ours/before on_imu_b2b_us_p50"])
     loads = [sl["loadavg_1min_start"] for sl in slices] + [sl["loadavg_1min_end"] for sl in slices]
     detail: dict[str, Any] = {
         "stream": {"seconds": seconds, "profile": profile, "imu_hz": 200, "vision_hz": 30,
