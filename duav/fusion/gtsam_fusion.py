@@ -56,10 +56,10 @@ class _Base:
     bias: gtsam.imuBias.ConstantBias
     bias_a: np.ndarray
     bias_g: np.ndarray
-    pim: gtsam.PreintegratedImuMeasurements
+    pim: gtsam.PreintegratedImuMeasurements  # (combined in ReferenceGtsamFusion)
     kf_ns: int
     last_ns: int
-    last_a: np.ndarray  # the last integrated sample (accel, gyro), set by _set_last
+    last_a: np.ndarray  # the last integrated sample (accel, gyro): see set_last
     last_w: np.ndarray
     P: np.ndarray  # (15, 15) error state (theta_g, p_g, v_g, b_a, b_g) at last_ns
     cov_dt: float
