@@ -192,6 +192,11 @@ class VisionConfig(BaseModel):
     roi_tracking: bool = True
     roi_margin_frac: float = Field(0.25, ge=0.0, le=5.0, description="of the dots' bbox size")
     roi_margin_px: int = Field(24, ge=0)
+    roi_lean: bool = Field(
+        True, description="tracking: measure the 8 dots near their predicted places first (no "
+                          "magenta-region analysis, one small crop, only those blobs); when that "
+                          "is not clean (a dot missing, ambiguous, a gate fails) the general ROI "
+                          "search runs on the same frame")
     # --- apriltag alternative
     tag_size_m: float = Field(0.08, gt=0.0, description="black square side")
     tag_id: int | None = Field(None, ge=0, description="None: the first tag found")
@@ -391,6 +396,9 @@ def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.nda
     return ring
 
 
+#: up to this many blobs, the ring windows are summed one by one (else integral images)
+_FEW_BLOBS = 12
+
 #: chromaticity tolerances of "alike" dots: the marker's own dots differ by < 0.005 in clean
 #: frames, up to 0.035 under JPEG + white-balance drift; nearby clutter by 0.018-0.025 and more
 _CHROMA_TOLS = (0.025, 0.035)
@@ -526,13 +534,22 @@ class MarkerPipeline:
         self.frames = 0
         #: frames whose ROI search failed and were searched again in full
         self.roi_fallbacks = 0
+        #: tracked frames the lean path (:meth:`_track`) decided, and those it handed over
+        self.roi_lean_frames = 0
+        self.roi_lean_handovers = 0
         self._last_pts: np.ndarray | None = None
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
+        self._prev_T: np.ndarray | None = None
+        #: (8, 4) the last pose's per-dot blob info in model order (l1, l2, failed rays, soft)
+        self._last_info: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
         self._tracking = False
         self._dot_outline_m = self.marker.dot_outline_m(32)  # (N, 32, 3)
+        self._outline_and_centres_m = np.vstack([self._dot_outline_m.reshape(-1, 3),
+                                                 self.marker.dots_m])
+        self._next_outline = np.r_[1:32, 0]
         self.update_config(config)
 
     # ------------------------------------------------------------------ public API
@@ -551,6 +568,8 @@ class MarkerPipeline:
         self._last_pts = None
         self._prev_pts = None
         self._last_T = None
+        self._prev_T = None
+        self._last_info = None
 
     def process(self, image_bgr: np.ndarray) -> MarkerResult:
         """Detect the marker in one frame (H, W, 3) uint8 BGR of ``camera``'s size."""
@@ -566,10 +585,22 @@ class MarkerPipeline:
         if res.ok and self.config.roi_tracking:
             self._prev_pts = self._last_pts
             self._last_pts = res.image_points
+            self._prev_T = self._last_T
             self._last_T = res.c_T_m
+            self._last_info = res.extra.get("dot_info")
         else:
             self.reset_tracking()
         return res
+
+    def _predicted_T(self) -> np.ndarray | None:
+        """The pose (4, 4) expected in this frame: the last one moved once more by the last
+        frame-to-frame motion (in the marker frame), or the last one; None when lost. Only
+        a start: the fit and its disc-centroid offsets begin there."""
+        T1, T0 = self._last_T, self._prev_T
+        if T1 is None or T0 is None:
+            return T1
+        Tp = T1 @ (np.linalg.inv(T0) @ T1)
+        return Tp if np.all(np.isfinite(Tp)) and Tp[2, 3] > 0 else T1
 
     def predicted_roi(self) -> tuple[int, int, int, int] | None:
         """Region (x, y, w, h) the next frame will be searched in, or None (full frame)."""
@@ -609,6 +640,12 @@ class MarkerPipeline:
         self._tracking = roi is not None
         # while tracking, the predicted region is the one candidate (no coarse search: the
         # ROI is already about the plate's size)
+        if roi is not None and cfg.roi_lean and self._last_info is not None:
+            lean = self._track(img)
+            if lean is not None:
+                self.roi_lean_frames += 1
+                return lean
+            self.roi_lean_handovers += 1
         rects = [roi] if roi is not None else self._coarse_candidates(img, None)
         done: set[tuple[int, int, int, int, int]] = set()
         for rect in rects:
@@ -654,6 +691,153 @@ class MarkerPipeline:
         if best.reason == Reason.NO_MAGENTA and self._magenta_without_dots:
             return _fail(Reason.DOT_COUNT, roi, 0)
         return _fail(best.reason, roi, best.n_dots)
+
+    def _track(self, img: np.ndarray) -> MarkerResult | None:
+        """The lean tracked frame: the marker's dots measured near their predicted places.
+
+        One crop (the predicted dots with their ring reach, and the predicted plate), one
+        yellow threshold and labelling; the blob nearest each dot's prediction (within 0.3 x
+        the smallest predicted dot spacing, the general path's tracked-order bound) is that
+        dot; only those 8 blobs get the dot tests (shape, surround, ring), the sub-pixel
+        centre and the edge softness -- the same functions as the general path -- and the
+        other yellow blobs of the crop are the ``others`` no pose may put on the plate. No
+        magenta-region labelling, cut-out or grouping: a frame where this is not clean
+        (a blob missing or shared, a test or gate failed) returns None and the general ROI
+        search runs on the same frame.
+        """
+        cfg, m = self.config, self.marker
+        nd = m.n_dots
+        last, info0, T0 = self._last_pts, self._last_info, self._predicted_T()
+        if last is None or info0 is None or T0 is None or len(last) != nd or len(info0) != nd:
+            return None
+        prev = self._prev_pts
+        pred = last if prev is None or len(prev) != nd else 2.0 * last - prev
+        dp = pred[:, None, :] - pred[None, :, :]
+        dp = dp[..., 0] ** 2 + dp[..., 1] ** 2
+        dp.flat[::nd + 1] = np.inf
+        rs = 0.3 * math.sqrt(float(dp.min()))
+        a0 = 2.0 * np.sqrt(np.maximum(info0[:, 0], 0.0))
+        # reach: the blob grown by 30 %, its surround rays (2 semi-axes + 4 px) and the shift
+        reach = rs + 2.6 * a0 + 6.0
+        H, W = img.shape[:2]
+        lo = (pred - reach[:, None]).min(axis=0)
+        hi = (pred + reach[:, None]).max(axis=0)
+        # the predicted plate (every other yellow blob on it must be seen)
+        p_c = m.half_polygons_m.reshape(-1, 3) @ T0[:3, :3].T + T0[:3, 3]
+        if np.any(p_c[:, 2] <= 1e-3):
+            return None
+        plate = self.camera.project(p_c)  # at the predicted pose
+        plo, phi = plate.min(axis=0) - rs, plate.max(axis=0) + rs
+        x0 = max(0, math.floor(min(lo[0], plo[0])))
+        y0 = max(0, math.floor(min(lo[1], plo[1])))
+        x1 = min(W, math.ceil(max(hi[0], phi[0])) + 1)
+        y1 = min(H, math.ceil(max(hi[1], phi[1])) + 1)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        crop = img[y0:y1, x0:x1]
+        hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+        mag = _hue_mask(hsv, cfg.magenta_h_lo, cfg.magenta_h_hi, cfg.magenta_s_min,
+                        cfg.magenta_v_min)
+        # the plate's magenta region as the general path sees it (opened; its component at the
+        # marker's centre): its box bounds the ring windows, its hull cuts the yellow out
+        o = self.camera.project(T0[:3, 3][None])[0] - (x0, y0)
+        oi, oj = int(round(float(o[1]))), int(round(float(o[0])))
+        if not (0 <= oi < y1 - y0 and 0 <= oj < x1 - x0):
+            return None
+        _, lab_m = _labels(_open(mag, cfg.magenta_open_px))
+        if lab_m[oi, oj] == 0:
+            return None
+        comp = cv2.compare(lab_m, int(lab_m[oi, oj]), cv2.CMP_EQ)
+        contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        hull = cv2.convexHull(np.vstack(contours))
+        bx, by, bw, bh = cv2.boundingRect(hull)
+        pb = (bx, by, bx + bw, by + bh)
+        cut = np.zeros_like(comp)
+        cv2.fillConvexPoly(cut, hull, 255)
+        yel = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
+                        cfg.yellow_v_min)
+        cv2.bitwise_and(yel, cut, dst=yel)
+        yel = _open(yel, cfg.yellow_open_px)
+        n, labels = _labels(yel)
+        if n - 1 < nd:
+            return None
+        xs_all, ys_all = _nonzero_xy(yel)
+        lab_all = labels[ys_all, xs_all]
+        srt = np.argsort(lab_all, kind="stable")
+        xs_all, ys_all, lab_all = xs_all[srt], ys_all[srt], lab_all[srt]
+        a_all = np.bincount(lab_all, minlength=n)[1:]
+        starts = np.concatenate([[0], np.cumsum(a_all)[:-1]])
+        x_lo = np.minimum.reduceat(xs_all, starts)
+        y_lo = np.minimum.reduceat(ys_all, starts)
+        w_all = np.maximum.reduceat(xs_all, starts) - x_lo + 1
+        h_all = np.maximum.reduceat(ys_all, starts) - y_lo + 1
+        max_area = cfg.dot_max_area_frac * bw * bh
+        keep = ((a_all >= cfg.dot_min_area_px) & (a_all <= max_area)
+                & (np.maximum(w_all, h_all) <= cfg.dot_max_aspect * np.minimum(w_all, h_all) + 2)
+                & (a_all >= 0.2 * w_all * h_all))
+        kl = np.flatnonzero(keep)  # label - 1
+        if len(kl) < nd:
+            return None
+        cm = np.stack([np.add.reduceat(xs_all, starts)[kl] / a_all[kl],
+                       np.add.reduceat(ys_all, starts)[kl] / a_all[kl]], axis=1) + (x0, y0)
+        d2 = pred[:, None, :] - cm[None, :, :]
+        d2 = d2[..., 0] ** 2 + d2[..., 1] ** 2  # (model dot, kept blob)
+        j = np.argmin(d2, axis=1)
+        if len(np.unique(j)) != nd or float(d2[np.arange(nd), j].max()) > rs * rs:
+            return None
+        labs = kl[j]  # label - 1 of each model dot
+        lut = np.full(n, -1, np.int64)
+        lut[labs + 1] = np.arange(nd)
+        ids = lut[lab_all]
+        sel = ids >= 0
+        ys, xs, ids = ys_all[sel], xs_all[sel], ids[sel]
+        st = np.stack([x_lo[labs], y_lo[labs], w_all[labs], h_all[labs]], axis=1)
+        lx, ly = xs - st[ids, 0], ys - st[ids, 1]
+        area = a_all[labs].astype(float)
+        mx = np.bincount(ids, lx, nd) / area
+        my = np.bincount(ids, ly, nd) / area
+        cxx = np.bincount(ids, lx * lx, nd) / area - mx * mx + 1.0 / 12.0
+        cyy = np.bincount(ids, ly * ly, nd) / area - my * my + 1.0 / 12.0
+        cxy = np.bincount(ids, lx * ly, nd) / area - mx * my
+        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+        disc = np.sqrt(np.maximum(0.0, tr * tr / 4 - det))
+        l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 1e-9)
+        if not np.all((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
+                      & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
+                         >= cfg.dot_min_roundness)):
+            return None
+        failed, _ = self._surrounded(crop, mag, mx + st[:, 0], my + st[:, 1], l1, l2,
+                                     cxx - cyy, cxy)
+        if np.any(failed > cfg.dot_ring_max_failed_rays):
+            return None
+        # the ring and sub-pixel work on the dots' own part of the crop (their windows + the
+        # 2-px dilation); the same pixels as on the whole crop
+        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 4
+        rx0, ry0 = max(0, int((st[:, 0] - e).min())), max(0, int((st[:, 1] - e).min()))
+        rx1 = min(x1 - x0, int((st[:, 0] + st[:, 2] + e).max()))
+        ry1 = min(y1 - y0, int((st[:, 1] + st[:, 3] + e).max()))
+        sh = np.array([rx0, ry0, 0, 0])
+        ring_ok, _, cx, cy, soft = self._ring_subpixel(
+            crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1], yel[ry0:ry1, rx0:rx1], xs - rx0,
+            ys - ry0, ids, st - sh, area, mx, my,
+            (max(pb[0] - rx0, 0), max(pb[1] - ry0, 0), min(pb[2], rx1) - rx0,
+             min(pb[3], ry1) - ry0))
+        cx, cy = cx + rx0, cy + ry0
+        if not np.all(ring_ok):
+            return None
+        info = np.stack([l1, l2, failed, soft], axis=1)
+        centres = np.stack([cx + x0, cy + y0], axis=1)  # model order
+        # the crop's other yellow blobs as large as the general path's "big" ones
+        big = np.flatnonzero(keep & (a_all >= cfg.dot_min_area_frac_of_median * _median(area)))
+        big = big[lut[big + 1] < 0]
+        others = np.stack([np.add.reduceat(xs_all, starts)[big] / a_all[big] + x0,
+                           np.add.reduceat(ys_all, starts)[big] / a_all[big] + y0], axis=1) \
+            if big.size else np.zeros((0, 2))
+        rect = (x0, y0, x1 - x0, y1 - y0)
+        self._tracking = True
+        res = self._finish(T0, m.dots_m, self.camera.undistort_px(centres), centres, rect, nd,
+                           others, info, seeded=True)
+        return res if res.ok else None
 
     def _candidate_sets(self, out: _RegionOutcome
                         ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -805,72 +989,9 @@ class MarkerPipeline:
                              axis=1)
             if not self._any_layout_like(c_mom[ok], 2.0 * np.sqrt(l1[ok])):
                 return _RegionOutcome(Reason.ORDERING_AMBIGUOUS, int(np.count_nonzero(ok)))
-        # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
-        idimg = np.zeros((bh, bw), np.uint16)
-        idimg[ys, xs] = ids + 1
-        dl = cv2.dilate(idimg, _K5)
-        free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
-        bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
-        bids = dl[bys, bxs].astype(np.int64) - 1
-        # ring = window (bbox + e) minus the blob's 2-px dilation minus all yellow: box sums of
-        # integral images minus the border's share
-        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
-        wx0 = np.maximum(0, st[:, 0] - e)
-        wy0 = np.maximum(0, st[:, 1] - e)
-        wx1 = np.minimum(bw, st[:, 0] + st[:, 2] + e)
-        wy1 = np.minimum(bh, st[:, 1] + st[:, 3] + e)
-        free01 = free & 1
-        magfree = cv2.bitwise_and(mag, free01)
-        sub_free = cv2.bitwise_and(sub, sub, mask=free)
-        i_free = cv2.integral(free01)
-        i_mag = cv2.integral(magfree)
-        i_bgr = cv2.integral(sub_free)
-
-        def box(ii: np.ndarray) -> np.ndarray:
-            return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
-
-        b_mag = mag[bys, bxs] & 1
-        nring = box(i_free) - np.bincount(bids, minlength=k)
-        mring = box(i_mag) - np.bincount(bids, b_mag, k)
-        ok &= (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
-        # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
-        px_y = _yness(sub[ys, xs])
-        bd_y = _yness(sub[bys, bxs])
-        bgr_box = box(i_bgr)  # (k, 3)
-        s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
-        s_fg = np.bincount(ids, px_y, k) / area
-        contrast = s_fg - s_bg
-        cx = mx + st[:, 0]
-        cy = my + st[:, 1]
-        if cfg.subpixel:
-            # coverage-weighted centroid: a colour signal normalised between the ring's
-            # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
-            # under linear colour mixing: anti-aliasing, blur); first moment over blob + 2-px
-            # border. Luma by default: a webcam's JPEG/MJPEG keeps luma at full resolution but
-            # subsamples and shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
-            if cfg.subpixel_signal == "luma":
-                px_s, bd_s = _luma(sub[ys, xs]), _luma(sub[bys, bxs])
-                bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
-                con_s = np.bincount(ids, px_s, k) / area - bg_s
-                thr = 8.0
-            else:
-                px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
-            con_ok = (contrast >= 20.0) & (con_s >= thr)
-            den = np.where(con_ok, con_s, np.inf)
-            aid = np.concatenate([ids, bids])
-            ay = np.concatenate([px_s, bd_s])
-            w = np.clip((ay - bg_s[aid]) / den[aid], 0.0, 1.0)
-            wm = np.bincount(aid, w, k)
-            wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
-            wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
-            good = con_ok & (wm > 0)
-            cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
-            cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
-        # per blob, carried with its centre: second moments, failed surround rays, and the
-        # yellow coverage in the 2-px border outside the thresholded blob per px of its
-        # perimeter (edge softness [px]: small when sharp, more under blur / compression)
-        soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
-            / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
+        ring_ok, contrast, cx, cy, soft = self._ring_subpixel(
+            sub, mag, yel, xs, ys, ids, st, area, mx, my, (0, 0, bw, bh))
+        ok &= ring_ok
         info = np.stack([l1, l2, failed, soft], axis=1)
         idx = np.flatnonzero(ok)
         if len(idx) > nd_model:
@@ -911,6 +1032,107 @@ class MarkerPipeline:
             others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
         pool = (centres[idx], info[idx], subsets, centres[np.setdiff1d(np.flatnonzero(big), idx)])
         return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
+
+    def _ring_subpixel(self, sub: np.ndarray, mag: np.ndarray, yel: np.ndarray,
+                       xs: np.ndarray, ys: np.ndarray, ids: np.ndarray, st: np.ndarray,
+                       area: np.ndarray, mx: np.ndarray, my: np.ndarray,
+                       clip: tuple[int, int, int, int]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ring test, yellowness contrast, sub-pixel centre and edge softness of k blobs.
+
+        Parameters
+        ----------
+        sub : (h, w, 3) BGR; mag : (h, w) 0/255 magenta mask (unopened); yel : (h, w) 0/255
+            yellow mask (opened: every yellow blob, the k measured ones among them).
+        xs, ys, ids : (P,) pixels of the measured blobs and their blob index 0..k-1.
+        st : (k, 4) blob bbox (x, y, w, h); area : (k,) pixels; mx, my : (k,) moment centres
+            relative to the bbox corner.
+        clip : (x0, y0, x1, y1) the ring windows are clipped to (the region's box).
+
+        Returns
+        -------
+        ring_ok, contrast, cx, cy, soft : (k,) each (centres in ``sub``'s pixels).
+        """
+        cfg = self.config
+        k = len(area)
+        bh, bw = yel.shape
+        # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
+        idimg = np.zeros((bh, bw), np.uint16)
+        idimg[ys, xs] = ids + 1
+        dl = cv2.dilate(idimg, _K5)
+        free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
+        bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
+        bids = dl[bys, bxs].astype(np.int64) - 1
+        # ring = window (bbox + e) minus the blob's 2-px dilation minus all yellow: box sums of
+        # integral images minus the border's share
+        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
+        wx0 = np.maximum(clip[0], st[:, 0] - e)
+        wy0 = np.maximum(clip[1], st[:, 1] - e)
+        wx1 = np.minimum(clip[2], st[:, 0] + st[:, 2] + e)
+        wy1 = np.minimum(clip[3], st[:, 1] + st[:, 3] + e)
+        free01 = free & 1
+        magfree = cv2.bitwise_and(mag, free01)
+        sub_free = cv2.bitwise_and(sub, sub, mask=free)
+        if k <= _FEW_BLOBS:
+            # few blobs (tracking): each window summed on its own (exact integer sums, as the
+            # integral images give)
+            fm = cv2.merge([free01, magfree])
+            sums = np.array([cv2.sumElems(fm[y0:y1, x0:x1])[:2]
+                             + cv2.sumElems(sub_free[y0:y1, x0:x1])[:3]
+                             for x0, y0, x1, y1 in zip(wx0.tolist(), wy0.tolist(),
+                                                       wx1.tolist(), wy1.tolist(), strict=True)])
+            s_free, s_mag, bgr_box = sums[:, 0], sums[:, 1], sums[:, 2:5]
+        else:
+            i_free = cv2.integral(free01)
+            i_mag = cv2.integral(magfree)
+            i_bgr = cv2.integral(sub_free)
+
+            def box(ii: np.ndarray) -> np.ndarray:
+                return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
+
+            s_free, s_mag, bgr_box = box(i_free), box(i_mag), box(i_bgr)  # (k,), (k,), (k, 3)
+        b_mag = mag[bys, bxs] & 1
+        nring = s_free - np.bincount(bids, minlength=k)
+        mring = s_mag - np.bincount(bids, b_mag, k)
+        ring_ok = (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
+        # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
+        px_y = _yness(sub[ys, xs])
+        bd_y = _yness(sub[bys, bxs])
+        s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
+        s_fg = np.bincount(ids, px_y, k) / area
+        contrast = s_fg - s_bg
+        cx = mx + st[:, 0]
+        cy = my + st[:, 1]
+        if cfg.subpixel:
+            # coverage-weighted centroid: a colour signal normalised between the ring's
+            # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
+            # under linear colour mixing: anti-aliasing, blur); first moment over blob + 2-px
+            # border. Luma by default: a webcam's JPEG/MJPEG keeps luma at full resolution but
+            # subsamples and shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
+            if cfg.subpixel_signal == "luma":
+                px_s, bd_s = _luma(sub[ys, xs]), _luma(sub[bys, bxs])
+                bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
+                con_s = np.bincount(ids, px_s, k) / area - bg_s
+                thr = 8.0
+            else:
+                px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+            con_ok = (contrast >= 20.0) & (con_s >= thr)
+            den = np.where(con_ok, con_s, np.inf)
+            aid = np.concatenate([ids, bids])
+            ay = np.concatenate([px_s, bd_s])
+            w = np.clip((ay - bg_s[aid]) / den[aid], 0.0, 1.0)
+            wm = np.bincount(aid, w, k)
+            wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
+            wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
+            good = con_ok & (wm > 0)
+            cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
+            cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+        # per blob, carried with its centre: second moments, failed surround rays, and the
+        # yellow coverage in the 2-px border outside the thresholded blob per px of its
+        # perimeter (edge softness [px]: small when sharp, more under blur / compression)
+        soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
+            / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
+        return ring_ok, contrast, cx, cy, soft
 
     def _layout_err(self, sets_px: np.ndarray) -> np.ndarray:
         """(G,) layout error of candidate sets (G, 8, 2) distorted px, in units of the
@@ -1009,9 +1231,9 @@ class MarkerPipeline:
         uv = self.camera.undistort_px(centres_px)
         tracked = self._tracked_order(centres_px) if roi is not None else None
         if tracked is not None and self._last_T is not None:
-            return self._finish(self._last_T, m.dots_m, uv[tracked], centres_px[tracked], roi,
-                                len(uv), others_px, None if info is None else info[tracked],
-                                seeded=True)
+            return self._finish(self._predicted_T(), m.dots_m, uv[tracked],
+                                centres_px[tracked], roi, len(uv), others_px,
+                                None if info is None else info[tracked], seeded=True)
         ordr = pnp.order_dots(uv, m.dots_m, m.hull_idx, m.inner_idx, K, cfg.ordering_min_ratio,
                             noise_floor_px2=len(uv) * 2 * max(cfg.pixel_sigma_px, 0.25) ** 2)
         if isinstance(ordr, str):
@@ -1104,6 +1326,7 @@ class MarkerPipeline:
         else:
             cov, ex = self._dot_covariance(T, p_m, fit, sig_dot, info)
             ex["iterations"] = fit.iterations
+            ex["dot_info"] = info
 
         def bad(reason: Reason) -> MarkerResult:
             return MarkerResult(False, reason.value, T, cov, pts, rms, n, roi, ex)
@@ -1124,21 +1347,22 @@ class MarkerPipeline:
     def _disc_centroid_offset(self, c_T_m: np.ndarray) -> np.ndarray | None:
         """(N, 2) area centroid of each dot's projected disc minus the projection of its centre
         (ideal px) at ``c_T_m``; None if a dot is behind the camera."""
-        ol = self._dot_outline_m
-        p_c = ol.reshape(-1, 3) @ c_T_m[:3, :3].T + c_T_m[:3, 3]
-        if np.any(p_c[:, 2] <= 1e-3):
+        ol = self._dot_outline_m  # (N, M, 3)
+        N, M = ol.shape[:2]
+        # the outlines and the centres in one transform: (N * M + N, 3)
+        p_c = self._outline_and_centres_m @ c_T_m[:3, :3].T + c_T_m[:3, 3]
+        z = p_c[:, 2]
+        if z.min() <= 1e-3:
             return None
         K = self._K
-        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / p_c[:, 2] + K[0, 2]
-        v = K[1, 1] * p_c[:, 1] / p_c[:, 2] + K[1, 2]
-        ctr = pnp.project_ideal(c_T_m, self.marker.dots_m, K)
-        x = u.reshape(ol.shape[:2]) - ctr[:, :1]  # relative to the centre (precision)
-        y = v.reshape(ol.shape[:2]) - ctr[:, 1:]
-        nxt = np.r_[1:x.shape[1], 0]
-        x1, y1 = x[:, nxt], y[:, nxt]
+        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / z + K[0, 2]
+        v = K[1, 1] * p_c[:, 1] / z + K[1, 2]
+        x = u[:N * M].reshape(N, M) - u[N * M:, None]  # relative to the centre (precision)
+        y = v[:N * M].reshape(N, M) - v[N * M:, None]
+        x1, y1 = x[:, self._next_outline], y[:, self._next_outline]
         cr = x * y1 - x1 * y
         A = cr.sum(axis=1)
-        if np.any(np.abs(A) < 1e-9):
+        if np.abs(A).min() < 1e-9:
             return None
         return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
             / (3.0 * A[:, None])

@@ -42,34 +42,34 @@ def project_ideal(c_T_m: np.ndarray, p_m: np.ndarray, K: np.ndarray) -> np.ndarr
                      K[1, 1] * p_c[:, 1] / z + K[1, 2]], axis=1)
 
 
-def residual_and_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:
+def _skew_t(p_m: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) ``[p]x^T`` of each point: ``a @ _skew_t(p)[i] = p_i x a`` for a row ``a``."""
+    S = np.zeros((len(p_m), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = p_m[:, 2], -p_m[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = -p_m[:, 2], p_m[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = p_m[:, 1], -p_m[:, 0]
+    return S
+
+
+def residual_and_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
+                          skew_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Residual ``project - uv`` (2N,) and its Jacobian (2N, 6) w.r.t. a right twist (omega, v).
 
     Closed form: with ``a`` a row of ``d(u,v)/d p_c @ R`` (the translation block), the rotation
-    block of the same row is ``p_m x a`` (``d p_c / d omega = -R [p_m]x``).
+    block of the same row is ``p_m x a`` (``d p_c / d omega = -R [p_m]x``). ``skew_t``:
+    :func:`_skew_t` of ``p_m`` when the caller evaluates many poses of the same points.
     """
-    R, t = c_T_m[:3, :3], c_T_m[:3, 3]
-    p_c = p_m @ R.T + t
-    iz = 1.0 / p_c[:, 2]
-    xz = p_c[:, 0] * iz
-    yz = p_c[:, 1] * iz
-    fx, fy = K[0, 0], K[1, 1]
-    n = len(p_m)
-    r = np.empty(2 * n)
-    r[0::2] = fx * xz + K[0, 2] - uv[:, 0]
-    r[1::2] = fy * yz + K[1, 2] - uv[:, 1]
-    J = np.empty((n, 2, 6))
-    fiz = (fx * iz)[:, None]
-    giz = (fy * iz)[:, None]
-    a = J[:, :, 3:]
-    a[:, 0] = fiz * (R[0] - xz[:, None] * R[2])
-    a[:, 1] = giz * (R[1] - yz[:, None] * R[2])
-    px, py, pz = p_m[:, 0:1], p_m[:, 1:2], p_m[:, 2:3]
-    ax, ay, az = a[:, :, 0], a[:, :, 1], a[:, :, 2]
-    J[:, :, 0] = py * az - pz * ay
-    J[:, :, 1] = pz * ax - px * az
-    J[:, :, 2] = px * ay - py * ax
+    R = c_T_m[:3, :3]
+    p_c = p_m @ R.T + c_T_m[:3, 3]
+    iz = 1.0 / p_c[:, 2:3]  # (N, 1)
+    q = p_c[:, :2] * iz  # (N, 2): x/z, y/z
+    f = (K[0, 0], K[1, 1])
+    r = (q * f + (K[0, 2], K[1, 2]) - uv).ravel()  # x, y per point
+    J = np.empty((len(p_m), 2, 6))
+    # translation block: f/z (R[row] - (x/z or y/z) R[2])
+    a = (R[:2][None, :, :] - q[:, :, None] * R[2][None, None, :]) * (iz * f)[:, :, None]
+    J[:, :, 3:] = a
+    J[:, :, :3] = a @ (_skew_t(p_m) if skew_t is None else skew_t)
     return r, J.reshape(-1, 6)
 
 
@@ -141,29 +141,33 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
     returned residual and Jacobian are unweighted.
     """
     T = np.array(c_T_m0, dtype=float)
-    if weights is not None:
-        w2 = np.repeat(np.asarray(weights, float), 2)
+    S = _skew_t(np.asarray(p_m, float))
+    w2 = None if weights is None else np.repeat(np.asarray(weights, float), 2)
+    w2c = None if w2 is None else w2[:, None]
 
-        def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            r_, J_ = residual_and_jacobian(T_, p_m, uv, K)
-            return r_ * w2, J_ * w2[:, None]
-    else:
-        def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            return residual_and_jacobian(T_, p_m, uv, K)
+    def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r_, J_ = residual_and_jacobian(T_, p_m, uv, K, S)
+        if w2 is not None:
+            r_ *= w2
+            J_ *= w2c
+        return r_, J_
+
     r, J = rj(T)
     cost = float(r @ r)
     lam = 1e-3
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        H = J.T @ J
-        g = J.T @ r
+        Jt = J.T
+        H = Jt @ J
+        g = Jt @ r
         A = H.copy()
         A.flat[::7] += lam * (H.flat[::7] + 1e-12)
-        try:
-            dx = np.linalg.solve(A, -g)
-        except np.linalg.LinAlgError:
+        # 6 x 6: numpy's LAPACK call costs more than the work
+        ok, dx = cv2.solve(A, -g[:, None], flags=cv2.DECOMP_LU)
+        if not ok or not np.all(np.isfinite(dx)):
             break
+        dx = dx.ravel()
         step2 = float(dx @ dx)
         if step2 < step_tol ** 2:
             converged = True
@@ -187,8 +191,8 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
             if lam > 1e6:
                 converged = True  # no descent possible: at a minimum to numerical precision
                 break
-    if weights is not None:
-        r, J = r / w2, J / w2[:, None]
+    if w2 is not None:
+        r, J = r / w2, J / w2c
     return PoseFit(T, r, J, it, converged)
 
 
@@ -213,14 +217,13 @@ def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px:
     ``A S A^T`` with ``S = diag(sigma^2) + sigma_c^2 U U^T`` (``U`` (2N, 2): the common shift).
     """
     s2 = np.repeat(np.asarray(sigma_px, float) ** 2, 2)
-    W = 1.0 / s2
-    H = (J * W[:, None]).T @ J
-    try:
-        np.linalg.cholesky(H)
-        Hi = np.linalg.inv(H)
-    except np.linalg.LinAlgError:
+    JW = J / s2[:, None]
+    H = JW.T @ J
+    # positive definite (the usual case): its inverse by Cholesky; else the pseudo-inverse
+    ok, Hi = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
+    if not ok:
         Hi = np.linalg.pinv(H)
-    A = Hi @ (J * W[:, None]).T  # (6, 2N)
+    A = Hi @ JW.T  # (6, 2N)
     cov = (A * s2) @ A.T
     if sigma_common_px > 0:
         AU = np.stack([A[:, 0::2].sum(axis=1), A[:, 1::2].sum(axis=1)], axis=1)  # (6, 2)
