@@ -320,6 +320,7 @@ def roi_tracking_rows(cam: CameraModel, m, tag, n: int, rng: np.random.Generator
     return [{"exp": "a time", "case": "dots ROI tracking (moving marker, previous pose)",
              "frames": frames, "roi_frames": tracked, "detected": ok,
              "roi_fallbacks": det.roi_fallbacks - fallbacks0, "wrong_abs": wrong,
+             "lean_frames": det.roi_lean_frames, "lean_handovers": det.roi_lean_handovers,
              "p50_ms": pr.get("p50", float("nan")), "p99_ms": pr.get("p99", float("nan")),
              "tag_p50_ms": pt.get("p50", float("nan")),
              "ratio_to_tag": pr.get("p50", float("nan")) / pt.get("p50", float("nan"))

@@ -34,6 +34,7 @@ Steps of the colour detector (``method="dots"``):
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Iterator
@@ -255,6 +256,15 @@ _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
 #: ring samples of the surround test: semi-axis scale and offset [px] of each radius
 _RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
 _RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0, 4.0, 4.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_tables(n_rays: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Surround-test constants: scales and offsets (radii, 1, 1), cos and sin of the ray
+    angles (1, rays, 1)."""
+    th = np.linspace(0.0, 2 * math.pi, n_rays, endpoint=False)
+    return (np.asarray(_RING_SCALES)[:, None, None], np.asarray(_RING_OFFSETS_PX)[:, None, None],
+            np.cos(th)[:, None], np.sin(th)[:, None])
 
 
 def _yness(bgr: np.ndarray) -> np.ndarray:
@@ -629,10 +639,17 @@ class MarkerPipeline:
     def _process(self, img: np.ndarray) -> MarkerResult:
         if not self._check_image(img):
             return _fail(Reason.BAD_IMAGE, None)
-        roi = self.predicted_roi()
-        if self.config.method == "apriltag":
-            return self._process_tag(img, roi)
         cfg = self.config
+        tracking = self._last_pts is not None and cfg.roi_tracking
+        if tracking and cfg.method == "dots" and cfg.roi_lean and self._last_info is not None:
+            lean = self._track(img)
+            if lean is not None:
+                self.roi_lean_frames += 1
+                return lean
+            self.roi_lean_handovers += 1
+        roi = self.predicted_roi() if tracking else None
+        if cfg.method == "apriltag":
+            return self._process_tag(img, roi)
         best = _RegionOutcome(Reason.NO_MAGENTA, 0)
         self._magenta_without_dots = False
         #: searching the predicted ROI (the layout screens are skipped: the previous pose
@@ -640,12 +657,6 @@ class MarkerPipeline:
         self._tracking = roi is not None
         # while tracking, the predicted region is the one candidate (no coarse search: the
         # ROI is already about the plate's size)
-        if roi is not None and cfg.roi_lean and self._last_info is not None:
-            lean = self._track(img)
-            if lean is not None:
-                self.roi_lean_frames += 1
-                return lean
-            self.roi_lean_handovers += 1
         rects = [roi] if roi is not None else self._coarse_candidates(img, None)
         done: set[tuple[int, int, int, int, int]] = set()
         for rect in rects:
@@ -1209,17 +1220,14 @@ class MarkerPipeline:
             return np.zeros(0, np.int64), (z, z, z.astype(bool))
         phi = 0.5 * np.arctan2(2.0 * cxy, dxx_yy)
         a, b = 2.0 * np.sqrt(l1), 2.0 * np.sqrt(l2)
-        th = np.linspace(0.0, 2 * math.pi, cfg.dot_ring_rays, endpoint=False)
-        sc = np.asarray(_RING_SCALES)[:, None, None]
-        off = np.asarray(_RING_OFFSETS_PX)[:, None, None]
-        ca, sa = (a * sc + off) * np.cos(th)[:, None], (b * sc + off) * np.sin(th)[:, None]
+        sc, off, cth, sth = _ray_tables(cfg.dot_ring_rays)
+        ca, sa = (a * sc + off) * cth, (b * sc + off) * sth
         cph, sph = np.cos(phi), np.sin(phi)
         px = np.rint(cx + ca * cph - sa * sph).astype(np.int64)  # (radii, rays, k)
         py = np.rint(cy + ca * sph + sa * cph).astype(np.int64)
         h, w = mag.shape
         inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
-        hit = np.zeros(px.shape, bool)
-        hit[inside] = mag[py[inside], px[inside]] > 0
+        hit = inside & (mag[np.clip(py, 0, h - 1), np.clip(px, 0, w - 1)] > 0)
         failed = (~hit.any(axis=0)).sum(axis=0)  # (k,)
         return failed, (px, py, hit)
 

@@ -133,7 +133,7 @@ def _retract(T: np.ndarray, dx: np.ndarray) -> np.ndarray:
 
 
 def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
-              max_iter: int = 30, tol: float = 1e-10, step_tol: float = 1e-9,
+              max_iter: int = 30, tol: float = 1e-9, step_tol: float = 1e-8,
               weights: np.ndarray | None = None) -> PoseFit:
     """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3)).
 
