@@ -259,6 +259,16 @@ def test_roi_tracking_searches_only_around_the_marker(cam, marker):
     rects = list(det._coarse_candidates(img, (x, y, w, h)))
     assert rects and all(x <= rx and rx + rw <= x + w and y <= ry and ry + rh <= y + h
                          for rx, ry, rw, rh in rects)
+    state = (det._last_pts, det._prev_pts, det._last_T, det._prev_T, det._last_info)
     roi = det.process(img)
+    # the lean tracked path: its crop (the dots' reach and the plate) inside the predicted ROI
+    lx, ly, lw, lh = roi.roi
+    assert roi.ok and det.roi_lean_frames == 1
+    assert x <= lx and lx + lw <= x + w and y <= ly and ly + lh <= y + h
+    np.testing.assert_allclose(roi.image_points, full.image_points, atol=1e-9)
+    # the general ROI search searches the predicted ROI itself
+    gen = MarkerPipeline(VisionConfig(roi_lean=False), cam, marker)
+    gen._last_pts, gen._prev_pts, gen._last_T, gen._prev_T, gen._last_info = state
+    roi = gen.process(img)
     assert roi.ok and roi.roi == (x, y, w, h)
     np.testing.assert_allclose(roi.image_points, full.image_points, atol=1e-9)
