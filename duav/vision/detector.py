@@ -40,7 +40,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -333,6 +333,91 @@ def _nonzero_xy(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     xy = pts.reshape(-1, 2).astype(np.int64)
     return xy[:, 0], xy[:, 1]
 
+
+
+class _Blobs(NamedTuple):
+    """The blobs of a labelled yellow mask (``n`` labels, 0 the background).
+
+    ``xs, ys, lab`` (P,): the pixels sorted by label; ``starts`` (n-1,): each label's first
+    pixel; ``area, x_lo, y_lo, w, h`` (n-1,): pixel count and box; ``keep`` (n-1,): passes the
+    area, aspect and fill tests of a dot.
+    """
+
+    xs: np.ndarray
+    ys: np.ndarray
+    lab: np.ndarray
+    starts: np.ndarray
+    area: np.ndarray
+    x_lo: np.ndarray
+    y_lo: np.ndarray
+    w: np.ndarray
+    h: np.ndarray
+    keep: np.ndarray
+
+
+def _blobs(yel: np.ndarray, labels: np.ndarray, n: int, cfg: VisionConfig,
+           max_area: float) -> _Blobs:
+    """Per-blob area and box from the yellow pixel list (sorted by label), and the dot tests."""
+    xs, ys = _nonzero_xy(yel)
+    lab = labels[ys, xs]
+    srt = np.argsort(lab, kind="stable")
+    xs, ys, lab = xs[srt], ys[srt], lab[srt]
+    a = np.bincount(lab, minlength=n)[1:]
+    starts = np.concatenate([[0], np.cumsum(a)[:-1]])
+    x_lo = np.minimum.reduceat(xs, starts)
+    y_lo = np.minimum.reduceat(ys, starts)
+    w = np.maximum.reduceat(xs, starts) - x_lo + 1
+    h = np.maximum.reduceat(ys, starts) - y_lo + 1
+    keep = ((a >= cfg.dot_min_area_px) & (a <= max_area)
+            & (np.maximum(w, h) <= cfg.dot_max_aspect * np.minimum(w, h) + 2)
+            & (a >= 0.2 * w * h))
+    return _Blobs(xs, ys, lab, starts, a, x_lo, y_lo, w, h, keep)
+
+
+class _Moments(NamedTuple):
+    """Moments of chosen blobs (k of them): ``xs, ys, ids`` (P,) their pixels and blob index
+    0..k-1; ``st`` (k, 4) box x, y, w, h; ``area, mx, my`` (k,) count and blob-local centre;
+    ``cxx, cyy, cxy`` second moments (+1/12: pixel area); ``l1, l2`` the moment ellipse's
+    eigenvalues; ``shape_ok`` (k,): aspect ratio and roundness within the dot tests."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    ids: np.ndarray
+    st: np.ndarray
+    area: np.ndarray
+    mx: np.ndarray
+    my: np.ndarray
+    cxx: np.ndarray
+    cyy: np.ndarray
+    cxy: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
+    shape_ok: np.ndarray
+
+
+def _moments(b: _Blobs, labs: np.ndarray, n: int, cfg: VisionConfig) -> _Moments:
+    """Moments of the blobs ``labs`` (label - 1 each, in that order) of ``b``."""
+    k = len(labs)
+    lut = np.full(n, -1, np.int64)
+    lut[labs + 1] = np.arange(k)
+    ids = lut[b.lab]
+    sel = ids >= 0
+    ys, xs, ids = b.ys[sel], b.xs[sel], ids[sel]
+    st = np.stack([b.x_lo[labs], b.y_lo[labs], b.w[labs], b.h[labs]], axis=1)
+    lx, ly = xs - st[ids, 0], ys - st[ids, 1]  # blob-local coordinates (precision)
+    area = b.area[labs].astype(float)
+    mx = np.bincount(ids, lx, k) / area
+    my = np.bincount(ids, ly, k) / area
+    cxx = np.bincount(ids, lx * lx, k) / area - mx * mx + 1.0 / 12.0
+    cyy = np.bincount(ids, ly * ly, k) / area - my * my + 1.0 / 12.0
+    cxy = np.bincount(ids, lx * ly, k) / area - mx * my
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    disc = np.sqrt(np.maximum(0.0, tr * tr / 4 - det))
+    l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 1e-9)
+    shape_ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
+                & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
+                   >= cfg.dot_min_roundness))
+    return _Moments(xs, ys, ids, st, area, mx, my, cxx, cyy, cxy, l1, l2, shape_ok)
 
 def _regions(mask: np.ndarray, min_area: float, max_regions: int
              ) -> Iterator[tuple[np.ndarray, tuple[int, int, int, int], int]]:
@@ -772,51 +857,23 @@ class MarkerPipeline:
         n, labels = _labels(yel)
         if n - 1 < nd:
             return None
-        xs_all, ys_all = _nonzero_xy(yel)
-        lab_all = labels[ys_all, xs_all]
-        srt = np.argsort(lab_all, kind="stable")
-        xs_all, ys_all, lab_all = xs_all[srt], ys_all[srt], lab_all[srt]
-        a_all = np.bincount(lab_all, minlength=n)[1:]
-        starts = np.concatenate([[0], np.cumsum(a_all)[:-1]])
-        x_lo = np.minimum.reduceat(xs_all, starts)
-        y_lo = np.minimum.reduceat(ys_all, starts)
-        w_all = np.maximum.reduceat(xs_all, starts) - x_lo + 1
-        h_all = np.maximum.reduceat(ys_all, starts) - y_lo + 1
-        max_area = cfg.dot_max_area_frac * bw * bh
-        keep = ((a_all >= cfg.dot_min_area_px) & (a_all <= max_area)
-                & (np.maximum(w_all, h_all) <= cfg.dot_max_aspect * np.minimum(w_all, h_all) + 2)
-                & (a_all >= 0.2 * w_all * h_all))
-        kl = np.flatnonzero(keep)  # label - 1
+        bl = _blobs(yel, labels, n, cfg, cfg.dot_max_area_frac * bw * bh)
+        kl = np.flatnonzero(bl.keep)  # label - 1
         if len(kl) < nd:
             return None
-        cm = np.stack([np.add.reduceat(xs_all, starts)[kl] / a_all[kl],
-                       np.add.reduceat(ys_all, starts)[kl] / a_all[kl]], axis=1) + (x0, y0)
+        cm = np.stack([np.add.reduceat(bl.xs, bl.starts)[kl] / bl.area[kl],
+                       np.add.reduceat(bl.ys, bl.starts)[kl] / bl.area[kl]], axis=1) + (x0, y0)
         d2 = pred[:, None, :] - cm[None, :, :]
         d2 = d2[..., 0] ** 2 + d2[..., 1] ** 2  # (model dot, kept blob)
         j = np.argmin(d2, axis=1)
         if len(np.unique(j)) != nd or float(d2[np.arange(nd), j].max()) > rs * rs:
             return None
         labs = kl[j]  # label - 1 of each model dot
-        lut = np.full(n, -1, np.int64)
-        lut[labs + 1] = np.arange(nd)
-        ids = lut[lab_all]
-        sel = ids >= 0
-        ys, xs, ids = ys_all[sel], xs_all[sel], ids[sel]
-        st = np.stack([x_lo[labs], y_lo[labs], w_all[labs], h_all[labs]], axis=1)
-        lx, ly = xs - st[ids, 0], ys - st[ids, 1]
-        area = a_all[labs].astype(float)
-        mx = np.bincount(ids, lx, nd) / area
-        my = np.bincount(ids, ly, nd) / area
-        cxx = np.bincount(ids, lx * lx, nd) / area - mx * mx + 1.0 / 12.0
-        cyy = np.bincount(ids, ly * ly, nd) / area - my * my + 1.0 / 12.0
-        cxy = np.bincount(ids, lx * ly, nd) / area - mx * my
-        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-        disc = np.sqrt(np.maximum(0.0, tr * tr / 4 - det))
-        l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 1e-9)
-        if not np.all((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
-                      & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
-                         >= cfg.dot_min_roundness)):
+        mo = _moments(bl, labs, n, cfg)
+        if not np.all(mo.shape_ok):
             return None
+        xs, ys, ids, st, area = mo.xs, mo.ys, mo.ids, mo.st, mo.area
+        mx, my, cxx, cyy, cxy, l1, l2 = mo.mx, mo.my, mo.cxx, mo.cyy, mo.cxy, mo.l1, mo.l2
         failed, _ = self._surrounded(crop, mag, mx + st[:, 0], my + st[:, 1], l1, l2,
                                      cxx - cyy, cxy)
         if np.any(failed > cfg.dot_ring_max_failed_rays):
@@ -839,10 +896,10 @@ class MarkerPipeline:
         info = np.stack([l1, l2, failed, soft], axis=1)
         centres = np.stack([cx + x0, cy + y0], axis=1)  # model order
         # the crop's other yellow blobs as large as the general path's "big" ones
-        big = np.flatnonzero(keep & (a_all >= cfg.dot_min_area_frac_of_median * _median(area)))
-        big = big[lut[big + 1] < 0]
-        others = np.stack([np.add.reduceat(xs_all, starts)[big] / a_all[big] + x0,
-                           np.add.reduceat(ys_all, starts)[big] / a_all[big] + y0], axis=1) \
+        big = np.flatnonzero(bl.keep & (bl.area >= cfg.dot_min_area_frac_of_median * _median(area)))
+        big = big[~np.isin(big, labs)]  # not one of the model dots
+        others = np.stack([np.add.reduceat(bl.xs, bl.starts)[big] / bl.area[big] + x0,
+                           np.add.reduceat(bl.ys, bl.starts)[big] / bl.area[big] + y0], axis=1) \
             if big.size else np.zeros((0, 2))
         rect = (x0, y0, x1 - x0, y1 - y0)
         self._tracking = True
@@ -940,48 +997,18 @@ class MarkerPipeline:
         n, labels = _labels(yel)
         if n - 1 < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, n - 1)
-        # per-blob area and bbox from the yellow pixel list (sorted by label)
-        xs_all, ys_all = _nonzero_xy(yel)
-        lab_all = labels[ys_all, xs_all]
-        srt = np.argsort(lab_all, kind="stable")
-        xs_all, ys_all, lab_all = xs_all[srt], ys_all[srt], lab_all[srt]
-        a_all = np.bincount(lab_all, minlength=n)[1:]
-        starts = np.concatenate([[0], np.cumsum(a_all)[:-1]])
-        x_lo = np.minimum.reduceat(xs_all, starts)
-        y_lo = np.minimum.reduceat(ys_all, starts)
-        w_all = np.maximum.reduceat(xs_all, starts) - x_lo + 1
-        h_all = np.maximum.reduceat(ys_all, starts) - y_lo + 1
-        max_area = cfg.dot_max_area_frac * bw * bh
-        keep = ((a_all >= cfg.dot_min_area_px) & (a_all <= max_area)
-                & (np.maximum(w_all, h_all) <= cfg.dot_max_aspect * np.minimum(w_all, h_all) + 2)
-                & (a_all >= 0.2 * w_all * h_all))
-        labs = np.flatnonzero(keep)  # label - 1
+        bl = _blobs(yel, labels, n, cfg, cfg.dot_max_area_frac * bw * bh)
+        labs = np.flatnonzero(bl.keep)  # label - 1
         k = len(labs)
         if k < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, k)
         sub = crop[by:by + bh, bx:bx + bw]
         mag = mag_raw[by:by + bh, bx:bx + bw]
-        # pixel lists of the kept blobs, compact ids 0..k-1
-        lut = np.full(n, -1, np.int64)
-        lut[labs + 1] = np.arange(k)
-        ids = lut[lab_all]
-        sel = ids >= 0
-        ys, xs, ids = ys_all[sel], xs_all[sel], ids[sel]
-        st = np.stack([x_lo[labs], y_lo[labs], w_all[labs], h_all[labs]], axis=1)
-        lx, ly = xs - st[ids, 0], ys - st[ids, 1]  # blob-local coordinates (precision)
-        area = np.bincount(ids, minlength=k).astype(float)
-        mx = np.bincount(ids, lx, k) / area
-        my = np.bincount(ids, ly, k) / area
-        # second moments (+1/12: pixel area): aspect ratio and roundness
-        cxx = np.bincount(ids, lx * lx, k) / area - mx * mx + 1.0 / 12.0
-        cyy = np.bincount(ids, ly * ly, k) / area - my * my + 1.0 / 12.0
-        cxy = np.bincount(ids, lx * ly, k) / area - mx * my
-        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-        disc = np.sqrt(np.maximum(0.0, tr * tr / 4 - det))
-        l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 1e-9)
-        ok = ((np.sqrt(l1 / l2) <= cfg.dot_max_aspect)
-              & (area / (4.0 * math.pi * np.sqrt(np.maximum(det, 1e-12)))
-                 >= cfg.dot_min_roundness))
+        # pixel lists of the kept blobs (compact ids 0..k-1), moments, aspect and roundness
+        mo = _moments(bl, labs, n, cfg)
+        xs, ys, ids, st, area = mo.xs, mo.ys, mo.ids, mo.st, mo.area
+        mx, my, cxx, cyy, cxy, l1, l2 = mo.mx, mo.my, mo.cxx, mo.cyy, mo.cxy, mo.l1, mo.l2
+        ok = mo.shape_ok.copy()
         if np.count_nonzero(ok) < nd_model:  # early rejection: the dot count cannot be met
             return _RegionOutcome(Reason.DOT_COUNT, int(np.count_nonzero(ok)))
         # surrounded by plate colour: along every ray out of the blob's moment ellipse a
