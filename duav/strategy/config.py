@@ -177,6 +177,11 @@ class StrategyConfig(BaseModel):
     #: a restarted operator's Spot holds the measured pose (resume) this long without a
     #: usable estimate, then drives to the Spot pose (the old pose may not show the marker)
     resume_hold_s: float = Field(3.0, gt=0.0, le=600.0)
+    #: meanwhile, a fresh estimate that is not usable (the fusion coasting on the IMU,
+    #: flagged unreliable) with a position RMS up to this still says where the drone is:
+    #: the resumed Spot backs off along the line of sight until the marker fits the image
+    #: (the previous operator may have died with the camera too close to see the marker)
+    resume_look_sigma_m: float = Field(0.10, ge=0.0, le=1.0)
 
     # --- dwell / hysteresis of the machine
     min_dwell_s: float = Field(0.5, ge=0.0, le=30.0)

@@ -717,11 +717,13 @@ class StrategyOperator:
                 return p_e, sig_e
         return p_u, sig_u
 
-    def _reacquire(self, now_ns: int, lost_s: float) -> FollowTarget | None:
-        """Target for a lost track: aim at the look point, back off until the marker and
-        its uncertainty fit the image, then a bounded search around it."""
+    def _reacquire(self, now_ns: int, lost_s: float,
+                   look: tuple[np.ndarray, float] | None = None) -> FollowTarget | None:
+        """Target for a lost track: aim at the look point (``look``: (3,) position in g
+        and its RMS [m]; default :meth:`_look_point`), back off until the marker and its
+        uncertainty fit the image, then a bounded search around it."""
         cfg = self.cfg
-        look = self._look_point(now_ns)
+        look = self._look_point(now_ns) if look is None else look
         if look is None or self._arm_T is None:
             return None
         p_m, sig = look
@@ -770,7 +772,8 @@ class StrategyOperator:
             self._spot_since_ns = now_ns
         if self._resume_at_arm:
             if (now_ns - self._spot_since_ns) * 1e-9 < cfg.resume_hold_s:
-                return base, "spot"
+                back = self._resume_backoff(now_ns)
+                return (base, "spot") if back is None else (back.g_T_h, back.method)
             self._resume_at_arm = False
             self._spot_since_ns = now_ns
             self._n["resume_holds_given_up"] += 1
@@ -789,6 +792,27 @@ class StrategyOperator:
         if p is not None:
             T[:3, 3] = p
         return T, "spot_search"
+
+    def _resume_backoff(self, now_ns: int) -> FollowTarget | None:
+        """A resumed Spot without a usable estimate: the fusion's latest estimate, if fresh
+        and within ``resume_look_sigma_m``, still says where the drone is (it coasts on the
+        IMU while vision refuses a marker too close or cut off): look at it from where the
+        marker and its uncertainty fit the image (the re-acquisition's aim).  None: hold."""
+        cfg = self.cfg
+        e = self._est
+        if (e is None or not cfg.reacquire or self._arm_T is None
+                or not np.all(np.isfinite(e.g_T_m)) or not np.all(np.isfinite(e.v_g))):
+            return None
+        age = (now_ns - e.stamp_ns) * 1e-9
+        sig = math.sqrt(max(float(np.trace(e.cov[3:, 3:])), 0.0))
+        if age > cfg.max_estimate_age_s or not sig <= cfg.resume_look_sigma_m:
+            return None
+        p_m = e.g_T_m[:3, 3] + e.v_g * max(age, 0.0)
+        t = self._reacquire(now_ns, 0.0, (p_m, sig))
+        if t is not None:
+            self._n["resume_backoff_steps"] += 1
+            self._resume_T = None  # given up: re-anchored on the arm when it ends
+        return t
 
     def _follow_target(self, s: Strategy, tg: dict[str, Any]) -> FollowTarget:
         """Target of a following strategy.  Prey: a marker out of reach is followed to the

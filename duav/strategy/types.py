@@ -132,6 +132,7 @@ class StrategyCounters:
     reacquire_steps: int = 0  # steps spent aiming/backing off/searching for a lost track
     spot_search_steps: int = 0
     resume_holds_given_up: int = 0  # a resumed Spot saw no usable estimate: to the Spot pose
+    resume_backoff_steps: int = 0  # a resumed Spot looked at the coasting estimate
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from duav.strategy.closed_loop import marker_pose
 T0 = 1_000_000_000_000
 DT_NS = 10_000_000  # 100 Hz
 COV_GOOD = np.diag([0.01**2] * 3 + [0.001**2] * 3)  # fused estimate: ~1 mm
+COV_LOST = np.diag([0.05**2] * 3 + [0.12**2] * 3)  # a long IMU coast: 0.21 m RMS
 
 FAR = np.array([1.6, 0.0, 0.55])  # Stalk pose out of reach: Watch
 MID = np.array([0.95, 0.0, 0.55])  # Stalk and Prey reachable, dock not (default scene)
@@ -240,15 +241,44 @@ def test_resumed_spot_without_a_usable_estimate_drives_to_the_spot_pose() -> Non
     d.g_T_h[:3, 3] += (0.10, 0.0, -0.05)
     g_T_h0 = d.g_T_h.copy()
     d.op.resume(d.now)
-    d.run(1.8, Est(MID, reliable=False))  # an estimate, but never usable
+    # an estimate, but never usable, and too uncertain to look at (a long coast)
+    lost = Est(MID, reliable=False, cov=COV_LOST)
+    d.run(1.8, lost)
     assert np.linalg.norm(d.g_T_h[:3, 3] - g_T_h0[:3, 3]) < 1e-3  # still holding
     assert d.op.counters.resume_holds_given_up == 0
-    d.run(4.0, Est(MID, reliable=False))
+    assert d.op.counters.resume_backoff_steps == 0
+    d.run(4.0, lost)
     assert d.op.counters.resume_holds_given_up == 1
     spot = d.op.cfg.g_T_spot()
     assert np.linalg.norm(d.g_T_h[:3, 3] - spot[:3, 3]) < 1e-3  # at the Spot pose
     assert d.op.strategy is Strategy.SPOT
     d.run(8.0, Est(MID), until=at(Strategy.WATCH))
+    assert d.op.strategy is Strategy.WATCH
+
+
+def test_resumed_spot_too_close_to_see_backs_off_along_the_coasting_estimate() -> None:
+    """The real graph (kill-strategy-prey): the strategy died in Prey while the drone was
+    still arriving, the camera ended 0.15 m from the marker, vision refused it (too close,
+    then cut off) and the resumed Spot held there for resume_hold_s.  The fusion's coasting
+    estimate (unreliable, ~1 cm) still says where the drone is: the resumed Spot backs off
+    along the line of sight until the marker fits the image, and the chain resumes."""
+    d = Driver()
+    cfg = d.op.cfg
+    near = d.op.sp.follow(marker_pose(MID), 0.15, cfg.prey_frame, d.g_T_h)
+    d.g_T_h = np.array(near.g_T_h)
+
+    def cam_dist() -> float:
+        return float(np.linalg.norm((d.g_T_h @ d.op.sp.h_T_c)[:3, 3] - MID))
+
+    assert cam_dist() == pytest.approx(0.15, abs=0.01)
+    d.op.resume(d.now)
+    coast = Est(MID, reliable=False, cov=np.diag([0.01**2] * 3 + [0.006**2] * 3))
+    d.run(2.0, coast)
+    assert d.op.counters.resume_backoff_steps > 0
+    assert d.op.counters.resume_holds_given_up == 0
+    assert cam_dist() >= max(cfg.d_prey_m, 0.2) - 0.01  # the marker is in view again
+    assert d.op.strategy is Strategy.SPOT
+    d.run(3.0, Est(MID), until=at(Strategy.WATCH))
     assert d.op.strategy is Strategy.WATCH
 
 
