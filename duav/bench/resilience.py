@@ -66,6 +66,7 @@ PHASES = ("watch", "prey", "catch")
 # before the grab in the default mission.
 DELAY_RANGE_S = {"watch": (0.2, 3.0), "prey": (0.1, 1.5), "catch": (0.05, 0.6)}
 GRAB_TOL_M, GRAB_TOL_DEG = 0.01, 5.0
+TRUTH_MAX_DT_NS = 50_000_000  # a truth sample this close to the grab's stamp, or no verdict
 FRI_CMD = 2  # FRI_STATE command mode
 QUALITY_NAMES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
 IMAGE_KEYS = ("camera/image",)
@@ -242,7 +243,9 @@ class Observer:
             a = self._at(self.arm, int(c["stamp_ns"]))
         out = {"strategy_success": bool(c.get("success")), "reason": c.get("reason"),
                "t_mono": c["t_mono"]}
-        if d is None or a is None:
+        if d is None or a is None or max(abs(d[0] - int(c["stamp_ns"])),
+                                         abs(a[0] - int(c["stamp_ns"]))) > TRUTH_MAX_DT_NS:
+            # no truth near the grab (the drone's simulator was down): not judged
             out["truth_success"] = None
             return out
         pe, ae = catch_error(a[1], d[1])

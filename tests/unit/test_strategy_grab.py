@@ -99,7 +99,8 @@ def _planner(cfg: StrategyConfig, sig: float, v_m: np.ndarray) -> tuple[CatchPla
 
 
 def test_grab_prediction_moves_flange_and_marker_to_the_grab_time() -> None:
-    cfg = StrategyConfig(grab_latency_s=0.1, arm_sigma_m=0.0, arm_sigma_rad=0.0)
+    cfg = StrategyConfig(grab_latency_s=0.1, arm_sigma_m=0.0, arm_sigma_rad=0.0,
+                         grab_accel_mps2=0.0)
     c, t0 = _planner(cfg, 0.001, np.array([0.0, 0.02, 0.0]))
     g_T_h = c.saved.g_T_m @ np.diag([1.0, -1.0, -1.0, 1.0])  # docked now
     # the flange stands still, the marker moves 2 cm/s: 2 mm apart at the grab
@@ -117,3 +118,25 @@ def test_grab_prediction_moves_flange_and_marker_to_the_grab_time() -> None:
     cfg_arm = StrategyConfig(arm_sigma_m=0.003)
     ca, _ = _planner(cfg_arm, 0.0005, np.zeros(3))
     assert not ca.grab_prediction(t0, g_T_h, t0, np.zeros(3), None).ok
+
+
+def test_an_old_estimate_cannot_make_a_grab_look_certain() -> None:
+    """The real graph (kill-drone_sim-catch, seed 504): the IMU's simulator was killed in
+    Catch, the fusion fell silent, and 0.3 s later the strategy grabbed on its last estimate
+    ("3.0 mm + 2 x 2.6 mm") while truth was 17.7 mm off (the drone still decelerating). The
+    estimate's covariance propagated to the grab now carries the unmodelled acceleration
+    over the estimate's age (grab_accel_mps2): an old estimate is refused, a fresh one
+    (the IMU's 5 ms) barely changes."""
+    cfg = StrategyConfig(arm_sigma_m=0.0, arm_sigma_rad=0.0)
+    c, t0 = _planner(cfg, 0.001, np.zeros(3))
+    g_T_h = c.saved.g_T_m @ np.diag([1.0, -1.0, -1.0, 1.0])  # docked on the estimate
+    fresh = c.grab_prediction(t0 + 5_000_000, g_T_h, t0 + 5_000_000, np.zeros(3), None)
+    assert fresh.ok
+    assert fresh.sigma_pos_m - math.sqrt(3) * 0.001 < 1e-5  # + 0.01 mm at most
+    old = c.grab_prediction(t0 + 300_000_000, g_T_h, t0 + 300_000_000, np.zeros(3), None)
+    assert old.pos_err_m < 1e-9 and not old.ok  # a perfect mean, but 45 mm of doubt
+    assert old.sigma_pos_m >= 0.5 * 1.0 * 0.3**2
+    # a measured acceleration above the floor counts as it is
+    hard = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3),
+                             np.array([0.0, 0.0, 4.0]))
+    assert hard.sigma_pos_m >= 0.5 * 4.0 * 0.1**2
