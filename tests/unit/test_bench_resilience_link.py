@@ -154,3 +154,24 @@ def test_the_fri_kill_judge_counts_only_the_arm_after_the_kill() -> None:
     assert not r["stopped_and_held"] and r["arm_drift_mm"] > 20
     # no arm sample after the kill: no evidence, not held
     assert not _fri_killed(moving, trips=1)["stopped_and_held"]
+
+
+def test_a_grab_is_judged_only_on_truth_near_its_stamp() -> None:
+    """kill-drone_sim-catch, seed 504: the drone's simulator was down at the grab and the
+    judge took its truth from a sample 308 ms away.  Truth within 50 ms, or no verdict."""
+    import numpy as np
+
+    from duav.bench.resilience import Observer
+
+    obs = Observer()
+    T_m = np.eye(4)
+    T_m[:3, 3] = (0.7, 0.0, 0.5)
+    T_h = T_m @ np.diag([1.0, -1.0, -1.0, 1.0])  # docked exactly
+    t = 10**12
+    obs.drone.append((t - 308_000_000, T_m))
+    obs.arm.append((t, T_h))
+    grab = {"stamp_ns": t, "success": True, "reason": "grabbed", "t_mono": 1.0}
+    assert obs.judge(grab)["truth_success"] is None
+    obs.drone.append((t + 20_000_000, T_m))
+    judged = obs.judge(grab)
+    assert judged["truth_success"] is True and judged["truth_pos_mm"] < 1e-6
