@@ -1,11 +1,13 @@
 """Transport: duav Node runtime beside raw zenoh-python, process to process on loopback.
 
 (a) round trip of a ~500 B Estimate, ping -> pong -> ping between two OS processes, RTT
-reported (not halved); ours = both ends duav Nodes (Zenoh callback -> queue -> event loop ->
-decode -> callback -> encode -> publish), raw = zenoh-python callbacks putting bytes; plus a
-diagnostic variants ``raw-codec`` (the codec in raw zenoh-python callbacks, no event loop)
-and ``node-bytes`` (event loop, no codec) that split the overhead, ``node-inline`` (both
-inputs ``inline``: an idle node's Zenoh thread dispatches the message itself),
+reported (not halved); ours = both ends duav Nodes with the runtime's defaults (Zenoh
+callback -> decode -> callback -> encode -> publish, on the Zenoh thread while the loop is idle
+and the input's callbacks are quick: ``inline=None``), raw = zenoh-python callbacks putting
+bytes; plus diagnostic variants ``raw-codec`` (the codec in raw zenoh-python callbacks, no
+event loop) and ``node-bytes`` (no codec) that split the overhead, ``node-queued`` (both
+inputs ``inline=False``: every message handed from the Zenoh thread to the event loop, the
+runtime's default before), ``node-inline`` (``inline=True``),
 ``node-validated`` (inputs validated field by field: the external boundary's decode, as for a
 replay), ``node-pydantic`` (decode validated by the model itself, the path before the compiled
 checks) and, with ``--stages``, ``node-stages`` (the codec pong's work stamped per stage).
@@ -41,6 +43,7 @@ REPO = Path(__file__).resolve().parents[2]
 PING_VARIANTS = {"raw": ("raw-pong", "raw-ping"), "node": ("node-pong", "node-ping"),
                  "raw-codec": ("rawc-pong", "rawc-ping"),
                  "node-inline": ("nodei-pong", "nodei-ping"),
+                 "node-queued": ("nodeq-pong", "nodeq-ping"),
                  "node-bytes": ("nodeb-pong", "nodeb-ping"),
                  "node-validated": ("nodev-pong", "nodev-ping"),
                  "node-pydantic": ("nodep-pong", "nodep-ping"),
@@ -68,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add (c): the codec's CPU per call in this process (encode, the "
                         "generic encoder, trusted / validated / pydantic decode), interleaved")
     parser.add_argument("--skip", nargs="*", default=[],
-                        choices=("a", "b", "raw-codec", "node-inline", "node-bytes",
+                        choices=("a", "b", "raw-codec", "node-inline", "node-queued",
+                                 "node-bytes",
                                  "node-validated", "node-pydantic"),
                         help="leave out an experiment or the diagnostic variant")
 
@@ -138,7 +142,8 @@ def _ping_round(variant: str, opt: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_pings(router: str, args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict]:
-    variants = ["raw", "node"] + [v for v in ("raw-codec", "node-inline", "node-bytes",
+    variants = ["raw", "node"] + [v for v in ("raw-codec", "node-queued", "node-inline",
+                                               "node-bytes",
                                                "node-validated", "node-pydantic")
                                   if not args.smoke and v not in args.skip]
     if getattr(args, "stages", False):

@@ -16,15 +16,17 @@ A node module in ``nodes/`` defines a subclass and ends with ``run_node(NODE)``:
 
     NODE = Vision
 
-Zenoh callbacks only enqueue raw payloads; decoding and every user callback run
-on the node's single event-loop thread, in arrival order, so node code needs no
-locks.  Every input's queue is bounded, so a slow node cannot grow without limit: a
-``keep_last`` input (images) holds one message (a newer one replaces it), any other input
-at most ``max_queue`` messages and ``max_queue_bytes`` bytes (the oldest is dropped);
-every drop is counted in health (``drops``).  Each input also measures its publisher's
-clock offset from the payloads' publish times (:mod:`duav.runtime.clock`), so a node can
-put a remote stamp on its own clock (``rx.local_ns(stamp)``).  The runtime also provides
-timers, a clean stop (stop request,
+Zenoh callbacks copy the payload and hand it to the node's single event loop; decoding and
+every user callback run under the loop's lock, in arrival order, so node code needs no
+locks.  While the loop sleeps with nothing queued, the Zenoh thread dispatches a message
+itself (an *inline* dispatch, saving a thread wake-up) if its input's callbacks have been
+quick (see :meth:`Node.subscribe`).  Every input's queue is bounded, so a slow node cannot
+grow without limit: a ``keep_last`` input (images) holds one message (a newer one replaces
+it), any other input at most ``max_queue`` messages and ``max_queue_bytes`` bytes (the
+oldest is dropped); every drop is counted in health (``drops``).  Each input also measures
+its publisher's clock offset from the payloads' publish times (:mod:`duav.runtime.clock`),
+so a node can put a remote stamp on its own clock (``rx.local_ns(stamp)``).  The runtime
+also provides timers, a clean stop (stop request,
 SIGTERM, SIGINT), liveliness (``<prefix>/alive/<id>``), health at 1 Hz
 (``<prefix>/health/<id>``: rates, drops, decode errors, latency, memory) and the
 parameter queryable ``<prefix>/config/<id>`` (get current params; send a JSON
@@ -112,6 +114,12 @@ class _Input:
     #: from one of our own nodes: the layout fast path (schemas.layout); False: every field
     #: validated (an input fed by a replay or by nothing in the graph: an external client)
     trusted: bool = True
+    #: dispatch on the Zenoh thread when the loop is idle: True always, False never, None
+    #: while its recent dispatches were quick (Node.INLINE_BUDGET_S; see Node.subscribe)
+    inline: bool | None = None
+    quick_run: int = 0  # consecutive dispatches within the inline budget
+    inline_count: int = 0  # messages dispatched on a Zenoh thread
+    decode: Callable[..., Any] | None = None  # payload -> (msg, pub_ns), bound once
     count: int = 0
     drops: int = 0  # superseded (keep_last) or overflowed (bounded queue), never dispatched
     overflow: int = 0  # of drops: the queue was full
@@ -286,6 +294,11 @@ class Node:
     MAX_QUEUE: ClassVar[int] = 1024  # messages waiting per input (keep_last inputs: 1)
     MAX_QUEUE_BYTES: ClassVar[int] = 64 * 2**20  # bytes waiting per input (>= one message)
     CLOCK_WINDOW_S: ClassVar[float] = 4.0  # clock-offset minimum window (duav.runtime.clock)
+    #: an input (not keep_last, ``inline=None``) is dispatched on the Zenoh thread while its
+    #: last ``INLINE_AFTER`` dispatches each took at most this long (0: never by default)
+    INLINE_BUDGET_S: ClassVar[float] = 0.0005
+    INLINE_AFTER: ClassVar[int] = 4
+    INLINE_MAX_BYTES: ClassVar[int] = 64 * 1024  # bigger payloads (frames) always queued
 
     def prestart(self) -> None:
         """Called every ``PRESTART_PERIOD_S`` while waiting for the graph to start (e.g. to
@@ -305,6 +318,7 @@ class Node:
         self._loop_lock = threading.Lock()
         self._loop_lock.acquire()
         self._inline_error: BaseException | None = None
+        self._inline_budget_ns = int(self.INLINE_BUDGET_S * 1e9)
         self._inputs: dict[str, _Input] = {}
         self._sampled: dict[str, Sampled] = {}
         self._outputs: dict[str, _Output] = {}
@@ -349,7 +363,7 @@ class Node:
                   keep_last: bool = False, key: str | None = None,
                   max_queue: int | None = None, max_queue_bytes: int | None = None,
                   bulk_bytes: int | None = None, trusted: bool | None = None,
-                  inline: bool = False) -> None:
+                  inline: bool | None = None) -> None:
         """Subscribe input ``name`` (its key comes from the graph unless ``key`` is given).
 
         ``callback(msg, rx)`` runs on the event loop; ``msg_type=None`` passes raw bytes.
@@ -365,9 +379,17 @@ class Node:
         replay, or by no node of the graph).
         ``inline``: when the event loop is idle (asleep, nothing queued), the Zenoh thread
         that received the message dispatches it itself, saving the hand-off to the loop
-        thread (a wake-up, ~10-30 us); callbacks stay in arrival order and never run
-        concurrently with the loop or each other.  For short callbacks of small messages
-        only: a Zenoh thread is busy meanwhile (never for ``keep_last`` inputs).
+        thread (a thread wake-up: 51-64 us per message on this 2-core VM in the transport
+        record of 2026-12-16T13:18Z, most of a node's overhead over raw zenoh-python);
+        callbacks stay in arrival order and never run concurrently with the loop or each
+        other.  ``None`` (the default): inline while the input's callbacks are quick --
+        after ``INLINE_AFTER`` dispatches in a row of at most ``INLINE_BUDGET_S`` each
+        (decode + callback), until one takes longer, and only payloads of at most
+        ``INLINE_MAX_BYTES`` -- so a slow callback (a keyframe, a frame to compress) holds
+        a Zenoh thread at most once before its input goes back to the loop; ``True``:
+        always when idle; ``False``: never.  Never for ``keep_last`` inputs (the newest
+        frame must supersede a queued one).  A callback must not block on Zenoh (a ``get``
+        waiting for a reply): none of ours does.
         """
         if inline and keep_last:
             raise ValueError(f"node {self.id!r} input {name!r}: a keep_last input cannot be "
@@ -381,7 +403,9 @@ class Node:
                              f"must be >= 1, got {mq!r} and {mb!r}")
         inp = _Input(name, full, msg_type, callback, keep_last, 1 if keep_last else mq, mb,
                      bulk_bytes, name not in self.spec.validated_inputs if trusted is None
-                     else trusted)
+                     else trusted, inline=False if keep_last else inline)
+        if msg_type is not None:
+            inp.decode = _decoder(msg_type, inp.trusted)
 
         wildcard = "*" in full
         put = self._q.put
@@ -389,12 +413,18 @@ class Node:
 
         items = self._q.items
         lock = self._loop_lock
+        forced = inp.inline is True
+        auto = inp.inline is None and self.INLINE_BUDGET_S > 0
+        after = self.INLINE_AFTER
+        max_bytes = self.INLINE_MAX_BYTES
 
         def on_sample(sample: zenoh.Sample, inp: _Input = inp) -> None:
-            # Runs on a Zenoh thread: copy the bytes, queue them (bounded), wake the loop.
+            # Runs on a Zenoh thread: copy the bytes, then dispatch them here if the loop is
+            # idle (inline), else queue them (bounded) and wake the loop.
             payload = sample.payload.to_bytes()
             item = (payload, time.time_ns(), str(sample.key_expr) if wildcard else full)
-            if inline and not items and lock.acquire(blocking=False):
+            if (forced or (auto and inp.quick_run >= after and len(payload) <= max_bytes)) \
+                    and not items and lock.acquire(blocking=False):
                 try:
                     if not items and not inp.pending and not self._stopped:
                         self._dispatch_inline(inp, item)
@@ -621,6 +651,7 @@ class Node:
     def _dispatch_inline(self, inp: _Input, item: tuple[bytes, int, str]) -> None:
         """Dispatch ``item`` on the calling Zenoh thread (it holds the loop lock)."""
         top = self._timers[0][0] if self._timers else None
+        inp.inline_count += 1
         try:
             self._dispatch_msg(inp, item, 0)
         except BaseException as exc:  # the loop thread re-raises it (a Zenoh thread would
@@ -646,13 +677,13 @@ class Node:
 
     def _dispatch_msg(self, inp: _Input, got: tuple[bytes, int, str], dropped: int) -> None:
         """Decode one message of ``inp`` and call its callback (counts, clock, latency)."""
+        t0 = time.perf_counter_ns()
         payload, recv_ns, key = got
-        if inp.msg_type is None:
+        if inp.decode is None:
             msg, pub_ns = payload, pub_ns_of(payload)
         else:
             try:
-                msg, pub_ns = (decode_trusted_with_pub_ns if inp.trusted
-                               else decode_with_pub_ns)(payload, inp.msg_type)
+                msg, pub_ns = inp.decode(payload)
             except DecodeError as exc:
                 inp.decode_errors += 1
                 if inp.decode_errors in (1, 10, 100, 1000):
@@ -677,6 +708,10 @@ class Node:
         if stamp and len(inp.lat_ms) < 2000:
             inp.lat_ms.append((recv_ns - stamp) / 1e6)
         inp.callback(msg, Rx(recv_ns, pub_ns, key, offset))
+        if time.perf_counter_ns() - t0 <= self._inline_budget_ns:
+            inp.quick_run += 1
+        else:
+            inp.quick_run = 0  # slow: back to the loop (for an auto-inline input)
 
     def _answer_config(self, query: Any, read_only: bool = False) -> None:
         reply: ConfigReply
@@ -743,6 +778,8 @@ class Node:
         counts.update({f"overflow.{i.name}": i.overflow for i in self._inputs.values()
                        if i.overflow})
         counts.update({f"shed.{i.name}": i.shed for i in self._inputs.values() if i.shed})
+        counts.update({f"inline.{i.name}": i.inline_count for i in self._inputs.values()
+                       if i.inline_count})
         counts.update({f"queue_max.{i.name}": i.queue_max for i in self._inputs.values()})
         clock_ms = {k: c.offset_ns / 1e6 for i in self._inputs.values()
                     for k, c in i.clocks.items() if c.offset_ns is not None}
@@ -780,6 +817,14 @@ class Node:
                 d.undeclare()
             if self._own_session:
                 self.session.close()
+
+
+def _decoder(msg_type: type[BaseModel], trusted: bool) -> Callable[[bytes], Any]:
+    """``payload -> (message, pub_ns)`` of one input, bound once: the trusted path (our own
+    nodes' traffic, :func:`schemas.decode_trusted_with_pub_ns`) or every field validated."""
+    if trusted:
+        return lambda p: decode_trusted_with_pub_ns(p, msg_type)
+    return lambda p: decode_with_pub_ns(p, msg_type)
 
 
 def _json_default(o: Any) -> Any:

@@ -7,12 +7,14 @@
 ``raw-ping``       zenoh-python ping: callback timestamps the pong and puts the next ping
 ``rawc-pong``      raw-pong with the codec in the callback (trusted decode + encode)
 ``rawc-ping``      raw-ping with the codec in the callback (the codec without the event loop)
-``node-pong``      a duav :class:`Node`: subscribe(Estimate) -> loop -> decode -> publish
+``node-pong``      a duav :class:`Node`: subscribe(Estimate) -> decode -> publish (defaults)
 ``node-ping``      a duav Node pinging with Estimate messages from its event loop
 ``nodeb-pong``     a duav Node with ``msg_type=None`` (event-loop hop, no codec)
 ``nodeb-ping``     its pinger (bytes through the event loop, no codec)
-``nodei-pong``     as node-pong, its input ``inline`` (dispatched on the Zenoh thread when idle)
+``nodei-pong``     as node-pong, its input ``inline=True`` (always on the Zenoh thread when idle)
 ``nodei-ping``     its pinger (inline input)
+``nodeq-pong``     as node-pong, its input ``inline=False`` (every message handed to the loop)
+``nodeq-ping``     its pinger (queued input)
 ``nodev-pong``     as node-pong, its input validated field by field (the external boundary)
 ``nodev-ping``     its pinger (validated input)
 ``nodep-pong``     as node-pong, decoding with the model's own validation (pydantic only)
@@ -265,7 +267,7 @@ class _NodePong(Node):
         elif self.codec:
             self.subscribe("ping", Estimate, self.on_ping,
                            trusted=not self.opt.get("validated", False),
-                           inline=self.opt.get("inline", False))
+                           inline=self.opt.get("inline"))
         else:
             self.raw_pub = self.session.declare_publisher(self.key("pong"))
             self.subscribe("ping", None, self.on_ping_bytes)
@@ -317,7 +319,7 @@ class _NodePing(Node):
         elif self.codec:
             self.subscribe("pong", Estimate, self.on_pong,
                            trusted=not self.opt.get("validated", False),
-                           inline=self.opt.get("inline", False))
+                           inline=self.opt.get("inline"))
         else:
             self.raw_pub = self.session.declare_publisher(self.key("ping"))
             self.subscribe("pong", None, self.on_pong_bytes)
@@ -594,6 +596,8 @@ ROLES = {
     "nodes-pong": lambda o: node_pong({**o, "stages": True}),
     "nodei-pong": lambda o: node_pong({**o, "inline": True}),
     "nodei-ping": lambda o: node_ping({**o, "inline": True}),
+    "nodeq-pong": lambda o: node_pong({**o, "inline": False}),
+    "nodeq-ping": lambda o: node_ping({**o, "inline": False}),
     "nodev-pong": lambda o: node_pong({**o, "validated": True}),
     "nodev-ping": lambda o: node_ping({**o, "validated": True}),
     "raw-img-rx": raw_img_rx, "raw-img-tx": raw_img_tx,

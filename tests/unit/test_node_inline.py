@@ -143,3 +143,78 @@ def test_keep_last_inputs_cannot_be_inline() -> None:
             node.subscribe("i", None, lambda p, rx: None, keep_last=True, inline=True)
     finally:
         session.close()
+
+
+class _Auto(Node):
+    """Inputs with the default ``inline=None``: ``quick`` (a quick callback), ``slow`` (always
+    over the budget), ``mixed`` (quick but for the payload ``slow``), ``frame`` (keep_last) and
+    ``big`` (quick, payloads over ``INLINE_MAX_BYTES``)."""
+
+    Config = _Cfg
+    INLINE_BUDGET_S = 0.02  # generous: a quick callback preempted on a loaded machine stays in
+    SLOW_S = 0.05
+
+    def setup(self) -> None:
+        self.on_thread: dict[str, list[tuple[bytes, int]]] = {
+            k: [] for k in ("quick", "slow", "mixed", "frame", "big")}
+        for k in self.on_thread:
+            self.subscribe(k, None, lambda p, rx, k=k: self.on(k, p), keep_last=k == "frame")
+
+    def on(self, name: str, payload: bytes) -> None:
+        self.on_thread[name].append((payload, threading.get_ident()))
+        if name == "slow" or payload == b"slow":
+            time.sleep(self.SLOW_S)
+
+
+def test_inputs_go_inline_while_their_callbacks_are_quick_and_back_to_the_loop_when_slow(
+        ) -> None:
+    port = free_port()
+    node_s = open_session("peer", [f"tcp/127.0.0.1:{port}"], [])
+    pub_s = open_session("peer", [], [f"tcp/127.0.0.1:{port}"])
+    names = ("quick", "slow", "mixed", "frame", "big")
+    node = _Auto(NodeRuntimeSpec(id="auto", prefix=f"aut{port}",
+                                 inputs={k: f"x/{k}" for k in names}, wait_start=False), node_s)
+    loop_thread = threading.get_ident()
+    n = 3 * _Auto.INLINE_AFTER
+    plan = [("quick", b"q")] * n + [("slow", b"s")] * n + [("frame", b"f")] * n \
+        + [("mixed", b"q")] * n + [("mixed", b"slow")] + [("mixed", b"q")] * n \
+        + [("big", b"b" * (_Auto.INLINE_MAX_BYTES + 1))] * n
+
+    def feed() -> None:
+        pubs = {k: pub_s.declare_publisher(f"aut{port}/x/{k}") for k in names}
+        deadline = time.monotonic() + 15
+        while not node._token and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for k in names:  # until every subscription is matched (a probe each, counted)
+            while not node.on_thread[k] and time.monotonic() < deadline:
+                pubs[k].put(b"probe")
+                time.sleep(0.05)
+        for k in names:
+            node.on_thread[k].clear()
+        for k, p in plan:  # one at a time, the loop idle again before the next
+            before = len(node.on_thread[k])
+            pubs[k].put(p)
+            while len(node.on_thread[k]) == before and time.monotonic() < deadline:
+                time.sleep(0.001)
+            time.sleep(0.005)
+        node.request_stop("fed")
+
+    try:
+        _run_with(node, feed)
+    finally:
+        pub_s.close()
+        node_s.close()
+    assert node._stopping_reason == "fed"
+    inl = {k: [t != loop_thread for _p, t in v] for k, v in node.on_thread.items()}
+    assert all(len(v) == n for k, v in inl.items() if k != "mixed"), inl
+    assert any(inl["quick"]) and inl["quick"][-1], inl  # quick: inline once warmed up
+    assert not any(inl["slow"]) and not any(inl["frame"]), inl  # slow, keep_last: the loop
+    assert not any(inl["big"]), inl  # big payloads: the loop, however quick
+    slow_at = [p for p, _t in node.on_thread["mixed"]].index(b"slow")
+    assert any(inl["mixed"][:slow_at]), inl
+    # after a slow callback, the next INLINE_AFTER messages go to the loop, then inline again
+    assert not any(inl["mixed"][slow_at + 1:slow_at + 1 + _Auto.INLINE_AFTER]), inl
+    assert inl["mixed"][-1], inl
+    counts = {k: i.inline_count for k, i in node._inputs.items()}
+    assert counts["slow"] == counts["frame"] == counts["big"] == 0
+    assert counts["quick"] == sum(inl["quick"])
