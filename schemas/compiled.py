@@ -187,15 +187,24 @@ class Compiled:
         return construct_checked(self.cls, values, self.names)
 
 
+# BaseModel's slots, set through their descriptors (no attribute lookup per message)
+_SLOTS = pydantic.BaseModel.__dict__
+_SET_DICT = _SLOTS["__dict__"].__set__
+_SET_FIELDS_SET = _SLOTS["__pydantic_fields_set__"].__set__
+_SET_EXTRA = _SLOTS["__pydantic_extra__"].__set__
+_SET_PRIVATE = _SLOTS["__pydantic_private__"].__set__
+_NEW = object.__new__
+
+
 def construct_checked(cls: type[M], values: dict[str, Any], fields_set: Any) -> M:
     """An instance of ``cls`` holding ``values`` as they are: for values already checked
     against the model (no pydantic validation; what ``model_construct`` does, minus its
     defaults pass).  ``fields_set``: the names given (copied)."""
-    m = object.__new__(cls)
-    object.__setattr__(m, "__dict__", values)
-    object.__setattr__(m, "__pydantic_fields_set__", set(fields_set))
-    object.__setattr__(m, "__pydantic_extra__", None)
-    object.__setattr__(m, "__pydantic_private__", None)
+    m = _NEW(cls)
+    _SET_DICT(m, values)
+    _SET_FIELDS_SET(m, set(fields_set))
+    _SET_EXTRA(m, None)
+    _SET_PRIVATE(m, None)
     return m
 
 

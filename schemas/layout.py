@@ -49,6 +49,9 @@ _DECODER = msgspec.msgpack.Decoder()
 _BOUNDS = {"ge": annotated_types.Ge, "gt": annotated_types.Gt, "le": annotated_types.Le,
            "lt": annotated_types.Lt}
 _ASDICT = msgspec.structs.asdict
+_PACK = PREFIX.pack
+_UNPACK = PREFIX.unpack_from
+_NDARRAY = np.ndarray
 
 
 def _array_spec(meta: list[Any]) -> tuple[np.dtype, tuple[int | None, ...]] | None:
@@ -209,30 +212,32 @@ class Layout:
             head = _ENCODER.encode(header)
         except (TypeError, OverflowError, msgspec.EncodeError):
             return None  # e.g. a numpy scalar: the generic encoder converts it
-        return b"".join([PREFIX.pack(0x94, 0xCE, len(head), 0xCF, stamp), head,
+        return b"".join([_PACK(0x94, 0xCE, len(head), 0xCF, stamp), head,
                          self.blob_head, *chunks])
 
     def decode(self, payload: bytes | bytearray | memoryview
                ) -> tuple[pydantic.BaseModel, int] | None:
         """``(message, publish time)`` of a payload that matches the layout, else None."""
-        if self.decoder is None:
+        decoder = self.decoder
+        if decoder is None:
             return None
         n = len(payload)
-        if n < HEAD0 + 5 or payload[0] != 0x94 or payload[1] != 0xCE or payload[6] != 0xCF:
+        if n < HEAD0 + 5:
             return None
-        _, _, hlen, _, pub_ns = PREFIX.unpack_from(payload, 0)
+        a, b, hlen, c, pub_ns = _UNPACK(payload, 0)
         pos = HEAD0 + hlen
-        if pos + 5 + self.blob_len != n or payload[pos:pos + 5] != self.blob_head:
+        if a != 0x94 or b != 0xCE or c != 0xCF or pos + 5 + self.blob_len != n \
+                or payload[pos:pos + 5] != self.blob_head:
             return None
         try:  # every field's type, bounds and elements, the array entries, _t, _v, _nd
-            wire = self.decoder.decode(memoryview(payload)[HEAD0:pos])
+            wire = decoder.decode(memoryview(payload)[HEAD0:pos])
         except (msgspec.DecodeError, TypeError, RecursionError):
             return None
         h = _ASDICT(wire)  # the fields in the model's order, then the three checked above
         del h["duav_t"], h["duav_v"], h["duav_nd"]
         if self.record is not None:  # every array: a view of the payload (read-only: bytes)
-            buf = payload if isinstance(payload, bytes | bytearray) else bytes(payload)
-            rec = np.ndarray((), self.record, buf, pos + 5)
+            buf = payload if type(payload) is bytes else bytes(payload)
+            rec = _NDARRAY((), self.record, buf, pos + 5)
             for k in self.nd:
                 h[k] = rec[k]
         return construct_checked(self.cls, h, self.fields_set), pub_ns

@@ -187,7 +187,8 @@ def rawc_pong(opt: dict[str, Any]) -> dict[str, Any]:
 def _raw_pinger(opt: dict[str, Any], payload: Callable[[int], bytes],
                 index_of: Callable[[bytes], int], payload_bytes: int) -> dict[str, Any]:
     """A raw zenoh-python pinger, one ping outstanding: ping ``i`` is ``payload(i)``, a pong's
-    ping number ``index_of(its bytes)`` (both in the Zenoh callback, timed in the RTT)."""
+    ping number ``index_of(its bytes)`` (both in the Zenoh callback, timed in the RTT, as the
+    node pinger's decode is)."""
     s = open_peer(opt)
     pub = s.declare_publisher(f"{PREFIX}/ping")
     st = _PingState(opt["n"], opt["warm"])
@@ -197,8 +198,8 @@ def _raw_pinger(opt: dict[str, Any], payload: Callable[[int], bytes],
         pub.put(payload(i))
 
     def on_pong(sample: zenoh.Sample) -> None:
-        t = time.perf_counter_ns()
-        i = index_of(sample.payload.to_bytes())
+        i = index_of(sample.payload.to_bytes())  # the pong in hand (decoded, for raw-codec)
+        t = time.perf_counter_ns()  # as a node's callback stamps it: after the decode
         with st.lock:
             if i != st.cur:
                 st.stale += 1
