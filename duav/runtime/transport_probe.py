@@ -509,6 +509,7 @@ class _NodeImgRx(Node):
 
     def setup(self) -> None:
         self.st = _RxStats()
+        self.drops0 = 0
         self.subscribe("image", Image, self.on_image, keep_last=True)
         self.subscribe("end", None, self.on_end, key="image_end")
 
@@ -523,6 +524,7 @@ class _NodeImgRx(Node):
             return
         if st.received == 0:
             st.cpu.start()
+            self.drops0 = self._inputs["image"].drops  # warm-up frames superseded: not counted
         st.received += 1
         st.lat_us.append((t - msg.stamp_ns) / 1e3)
 
@@ -573,7 +575,7 @@ def node_img_rx(opt: dict[str, Any]) -> dict[str, Any]:
     node.call_at(time.monotonic_ns() + int(opt["timeout_s"] * 1e9),
                  lambda: node.request_stop("timeout"))
     node.run()
-    res = node.st.result(_peers(s), node._inputs["image"].drops)
+    res = node.st.result(_peers(s), node._inputs["image"].drops - node.drops0)
     s.close()
     return res
 
