@@ -50,15 +50,18 @@ class ClockOffset:
     def update(self, recv_ns: int, pub_ns: int) -> int:
         """Add one sample (local receipt time, remote publish time); returns the offset."""
         d = recv_ns - pub_ns
-        if self._cur is None or recv_ns - self._bucket_start_ns >= self._half_ns:
-            # Start a new bucket; the previous one only counts if it is recent enough.
-            recent = self._cur is not None and recv_ns - self._bucket_start_ns < 2 * self._half_ns
-            self._prev = self._cur if recent else None
-            self._cur = d
-            self._bucket_start_ns = recv_ns
-        elif d < self._cur:
-            self._cur = d
+        cur = self._cur
         self.samples += 1
+        if cur is not None and recv_ns - self._bucket_start_ns < self._half_ns:
+            if d < cur:
+                self._cur = cur = d
+            prev = self._prev  # (the common case, once per message: no property call)
+            return cur if prev is None or cur < prev else prev
+        # Start a new bucket; the previous one only counts if it is recent enough.
+        recent = cur is not None and recv_ns - self._bucket_start_ns < 2 * self._half_ns
+        self._prev = cur if recent else None
+        self._cur = d
+        self._bucket_start_ns = recv_ns
         return self.offset_ns  # type: ignore[return-value]
 
     @property

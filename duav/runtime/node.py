@@ -480,8 +480,9 @@ class Node:
             self.advertise(name)
             out = self._outputs[name]
         out.seq += 1
-        if hasattr(msg, "seq"):
-            object.__setattr__(msg, "seq", out.seq)
+        fields = msg.__dict__  # a model's field values (no validation on our own output)
+        if "seq" in fields:
+            fields["seq"] = out.seq
         out.publisher.put(encode(msg))
         out.count += 1
         out.window_count += 1
