@@ -7,12 +7,14 @@
 ``raw-ping``       zenoh-python ping: callback timestamps the pong and puts the next ping
 ``rawc-pong``      raw-pong with the codec in the callback (trusted decode + encode)
 ``rawc-ping``      raw-ping with the codec in the callback (the codec without the event loop)
-``node-pong``      a duav :class:`Node`: subscribe(Estimate) -> loop -> decode -> publish
+``node-pong``      a duav :class:`Node`: subscribe(Estimate) -> decode -> publish (defaults)
 ``node-ping``      a duav Node pinging with Estimate messages from its event loop
 ``nodeb-pong``     a duav Node with ``msg_type=None`` (event-loop hop, no codec)
 ``nodeb-ping``     its pinger (bytes through the event loop, no codec)
-``nodei-pong``     as node-pong, its input ``inline`` (dispatched on the Zenoh thread when idle)
+``nodei-pong``     as node-pong, its input ``inline=True`` (always on the Zenoh thread when idle)
 ``nodei-ping``     its pinger (inline input)
+``nodeq-pong``     as node-pong, its input ``inline=False`` (every message handed to the loop)
+``nodeq-ping``     its pinger (queued input)
 ``nodev-pong``     as node-pong, its input validated field by field (the external boundary)
 ``nodev-ping``     its pinger (validated input)
 ``nodep-pong``     as node-pong, decoding with the model's own validation (pydantic only)
@@ -185,7 +187,8 @@ def rawc_pong(opt: dict[str, Any]) -> dict[str, Any]:
 def _raw_pinger(opt: dict[str, Any], payload: Callable[[int], bytes],
                 index_of: Callable[[bytes], int], payload_bytes: int) -> dict[str, Any]:
     """A raw zenoh-python pinger, one ping outstanding: ping ``i`` is ``payload(i)``, a pong's
-    ping number ``index_of(its bytes)`` (both in the Zenoh callback, timed in the RTT)."""
+    ping number ``index_of(its bytes)`` (both in the Zenoh callback, timed in the RTT, as the
+    node pinger's decode is)."""
     s = open_peer(opt)
     pub = s.declare_publisher(f"{PREFIX}/ping")
     st = _PingState(opt["n"], opt["warm"])
@@ -195,8 +198,8 @@ def _raw_pinger(opt: dict[str, Any], payload: Callable[[int], bytes],
         pub.put(payload(i))
 
     def on_pong(sample: zenoh.Sample) -> None:
-        t = time.perf_counter_ns()
-        i = index_of(sample.payload.to_bytes())
+        i = index_of(sample.payload.to_bytes())  # the pong in hand (decoded, for raw-codec)
+        t = time.perf_counter_ns()  # as a node's callback stamps it: after the decode
         with st.lock:
             if i != st.cur:
                 st.stale += 1
@@ -265,7 +268,7 @@ class _NodePong(Node):
         elif self.codec:
             self.subscribe("ping", Estimate, self.on_ping,
                            trusted=not self.opt.get("validated", False),
-                           inline=self.opt.get("inline", False))
+                           inline=self.opt.get("inline"))
         else:
             self.raw_pub = self.session.declare_publisher(self.key("pong"))
             self.subscribe("ping", None, self.on_ping_bytes)
@@ -317,7 +320,7 @@ class _NodePing(Node):
         elif self.codec:
             self.subscribe("pong", Estimate, self.on_pong,
                            trusted=not self.opt.get("validated", False),
-                           inline=self.opt.get("inline", False))
+                           inline=self.opt.get("inline"))
         else:
             self.raw_pub = self.session.declare_publisher(self.key("ping"))
             self.subscribe("pong", None, self.on_pong_bytes)
@@ -506,6 +509,7 @@ class _NodeImgRx(Node):
 
     def setup(self) -> None:
         self.st = _RxStats()
+        self.drops0 = 0
         self.subscribe("image", Image, self.on_image, keep_last=True)
         self.subscribe("end", None, self.on_end, key="image_end")
 
@@ -520,6 +524,7 @@ class _NodeImgRx(Node):
             return
         if st.received == 0:
             st.cpu.start()
+            self.drops0 = self._inputs["image"].drops  # warm-up frames superseded: not counted
         st.received += 1
         st.lat_us.append((t - msg.stamp_ns) / 1e3)
 
@@ -570,7 +575,7 @@ def node_img_rx(opt: dict[str, Any]) -> dict[str, Any]:
     node.call_at(time.monotonic_ns() + int(opt["timeout_s"] * 1e9),
                  lambda: node.request_stop("timeout"))
     node.run()
-    res = node.st.result(_peers(s), node._inputs["image"].drops)
+    res = node.st.result(_peers(s), node._inputs["image"].drops - node.drops0)
     s.close()
     return res
 
@@ -594,6 +599,8 @@ ROLES = {
     "nodes-pong": lambda o: node_pong({**o, "stages": True}),
     "nodei-pong": lambda o: node_pong({**o, "inline": True}),
     "nodei-ping": lambda o: node_ping({**o, "inline": True}),
+    "nodeq-pong": lambda o: node_pong({**o, "inline": False}),
+    "nodeq-ping": lambda o: node_ping({**o, "inline": False}),
     "nodev-pong": lambda o: node_pong({**o, "validated": True}),
     "nodev-ping": lambda o: node_ping({**o, "validated": True}),
     "raw-img-rx": raw_img_rx, "raw-img-tx": raw_img_tx,
