@@ -39,6 +39,13 @@ TAG_M = 0.08  # tag black square = marker plate height
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=1000, help="frames per experiment")
     parser.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
+    parser.add_argument("--sections", default="abcdf",
+                        help="experiments to run, letters of: a (time), b (accuracy and e, "
+                             "wrong poses), c (blur, occlusion), d (false detections), f "
+                             "(webcam conditions; accuracy and NEES do not depend on load)")
+    parser.add_argument("--conditions", default="",
+                        help="(f) only conditions whose name contains one of these "
+                             "comma-separated strings (e.g. 'blur 16,webcam')")
 
 
 def _pose(rng: np.random.Generator, d_lo: float, d_hi: float, tilt_deg: float = 50.0
@@ -112,13 +119,38 @@ def run(args: argparse.Namespace) -> dict:
     cv2.setNumThreads(args.threads)
     n = 40 if args.smoke else args.frames
     cam, m = CameraModel.load(), load_marker()
-    rng = np.random.default_rng(2024)
     rows: list[dict] = []
     tag = _AprilTag3(cam)
     aruco = _Tag(cam)
     det = MarkerPipeline(VisionConfig(), cam, m)
-    r = Renderer(RenderConfig(scene="office", seed=1), cam, m)
+    sections = set(args.sections)
+    unknown = sections - set("abcdf")
+    if unknown:
+        raise SystemExit(f"vision: --sections {args.sections!r}: unknown {sorted(unknown)}; "
+                         "allowed letters a, b, c, d, f")
+    # each experiment has its own seeded generator: any subset of them renders the same
+    # frames as the full run
+    for k, (letter, fn) in enumerate([("a", _time_rows), ("b", _accuracy_rows),
+                                      ("c", _blur_occlusion_rows), ("d", _false_rows)]):
+        if letter in sections:
+            r = Renderer(RenderConfig(scene="office", seed=1), cam, m)
+            rows += fn(cam, m, det, tag, aruco, r, n, np.random.default_rng([2024, k]))
+    if "f" in sections:
+        wanted = [c.strip() for c in args.conditions.split(",") if c.strip()]
+        rows += webcam_conditions(cam, m, det, tag, max(n // 5, 6), 2024, wanted)
+    return {"rows": rows, "threads": args.threads, "frames": n,
+            "baselines": {"tag": "AprilTag 3 (pupil-apriltags), recommended settings",
+                          "aruco": "cv2.aruco tag36h11, CORNER_REFINE_APRILTAG"},
+            "loadavg_1min": _loadavg(),
+            "goals": {"full_vs_tag": "<= 0.5", "roi_tracking_p50_ms": "< 1",
+                      "t_med_mm_0.5-1m": "< 1", "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
 
+
+def _time_rows(cam: CameraModel, m, det: MarkerPipeline, tag, aruco, r: Renderer, n: int,
+        rng: np.random.Generator) -> list[dict]:
+    """(a) time per frame beside AprilTag 3, interleaved; ROI tracking; marker-free
+    cluttered frames."""
+    rows: list[dict] = []
     # (a) time per frame: marker and tag side by side in the same frames, interleaved. Each
     # frame is measured in 3 rounds (full frame, ROI, tag); round 1 gives the p50/p99 figures,
     # the per-frame best of the 3 rounds a second, scheduler-noise-free figure for both.
@@ -186,7 +218,13 @@ def run(args: argparse.Namespace) -> dict:
     rows.append({"exp": "a time", "case": "marker-free cluttered frame", "p50_ms": pn["p50"],
                  "p99_ms": pn["p99"], "tag_p50_ms": pnt["p50"],
                  "ratio_to_tag": pn["p50"] / pnt["p50"]})
+    return rows
 
+
+def _accuracy_rows(cam: CameraModel, m, det: MarkerPipeline, tag, aruco, r: Renderer, n: int,
+        rng: np.random.Generator) -> list[dict]:
+    """(b) accuracy against distance, (e) wrong poses."""
+    rows: list[dict] = []
     # (b) + (e) accuracy against distance, wrong poses
     bins = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5)]
     wrong_dots = wrong_tag = ok_total = tag_total = 0
@@ -225,7 +263,13 @@ def run(args: argparse.Namespace) -> dict:
                      "aruco_rate": len(aru) / per_bin, "aruco_t_med_mm": med(aru) * 1e3})
     rows.append({"exp": "e wrong poses", "case": ">5 deg or >10% dist", "frames": per_bin * 3,
                  "ok": ok_total, "wrong": wrong_dots, "tag_ok": tag_total, "tag_wrong": wrong_tag})
+    return rows
 
+
+def _blur_occlusion_rows(cam: CameraModel, m, det: MarkerPipeline, tag, aruco, r: Renderer, n: int,
+        rng: np.random.Generator) -> list[dict]:
+    """(c) detection rate against motion blur and occlusion."""
+    rows: list[dict] = []
     # (c) detection rate against motion blur and occlusion
     per = max(n // 5, 10)
     for blur in (0, 4, 8, 12, 16):
@@ -253,7 +297,13 @@ def run(args: argparse.Namespace) -> dict:
         okt += tag(r.render(None, planes=[tag_plane(T, TAG_M)], occluders=occ)) is not None
     rows.append({"exp": "c occlusion", "case": "30% x 30% box", "rate": okd / per,
                  "tag_rate": okt / per})
+    return rows
 
+
+def _false_rows(cam: CameraModel, m, det: MarkerPipeline, tag, aruco, r: Renderer, n: int,
+        rng: np.random.Generator) -> list[dict]:
+    """(d) false detections on marker-free distractor scenes."""
+    rows: list[dict] = []
     # (d) false detections on marker-free distractor scenes
     false_dots = false_tag = 0
     n_scenes = max(n // 50, 4)
@@ -268,13 +318,7 @@ def run(args: argparse.Namespace) -> dict:
             frames_d += 1
     rows.append({"exp": "d false det", "case": "distractor scenes", "frames": frames_d,
                  "false": false_dots, "tag_false": false_tag})
-    rows += webcam_conditions(cam, m, det, tag, max(n // 5, 6), rng)
-    return {"rows": rows, "threads": args.threads, "frames": n,
-            "baselines": {"tag": "AprilTag 3 (pupil-apriltags), recommended settings",
-                          "aruco": "cv2.aruco tag36h11, CORNER_REFINE_APRILTAG"},
-            "loadavg_1min": _loadavg(),
-            "goals": {"full_vs_tag": "<= 0.5", "roi_tracking_p50_ms": "< 1",
-                      "t_med_mm_0.5-1m": "< 1", "wrong": 0, "false": 0, "blur8_rate": ">= tag"}}
+    return rows
 
 
 def roi_tracking_rows(cam: CameraModel, m, tag, n: int, rng: np.random.Generator
@@ -391,12 +435,12 @@ def _graze_one_dot(r: Renderer, T: np.ndarray, rng: np.random.Generator) -> Imag
     return ImageRect(cx - big, cy - big, cx + big, cy - edge)
 
 
-def webcam_conditions(cam: CameraModel, m, det: MarkerPipeline, tag, per: int,
-                      rng: np.random.Generator) -> list[dict]:
-    """(f): detection, wrong poses (absolute rule) and NEES per webcam-like condition."""
+def webcam_condition_list() -> list[tuple[str, RenderConfig, tuple[float, float], dict]]:
+    """(f)'s conditions: (name, render config, distance band [m], extra: ``blur`` px of motion
+    blur, ``graze``: one dot 20-60 % covered)."""
     from duav.sim.camera import Lighting
 
-    conds = [  # name, render config, distance band, extra
+    return [
         ("clutter 0.3-0.5 m", RenderConfig(scene="distractors", seed=11, plate_clutter=6),
          (0.3, 0.5), {}),
         ("clutter 0.5-1.0 m", RenderConfig(scene="distractors", seed=12, plate_clutter=6),
@@ -414,9 +458,24 @@ def webcam_conditions(cam: CameraModel, m, det: MarkerPipeline, tag, per: int,
         ("webcam: clutter, bayer, jpeg q75, AE, WB drift",
          RenderConfig(scene="distractors", seed=19, plate_clutter=4, webcam=WEBCAM_ALL),
          (0.3, 1.2), {}),
+        # the reference: the covariance must stay consistent on clean frames as well
+        ("clean office 0.3-1.2 m", RenderConfig(scene="office", seed=20), (0.3, 1.2), {}),
     ]
+
+
+def webcam_conditions(cam: CameraModel, m, det: MarkerPipeline, tag, per: int, seed: int,
+                      wanted: list[str] | None = None) -> list[dict]:
+    """(f): detection, wrong poses (absolute rule) and NEES per webcam-like condition.
+
+    Each condition draws its poses from its own generator (``seed``, its index), so a run of
+    some conditions (``wanted``: names containing one of these strings; None or empty: all)
+    renders the same frames as the full run."""
+    conds = webcam_condition_list()
     rows = []
-    for name, rcfg, (lo, hi), extra in conds:
+    for k, (name, rcfg, (lo, hi), extra) in enumerate(conds):
+        if wanted and not any(w in name for w in wanted):
+            continue
+        rng = np.random.default_rng([seed, 100 + k])
         r = Renderer(rcfg, cam, m)
         okd = wrong = okt = 0
         nees_v: list[float] = []

@@ -97,6 +97,11 @@ class VisionConfig(BaseModel):
         True, description="every 8-dot group of a region with more dots refused: try its "
                           "single-swap variants with the marker's structure (hull of 4, "
                           "no other dot inside)")
+    layout_groups: bool = Field(
+        True, description="a region with more dots than the marker whose colour groups and "
+                          "swaps were all refused: groups by size and distance alone, kept "
+                          "only when they have the marker's layout (:meth:`MarkerPipeline."
+                          "_layout_groups`; a plate lit unevenly, its red clipping)")
     max_dot_groups: int = Field(
         12, ge=1, le=200, description="candidate 8-dot groups tried in a region with more "
                                       "dots than the marker (clutter touching the plate)")
@@ -123,26 +128,37 @@ class VisionConfig(BaseModel):
                                          "over the rim) is down-weighted: its sigma is at "
                                          "least this x its semi-axis")
     sigma_common_px: float = Field(
-        0.05, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
+        0.015, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
                                            "px): demosaic/compression/lighting")
     dot_sigma_floor_px: float = Field(
-        0.04, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
+        0.05, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
                                            "tag path keeps pixel_sigma_px)")
     sigma_dot_k: float = Field(
-        0.15, ge=0.0, le=20.0, description="per-dot 1-sigma floor grows as dots shrink: at "
+        0.0, ge=0.0, le=20.0, description="per-dot 1-sigma floor grows as dots shrink: at "
                                           "least this / sqrt(minor semi-axis [px]) px")
     sigma_common_k: float = Field(
-        0.1, ge=0.0, le=20.0, description="common shift grows as dots shrink: at least this / "
+        0.0, ge=0.0, le=20.0, description="common shift grows as dots shrink: at least this / "
                                            "sqrt(median minor semi-axis [px]) px")
     sigma_scale_k: float = Field(
-        0.05, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
+        0.0, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
                                           "this / sqrt(median minor semi-axis [px]) px at "
                                           "their RMS radius, times the residual scale")
     perspective_centroid: bool = Field(
         True, description="fit the centroid of each dot's projected disc, not the projection "
                           "of its centre (they differ by up to ~0.2 px at 0.3 m, tilted)")
+    sigma_streak_k: float = Field(
+        0.14, ge=0.0, le=20.0, description="a dot's 1-sigma grows (in quadrature) by this x "
+                                           "(edge softness - soft_sharp_px)+^3 px (motion "
+                                           "blur: the streak's ends fade out)")
+    residual_prior_dof: float = Field(
+        6.0, ge=0.0, le=1000.0, description="the a-priori dot noise counts as this many "
+                                            "degrees of freedom beside the fit's 2N - 6 "
+                                            "residuals when the frame's noise is measured")
+    residual_scale_min: float = Field(
+        0.5, gt=0.0, le=1.0, description="the measured noise scale is at least this x the "
+                                         "a-priori model")
     sigma_common_per_soft_px: float = Field(
-        1.2, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
+        0.0, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
                                           "soft_sharp_px)^2 (motion blur)")
     soft_sharp_px: float = Field(0.7, ge=0.0, le=5.0,
                                  description="edge softness of sharp dots [px]")
@@ -184,8 +200,10 @@ class VisionConfig(BaseModel):
         description="1-sigma noise of a centre coordinate (floor; 0.08 measured on renders: "
                     "NEES ~ 5-8 for 6 DOF)")
     sigma_from_residual: bool = Field(
-        True, description="sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6))): the pixel noise "
-                          "measured on this frame's residuals; False: pixel_sigma_px fixed")
+        True, description="the noise measured on this frame's residuals scales the model (dots: "
+                          "pooled with the a-priori model, residual_prior_dof; tag corners: "
+                          "sigma = max(pixel_sigma_px, sqrt(RSS / (2N - 6)))); False: the "
+                          "a-priori model / pixel_sigma_px alone")
     max_reproj_rms_px: float = Field(1.5, gt=0.0)
     min_range_m: float = Field(0.05, ge=0.0)
     max_range_m: float = Field(4.0, gt=0.0)
@@ -246,13 +264,28 @@ def _hue_mask(hsv: np.ndarray, h_lo: int, h_hi: int, s_min: int, v_min: int) -> 
 
 
 def _open(mask: np.ndarray, k: int) -> np.ndarray:
+    """Morphological opening of a 0/255 mask with a k x k square, without a shift.
+
+    ``cv2.morphologyEx(MORPH_OPEN)`` erodes and dilates with the same anchor: for an even
+    ``k`` that moves every blob by one pixel toward +x, +y (a 2 x 2 kernel keeps the pixels
+    (x-1, x) in the erosion and adds (x-1, x) back in the dilation). The sub-pixel centroid
+    then sees a blob border of 1 px on one side and 3 px on the other: on soft dots (motion
+    blur, JPEG, low exposure) a common shift of ~0.5 px toward +x, +y. Here the dilation uses
+    the reflected anchor, so the opened mask is the largest union of k x k squares inside
+    ``mask`` for every k.
+    """
     if k <= 1:
         return mask
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT,
-                                                                             (k, k)))
+    se = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    a = k // 2
+    return cv2.dilate(cv2.erode(mask, se, anchor=(a, a)), se, anchor=(k - 1 - a, k - 1 - a))
 
 
 _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
+#: columns of the per-dot blob info carried with each dot centre: second moments l1 >= l2
+#: [px^2], surround rays that met no plate colour, edge softness [px] (yellow coverage in the
+#: 2-px border per px of perimeter)
+DOT_INFO = ("l1_px2", "l2_px2", "failed_rays", "soft_px")
 #: ring samples of the surround test: semi-axis scale and offset [px] of each radius
 _RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
 _RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0, 4.0, 4.0)
@@ -463,7 +496,7 @@ class _RegionOutcome:
     centres_px: list[np.ndarray] = field(default_factory=list)
     #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
     others_px: list[np.ndarray] = field(default_factory=list)
-    #: per set: (8, 3) blob second moments l1 >= l2 [px^2] and failed surround rays
+    #: per set: (8, 4) blob info (:data:`DOT_INFO`)
     dot_info: list[np.ndarray] = field(default_factory=list)
     #: more dots than the marker's: (pool centres (k, 2), pool info (k, 4), pool index of each
     #: set (8,), (M, 2) the region's other yellow blobs) for :func:`_swap_groups`
@@ -636,7 +669,7 @@ class MarkerPipeline:
         self._prev_pts: np.ndarray | None = None
         self._last_T: np.ndarray | None = None
         self._prev_T: np.ndarray | None = None
-        #: (8, 4) the last pose's per-dot blob info in model order (l1, l2, failed rays, soft)
+        #: (8, 4) the last pose's per-dot blob info in model order (:data:`DOT_INFO`)
         self._last_info: np.ndarray | None = None
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
@@ -847,7 +880,6 @@ class MarkerPipeline:
         contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         hull = cv2.convexHull(np.vstack(contours))
         bx, by, bw, bh = cv2.boundingRect(hull)
-        pb = (bx, by, bx + bw, by + bh)
         cut = np.zeros_like(comp)
         cv2.fillConvexPoly(cut, hull, 255)
         yel = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
@@ -887,9 +919,7 @@ class MarkerPipeline:
         sh = np.array([rx0, ry0, 0, 0])
         ring_ok, _, cx, cy, soft = self._ring_subpixel(
             crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1], yel[ry0:ry1, rx0:rx1], xs - rx0,
-            ys - ry0, ids, st - sh, area, mx, my,
-            (max(pb[0] - rx0, 0), max(pb[1] - ry0, 0), min(pb[2], rx1) - rx0,
-             min(pb[3], ry1) - ry0))
+            ys - ry0, ids, st - sh, area, mx, my, (0, 0, rx1 - rx0, ry1 - ry0))
         cx, cy = cx + rx0, cy + ry0
         if not np.all(ring_ok):
             return None
@@ -913,12 +943,59 @@ class MarkerPipeline:
         groups found, then (more dots than the marker's, every group refused) their
         single-swap variants (:func:`_swap_groups`)."""
         yield from zip(out.centres_px, out.others_px, out.dot_info, strict=True)
-        if out.pool is None or not self.config.group_swaps:
+        if out.pool is None:
             return
         c, info, tried, rest = out.pool
-        for v in _swap_groups(c, 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0)), tried,
-                              self.marker.n_dots):
-            yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
+        r = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+        done = [np.sort(g) for g in tried]
+        if self.config.group_swaps:
+            for v in _swap_groups(c, r, tried, self.marker.n_dots):
+                done.append(v)
+                yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
+        if self.config.layout_groups:
+            for v in self._layout_groups(c, r, done):
+                yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
+
+    def _layout_groups(self, c: np.ndarray, r: np.ndarray, tried: list[np.ndarray],
+                       max_sets: int = 8) -> list[np.ndarray]:
+        """Candidate dot sets found by size, distance and layout alone (no colour).
+
+        Parameters
+        ----------
+        c : (k, 2) dot centres [distorted px] of a region with more dots than the marker.
+        r : (k,) major semi-axes [px].
+        tried : sets (index arrays into ``c``) already tried: left out.
+        max_sets : at most this many sets are returned.
+
+        Returns
+        -------
+        list of (n,) sorted index arrays, smallest layout error first, each with the
+        marker's layout (:meth:`_layout_err` <= 1).
+
+        The colour groups (:func:`_dot_groups`) need the plate colour around every dot alike;
+        on a plate whose two halves are lit differently and whose red channel clips (auto
+        exposure, white-balance drift) the chromaticity around the dots of one marker
+        differs by up to 0.045 and no group forms. Here dots are alike by size and distance
+        only; those groups and their single-swap variants (:func:`_swap_groups`) are kept
+        only when they have the marker's layout, so the colour test is replaced by a
+        geometric one, not dropped.
+        """
+        n = self.marker.n_dots
+        groups = _dot_groups(c, r, np.ones((len(c), 3)), n, self.config.max_dot_groups,
+                             math.inf)
+        cands = groups + _swap_groups(c, r, groups, n) if self.config.group_swaps else groups
+        seen = {tuple(np.sort(g).tolist()) for g in tried}
+        sets: list[np.ndarray] = []
+        for g in cands:
+            key = tuple(np.sort(g).tolist())
+            if key not in seen:
+                seen.add(key)
+                sets.append(np.array(key, np.int64))
+        if not sets:
+            return []
+        err = self._layout_err(c[np.stack(sets)])
+        keep = np.flatnonzero(err <= 1.0)
+        return [sets[i] for i in keep[np.argsort(err[keep], kind="stable")][:max_sets]]
 
     def _coarse_candidates(self, img: np.ndarray, roi: tuple[int, int, int, int] | None
                            ) -> Iterator[tuple[int, int, int, int]]:
@@ -1002,8 +1079,6 @@ class MarkerPipeline:
         k = len(labs)
         if k < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, k)
-        sub = crop[by:by + bh, bx:bx + bw]
-        mag = mag_raw[by:by + bh, bx:bx + bw]
         # pixel lists of the kept blobs (compact ids 0..k-1), moments, aspect and roundness
         mo = _moments(bl, labs, n, cfg)
         xs, ys, ids, st, area = mo.xs, mo.ys, mo.ids, mo.st, mo.area
@@ -1027,8 +1102,21 @@ class MarkerPipeline:
                              axis=1)
             if not self._any_layout_like(c_mom[ok], 2.0 * np.sqrt(l1[ok])):
                 return _RegionOutcome(Reason.ORDERING_AMBIGUOUS, int(np.count_nonzero(ok)))
+        # the ring windows (up to ceil(0.3 sqrt(area)) + 2 px beyond a blob's box) see the
+        # candidate crop around the region's box, not the box alone: a dot near the plate's
+        # rim has the same surroundings whatever else is magenta nearby (the lean tracked
+        # path measures it in its own crop: the same pixels)
+        pad = int(np.ceil(0.3 * np.sqrt(area.max()))) + 2
+        px0, py0 = max(0, bx - pad), max(0, by - pad)
+        px1 = min(crop.shape[1], bx + bw + pad)
+        py1 = min(crop.shape[0], by + bh + pad)
+        dx, dy = bx - px0, by - py0
+        yel_p = np.zeros((py1 - py0, px1 - px0), np.uint8)
+        yel_p[dy:dy + bh, dx:dx + bw] = yel
         ring_ok, contrast, cx, cy, soft = self._ring_subpixel(
-            sub, mag, yel, xs, ys, ids, st, area, mx, my, (0, 0, bw, bh))
+            crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1], yel_p, xs + dx, ys + dy, ids,
+            st + np.array([dx, dy, 0, 0]), area, mx, my, (0, 0, px1 - px0, py1 - py0))
+        cx, cy = cx - dx, cy - dy
         ok &= ring_ok
         info = np.stack([l1, l2, failed, soft], axis=1)
         idx = np.flatnonzero(ok)
@@ -1309,16 +1397,7 @@ class MarkerPipeline:
         ``pixel_sigma_px`` model). ``seeded``: ``T0`` is the previous frame's pose (tracking),
         not an initial estimate from this frame."""
         cfg, K = self.config, self._K
-        sig_dot = None
-        if info is not None:
-            # a-priori per-dot sigma: the floor, larger for small dots (minor semi-axis b); a
-            # dot whose surround test failed on some rays (grazed, blurred over the rim) at
-            # least dot_suspect_sigma_frac x its semi-axis
-            a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
-            b = 2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))
-            floor = np.maximum(cfg.dot_sigma_floor_px, cfg.sigma_dot_k / np.sqrt(b))
-            sig_dot = np.where(info[:, 2] > 0,
-                               np.maximum(floor, cfg.dot_suspect_sigma_frac * a), floor)
+        sig_dot = None if info is None else self._dot_noise(info)
         w = None if sig_dot is None else 1.0 / sig_dot
         off0 = None
         if seeded and info is not None and cfg.perspective_centroid:
@@ -1352,7 +1431,7 @@ class MarkerPipeline:
         rms = fit.rms_px
         dist = float(np.linalg.norm(T[:3, 3]))
         dof = fit.residual.size - 6
-        if sig_dot is None:
+        if sig_dot is None or info is None:
             sigma = cfg.pixel_sigma_px
             if cfg.sigma_from_residual and dof > 0:
                 sigma = max(sigma, math.sqrt(float(fit.residual @ fit.residual) / dof))
@@ -1402,44 +1481,68 @@ class MarkerPipeline:
         return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
             / (3.0 * A[:, None])
 
-    def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
-                        sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
-        """The image-noise model of the dots and the pose covariance it gives.
+    def _dot_noise(self, info: np.ndarray) -> np.ndarray:
+        """(N,) the a-priori 1-sigma image noise per coordinate of each dot centre [px], from
+        its blob (``info`` (N, 4), :data:`DOT_INFO`, model order).
 
-        * per dot: ``sig_dot`` (the floor ``max(dot_sigma_floor_px, sigma_dot_k / sqrt(b))``, b the
-          dot's minor semi-axis [px]: small dots are noisier; down-weighted when grazed);
-        * shared by all dots, a shift: ``max(sigma_common_px, sigma_common_k / sqrt(b_med)) +
-          sigma_common_per_soft_px * (soft - soft_sharp_px)+^2``, ``soft`` the median dot's
-          yellow coverage in its 2-px border per px of perimeter (edge softness: measured on
-          renders 0.56 px sharp, 1.0 Bayer + JPEG q60, 0.8 / 1.1 / 1.5-1.8 at 4 / 8 / 16 px
-          blur, where the dots' common shift was 0.05, 0.13, 0.1 / 0.3 / 0.5-0.8 px);
-        * shared by all dots, a radial displacement (scale, read as range):
-          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius;
-        * all of it scaled up by the fit's normalised residual when that is > 1
-          (``sigma_from_residual``): a frame whose dots scatter more is noisier in every mode.
-
-        A common shift or scale moves the pose, not the residuals: the residual alone cannot
-        reveal it. Constants fitted on seeded renders (office, clutter 0.3-1.2 m, exposure
-        gain 0.5, Bayer + JPEG, 4-16 px blur) for the NEES band, checked on other seeds.
+        ``hypot(max(dot_sigma_floor_px, sigma_dot_k / sqrt(b)), sigma_streak_k x (soft -
+        soft_sharp_px)+^3)``, b the minor semi-axis [px], soft the dot's edge softness [px];
+        a dot whose surround test failed on some rays (grazed, blurred over the rim) at least
+        ``dot_suspect_sigma_frac`` x its major semi-axis. The floor is the error of sharp
+        dots (edge aliasing, 0.05 px on renders at every size); the streak term a motion-
+        blurred dot's (its ends fade into the plate: measured at 16 px blur 0.35 px along the
+        streak and 0.1 across for the smallest dots, soft 1.3-2.0 there against 0.2-0.3
+        sharp and 0.6-1.0 at 4 px blur or after Bayer + JPEG, where it adds nothing). Isotropic:
+        the blob's own moment axis is too unsure to carry the streak's direction (its ends are
+        below the threshold).
         """
         cfg = self.config
+        a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
+        b = 2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))
+        s = np.maximum(cfg.dot_sigma_floor_px, cfg.sigma_dot_k / np.sqrt(b))
+        s = np.hypot(s, cfg.sigma_streak_k * np.maximum(0.0, info[:, 3] - cfg.soft_sharp_px) ** 3)
+        return np.where(info[:, 2] > 0, np.maximum(s, cfg.dot_suspect_sigma_frac * a), s)
+
+    def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
+                        sig_dot: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The pose covariance of the image-noise model of the dots.
+
+        * per dot: :meth:`_dot_noise` (the sharp dots' floor, a motion blur's streak term);
+        * shared by all dots, a shift: ``max(sigma_common_px, sigma_common_k / sqrt(b_med)) +
+          sigma_common_per_soft_px * (soft - soft_sharp_px)+^2`` (b_med the median minor
+          semi-axis, soft the median sharp dot's edge softness);
+        * shared by all dots, a radial displacement (scale, read as range):
+          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius;
+        * all of it scaled by the noise measured on this frame (``sigma_from_residual``): the
+          a-priori model counts as ``residual_prior_dof`` degrees of freedom beside the fit's
+          own ``2N - 6`` weighted residuals, ``scale^2 = (prior_dof + sum (r / sigma)^2) /
+          (prior_dof + 2N - 6)`` (at least ``residual_scale_min^2``): JPEG ringing or a noisy
+          frame raise it, a frame cleaner than the model (slight blur smooths the edges'
+          aliasing) lowers it, and one frame's few residuals cannot swing it alone.
+
+        A common shift or scale moves the pose, not the residuals: the residual alone cannot
+        reveal it. Constants fitted by maximum likelihood of the pose errors on seeded renders
+        (every (f) condition of the vision bench) and checked on other seeds.
+        """
+        cfg = self.config
+        n = len(info)
         dof = fit.residual.size - 6
         scale = 1.0
         if cfg.sigma_from_residual and dof > 0:
-            w = np.repeat(1.0 / sig_dot, 2)
-            scale = max(1.0, math.sqrt(float(np.sum((fit.residual * w) ** 2)) / dof))
+            chi2 = float(np.sum((fit.residual.reshape(n, 2) / sig_dot[:, None]) ** 2))
+            nu0 = cfg.residual_prior_dof
+            scale = max(cfg.residual_scale_min, math.sqrt((nu0 + chi2) / (nu0 + dof)))
         sharp = info[:, 2] == 0
         soft = _median(info[sharp if sharp.any() else slice(None), 3])
         b_med = _median(2.0 * np.sqrt(np.maximum(info[:, 1], 0.25)))
         sig_c = max(cfg.sigma_common_px, cfg.sigma_common_k / math.sqrt(b_med)) \
             + cfg.sigma_common_per_soft_px * max(0.0, soft - cfg.soft_sharp_px) ** 2
-        sig = sig_dot * scale
-        sig_c *= scale
-        sig_s = cfg.sigma_scale_k / math.sqrt(b_med) * scale
+        sig_s = cfg.sigma_scale_k / math.sqrt(b_med)
         uv = pnp.project_ideal(T, p_m, self._K)
-        cov = pnp.covariance_image_noise(fit.J, sig, sig_c, uv, sig_s)
-        return cov, {"sigma_px": _median(sig), "sigma_common_px": sig_c,
-                     "sigma_scale_px": sig_s, "residual_scale": scale,
+        cov = pnp.covariance_image_noise(fit.J, sig_dot, sig_c, uv, sig_s)
+        cov = cov * scale * scale
+        return cov, {"sigma_px": _median(sig_dot) * scale, "sigma_common_px": sig_c * scale,
+                     "sigma_scale_px": sig_s * scale, "residual_scale": scale,
                      "soft": soft, "down_weighted": int(np.count_nonzero(~sharp))}
 
     def _tracked_order(self, centres_px: np.ndarray) -> np.ndarray | None:
