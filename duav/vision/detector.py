@@ -1516,7 +1516,8 @@ class MarkerPipeline:
         * all of it scaled by the noise measured on this frame (``sigma_from_residual``): the
           a-priori model counts as ``residual_prior_dof`` degrees of freedom beside the fit's
           own ``2N - 6`` weighted residuals, ``scale^2 = (prior_dof + sum (r / sigma)^2) /
-          (prior_dof + 2N - 6)`` (at least ``residual_scale_min^2``): JPEG ringing or a noisy
+          (prior_dof + 2N - 6)`` (at least ``residual_scale_min^2``, at least 1 with a
+          down-weighted dot among them): JPEG ringing or a noisy
           frame raise it, a frame cleaner than the model (slight blur smooths the edges'
           aliasing) lowers it, and one frame's few residuals cannot swing it alone.
 
@@ -1531,7 +1532,10 @@ class MarkerPipeline:
         if cfg.sigma_from_residual and dof > 0:
             chi2 = float(np.sum((fit.residual.reshape(n, 2) / sig_dot[:, None]) ** 2))
             nu0 = cfg.residual_prior_dof
-            scale = max(cfg.residual_scale_min, math.sqrt((nu0 + chi2) / (nu0 + dof)))
+            # a down-weighted dot's a-priori sigma is a bound, not an estimate: its small
+            # whitened residual says nothing about the others' noise (no scale below 1 then)
+            lo = 1.0 if np.any(info[:, 2] > 0) else cfg.residual_scale_min
+            scale = max(lo, math.sqrt((nu0 + chi2) / (nu0 + dof)))
         sharp = info[:, 2] == 0
         soft = _median(info[sharp if sharp.any() else slice(None), 3])
         b_med = _median(2.0 * np.sqrt(np.maximum(info[:, 1], 0.25)))
