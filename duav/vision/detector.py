@@ -128,10 +128,10 @@ class VisionConfig(BaseModel):
                                          "over the rim) is down-weighted: its sigma is at "
                                          "least this x its semi-axis")
     sigma_common_px: float = Field(
-        0.015, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
+        0.018, ge=0.0, le=20.0, description="1-sigma shift shared by all dots (per coordinate, "
                                            "px): demosaic/compression/lighting")
     dot_sigma_floor_px: float = Field(
-        0.05, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
+        0.057, gt=0.0, le=20.0, description="smallest per-dot 1-sigma per coordinate [px] (the "
                                            "tag path keeps pixel_sigma_px)")
     sigma_dot_k: float = Field(
         0.0, ge=0.0, le=20.0, description="per-dot 1-sigma floor grows as dots shrink: at "
@@ -140,7 +140,7 @@ class VisionConfig(BaseModel):
         0.0, ge=0.0, le=20.0, description="common shift grows as dots shrink: at least this / "
                                            "sqrt(median minor semi-axis [px]) px")
     sigma_scale_k: float = Field(
-        0.0, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
+        0.010, ge=0.0, le=20.0, description="common radial (scale) displacement of the dots: "
                                           "this / sqrt(median minor semi-axis [px]) px at "
                                           "their RMS radius, times the residual scale")
     perspective_centroid: bool = Field(
@@ -151,11 +151,11 @@ class VisionConfig(BaseModel):
                                            "(edge softness - soft_sharp_px)+^3 px (motion "
                                            "blur: the streak's ends fade out)")
     residual_prior_dof: float = Field(
-        6.0, ge=0.0, le=1000.0, description="the a-priori dot noise counts as this many "
+        2.8, ge=0.0, le=1000.0, description="the a-priori dot noise counts as this many "
                                             "degrees of freedom beside the fit's 2N - 6 "
                                             "residuals when the frame's noise is measured")
     residual_scale_min: float = Field(
-        0.5, gt=0.0, le=1.0, description="the measured noise scale is at least this x the "
+        0.44, gt=0.0, le=1.0, description="the measured noise scale is at least this x the "
                                          "a-priori model")
     sigma_common_per_soft_px: float = Field(
         0.0, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
@@ -1522,8 +1522,13 @@ class MarkerPipeline:
           aliasing) lowers it, and one frame's few residuals cannot swing it alone.
 
         A common shift or scale moves the pose, not the residuals: the residual alone cannot
-        reveal it. Constants fitted by maximum likelihood of the pose errors on seeded renders
-        (every (f) condition of the vision bench) and checked on other seeds.
+        reveal it. Constants fitted by maximum likelihood of the pose errors (NEES against
+        render truth) on the even frames of every (f) condition of the vision bench (120
+        frames each), checked on the odd ones: 83-95 % of the NEES inside the 95 % band of
+        chi-square(6) per condition there, medians 3.0-5.8; ``sigma_streak_k`` then raised
+        from the fitted 0.116 to 0.14 (same NEES band fractions), at which a 16 px blur pose
+        14 mm off with three corner dots grazing the plate's rim is refused by the
+        covariance gate instead of reported.
         """
         cfg = self.config
         n = len(info)
