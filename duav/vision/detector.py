@@ -98,8 +98,8 @@ class VisionConfig(BaseModel):
                           "single-swap variants with the marker's structure (hull of 4, "
                           "no other dot inside)")
     layout_groups: bool = Field(
-        True, description="a region with more dots than the marker whose colour groups and "
-                          "swaps were all refused: groups by size and distance alone, kept "
+        True, description="a region with more dots than the marker where no colour group "
+                          "formed: groups by size and distance alone, kept "
                           "only when they have the marker's layout (:meth:`MarkerPipeline."
                           "_layout_groups`; a plate lit unevenly, its red clipping)")
     max_dot_groups: int = Field(
@@ -952,7 +952,7 @@ class MarkerPipeline:
             for v in _swap_groups(c, r, tried, self.marker.n_dots):
                 done.append(v)
                 yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
-        if self.config.layout_groups:
+        if self.config.layout_groups and not tried:
             for v in self._layout_groups(c, r, done):
                 yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
 
@@ -972,18 +972,29 @@ class MarkerPipeline:
         list of (n,) sorted index arrays, smallest layout error first, each with the
         marker's layout (:meth:`_layout_err` <= 1).
 
-        The colour groups (:func:`_dot_groups`) need the plate colour around every dot alike;
+        Run on a region where no colour group formed at all (where one did and was refused,
+        its swaps are the repair). The colour groups (:func:`_dot_groups`) need the plate
+        colour around every dot alike;
         on a plate whose two halves are lit differently and whose red channel clips (auto
         exposure, white-balance drift) the chromaticity around the dots of one marker
         differs by up to 0.045 and no group forms. Here dots are alike by size and distance
         only; those groups and their single-swap variants (:func:`_swap_groups`) are kept
         only when they have the marker's layout, so the colour test is replaced by a
-        geometric one, not dropped.
+        geometric one, not dropped. Swaps are tried only from the (at most 4) groups within
+        3 x the layout tolerance (a marker with one clutter dot in it): marker-free clutter
+        costs a few layout tests, not hundreds of swap variants.
         """
         n = self.marker.n_dots
         groups = _dot_groups(c, r, np.ones((len(c), 3)), n, self.config.max_dot_groups,
                              math.inf)
-        cands = groups + _swap_groups(c, r, groups, n) if self.config.group_swaps else groups
+        if not groups:
+            return []
+        # single swaps only from groups near the marker's layout (one clutter dot in place of
+        # a plate dot): on marker-free clutter no group is, and no swap is tried
+        g_err = self._layout_err(c[np.stack(groups)])
+        near = [groups[i] for i in np.argsort(g_err, kind="stable") if g_err[i] <= 3.0]
+        cands = groups + (_swap_groups(c, r, near, n, n_seed_groups=4)
+                          if self.config.group_swaps and near else [])
         seen = {tuple(np.sort(g).tolist()) for g in tried}
         sets: list[np.ndarray] = []
         for g in cands:
