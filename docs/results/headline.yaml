@@ -44,10 +44,10 @@
   figure: "default mission {mission:.1f} MB, {m_n} of {m_pub} camera frames kept (goal ≤ 150 MB); 10-minute repeating run {mpm:.1f} MB/min, {gbh:.1f} GB an hour in its second half, {gbh30:.1f} GB an hour with every frame (goal ≤ 3), {k_n} of {k_pub} camera frames kept; load {load:.0f}"
   command: python -m duav.bench recording --graph-runs 1 --keep-running-s 600
 - what: transport, process to process on loopback (Node + codec vs raw zenoh-python)
-  record: transport-20261216T131812Z.json
-  values: {ours: rows.1.p50_us, raw: rows.0.p50_us, x: rows.1.x_raw_p50, xi: rows.3.x_raw_p50, xb: rows.4.x_raw_p50,
-           xc: rows.2.x_raw_p50, img: rows.9.p50_ms, drops: rows.9.drops, load: machine.loadavg.0}
-  figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.1f}× (goal ≤ 1.5× — not met; the codec in raw callbacks alone {xc:.1f}×, the event-loop hop with bytes {xb:.1f}×, inline dispatch {xi:.1f}×); 720p at 30 Hz {img:.2f} ms p50, {drops} drops (goal < 3 ms — not met); load {load:.1f}"
+  record: transport-20261216T192148Z.json
+  values: {ours: rows.1.p50_us, raw: rows.0.p50_us, x: rows.1.x_raw_p50, xq: rows.3.x_raw_p50, xi: rows.4.x_raw_p50,
+           xc: rows.2.x_raw_p50, img: rows.10.p50_ms, imgraw: rows.9.p50_ms, drops: rows.10.drops, load: machine.loadavg.0}
+  figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.2f}× (goal ≤ 1.5× — met at the pooled p50, per round 1.07–2.07× (docs/benchmarks.md): inputs dispatched on the Zenoh thread while their callbacks are quick; every message handed to the event loop, the old default, {xq:.1f}× in the same run; the codec in raw callbacks alone {xc:.2f}×); 720p at 30 Hz {img:.2f} ms p50 vs {imgraw:.2f} ms raw, {drops} drops (goal < 3 ms — not met); load {load:.1f}"
   command: python -m duav.bench transport --stages --codec --rounds 5 --pings 5000 --out docs/results
 - what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor in the same run
   record: fri-20261216T101946Z.json
