@@ -56,8 +56,8 @@
   figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (but {r0:.0f} vs {f0:.0f} in the quiet first round — not met), p99 {p99:.0f} µs vs the floor's {fp99:.0f} µs (goal < 120 µs or ≤ 1.1× the floor — not met); the same loop at the normal scheduler: {plain:.0f}/min"
   command: python -m duav.bench fri --load graph --out docs/results
 - what: vision on 720p frames vs the AprilTag 3 library, one thread, and on webcam-like images (absolute rule, NEES)
-  record: vision-20261216T164852Z.json
-  values: {full: rows.0.ratio_to_tag, roi: rows.4.p50_ms, lean: rows.4.lean_frames, nroi: rows.4.frames, clut: rows.5.ratio_to_tag, b16: rows.20.rate, w16: rows.20.wrong_abs,
-           nmin: rows.20.nees_in_band, c: rows.17.rate, load: machine.loadavg.0}
-  figure: "full frame {full:.2f}× AprilTag 3 (goal ≤ 0.5×, met); ROI tracking {roi:.1f} ms, {lean} of {nroi} frames on the lean tracked path (goal < 1 ms — not met); marker-free clutter {clut:.1f}× (not met); clutter 0.3–0.5 m {c:.0%} detected; 16 px blur {b16:.0%} detected with {w16} wrong pose, NEES in band down to {nmin:.0%} (goals ≥ 90 %, 0 — not met); load {load:.0f} (the fusion bench on the other core)"
+  record: vision-20261216T193056Z.json
+  values: {full: rows.0.ratio_to_tag, roi: rows.4.p50_ms, clut: rows.5.ratio_to_tag, b16: rows.20.rate, w16: rows.20.wrong_abs,
+           nmin: rows.22.nees_in_band, c: rows.17.rate, wc: rows.25.rate, wcw: rows.25.wrong_abs, load: machine.loadavg.0}
+  figure: "full frame {full:.2f}× AprilTag 3 (goal ≤ 0.5×, met); ROI tracking {roi:.1f} ms (goal < 1 ms — not met); marker-free clutter {clut:.1f}× (not met); clutter 0.3–0.5 m {c:.0%} detected; the webcam combination (clutter, Bayer, JPEG q75, auto-exposure, white-balance drift) {wc:.0%} detected, {wcw} wrong; 16 px blur {b16:.1%} detected but {w16} wrong poses (goal 0 — not met); NEES in band down to {nmin:.0%} (exposure 0.5; goal ≥ 90 % in every condition — not met); load {load:.0f}"
   command: python -m duav.bench vision --frames 600 --out docs/results
