@@ -43,7 +43,7 @@ class StrategyNode(Node):
             self.config.model_dump(exclude=_NODE_FIELDS)))
         self.last_est_trace: dict[str, int] = {}
         self.last_reason, self.last_catch = "start", None  # (last_catch: a catch summary)
-        self._clock_offset_ns = 0  # data clock: input stamp - receipt time
+        self._clock_offset_ns: int | None = None if self.config.clock == "data" else 0
         self.clocks = {"estimate": ClockMapping(), "arm": ClockMapping()}  # wall clock: skews
         self.advertise("setpoint", priority="control")
         self.advertise("state")
@@ -75,15 +75,14 @@ class StrategyNode(Node):
         self.event(f"command {raw!r}: {'accepted' if ok else 'refused'}: {why}")
         return json.dumps({"ok": ok, "reason": why}).encode()
 
-    def _start(self) -> None:
+    def _start(self) -> None:  # a restarted operator resumes from the arm's measured pose
         self._start_pending = False
-        # A restarted operator resumes from the arm's measured pose (not the spot pose).
         ok, why = (self.op.resume(self._now()) if self.spec.restarts else
                    self.op.request({"cmd": "start"}, self._now()))
         self.last_reason = why if ok else f"auto start refused: {why}"
 
     def _now(self) -> int:
-        return time.time_ns() + self._clock_offset_ns
+        return time.time_ns() + (self._clock_offset_ns or 0)
 
     def _stamp(self, name: str, stamp_ns: int, rx: Rx) -> int:
         """An input's stamp on the operator's clock (data mode: as it is)."""
@@ -111,8 +110,9 @@ class StrategyNode(Node):
         self.op.on_arm_state(self._stamp("arm", m.stamp_ns, rx), m.g_T_h)
 
     def on_step(self) -> None:
-        now = self._now()
-        out: StrategyOutput = self.op.step(now)
+        if self._clock_offset_ns is None:  # data clock (input stamp - receipt), no input yet:
+            return  # a step on the wall's clock would put the data clock in its "past"
+        out: StrategyOutput = self.op.step(now := self._now())
         for ev in out.events:
             self.last_reason = ev.reason
             self.event(f"{ev.from_strategy} -> {ev.to_strategy}: {ev.reason}")
