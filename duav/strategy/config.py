@@ -268,13 +268,13 @@ class StrategyConfig(BaseModel):
     #: the arm's own tracking error at the grab (1 sigma per axis): the measured flange
     #: against where it is when the grabber closes (KRC impedance, state age)
     arm_sigma_m: float = Field(0.0005, ge=0.0, le=0.1)
-    #: the marker's unmodelled acceleration while the estimate ages (1 sigma, per axis
-    #: norm): the constant-velocity prediction of an estimate ``dt`` old is off by up to
-    #: 0.5 a dt^2 with a = max(this, the measured acceleration).  Fused estimates arrive at
+    arm_sigma_rad: float = Field(0.002, ge=0.0, le=1.0)
+    #: the marker's unmodelled acceleration [m/s^2] while the estimate ages: the
+    #: constant-velocity prediction of an estimate ``dt`` old is off by up to 0.5 a dt^2,
+    #: with a = max(this, the norm of the measured acceleration).  Fused estimates arrive at
     #: the IMU's rate (dt ~ 5 ms: 0.01 mm); a silent estimator (the IMU's simulator killed
     #: at the grab: 0.3 s, 45 mm) cannot make a grab look certain
     grab_accel_mps2: float = Field(1.0, ge=0.0, le=50.0)
-    arm_sigma_rad: float = Field(0.002, ge=0.0, le=1.0)
     dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
     catch_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
     #: an aim outside the reachable space is followed at its edge this long, then abort
