@@ -231,10 +231,10 @@ class Observer:
     @staticmethod
     def _at(hist: collections.deque[tuple[int, np.ndarray]], stamp: int
             ) -> tuple[int, np.ndarray] | None:
-        if not hist:
-            return None
-        best = min(hist, key=lambda x: abs(x[0] - stamp))
-        return best
+        """The sample of ``hist`` nearest ``stamp``, or None if none is within
+        TRUTH_MAX_DT_NS (the drone's simulator was down: no truth to judge by)."""
+        best = min(hist, key=lambda x: abs(x[0] - stamp), default=None)
+        return best if best is not None and abs(best[0] - stamp) <= TRUTH_MAX_DT_NS else None
 
     def judge(self, c: dict[str, Any]) -> dict[str, Any]:
         """A catch outcome against truth at its stamp (the grab's time)."""
@@ -243,9 +243,7 @@ class Observer:
             a = self._at(self.arm, int(c["stamp_ns"]))
         out = {"strategy_success": bool(c.get("success")), "reason": c.get("reason"),
                "t_mono": c["t_mono"]}
-        if d is None or a is None or max(abs(d[0] - int(c["stamp_ns"])),
-                                         abs(a[0] - int(c["stamp_ns"]))) > TRUTH_MAX_DT_NS:
-            # no truth near the grab (the drone's simulator was down): not judged
+        if d is None or a is None:  # no truth near the grab: not judged
             out["truth_success"] = None
             return out
         pe, ae = catch_error(a[1], d[1])
