@@ -42,6 +42,9 @@ class KrcSimNode(Node):
 
     Config = KrcSimNodeConfig
     OUTPUTS = ("truth",)
+    # Stopped after the software, as a real KRC outlives it: the remote's ENDCMD is answered,
+    # and after a remote's death the trip and the held arm are still published.
+    STOP_WAVE = 1
 
     def setup(self) -> None:
         c = self.config

@@ -56,8 +56,8 @@ class Recorder(Node):
     """Records keys to MCAP; reports size, rate and budget in health and at stop."""
 
     Config = RecorderConfig
-    DRAIN_ON_STOP = True
-    START_FIRST = True  # ready (subscribed) before the others start: every message from the 1st
+    DRAIN_ON_STOP, START_FIRST = True, True  # subscribed before the others start: from the 1st
+    STOP_WAVE = 2  # stopped last: every other node's last message is recorded
     DRAIN_TIMEOUT_S = 8.0  # frames still being compressed at the stop request are kept
 
     def setup(self) -> None:

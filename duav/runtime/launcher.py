@@ -16,8 +16,11 @@
    recording holds every message from each publisher's first.
 4. supervise: restart by policy with backoff; a node that keeps failing stops the graph;
    a live status line; ``--duration`` bounds the run.
-5. stop in order: a stop request on ``<prefix>/control/stop``, then SIGTERM to each
-   process group, then SIGKILL; a summary; exit status 0 only if no node failed.
+5. stop in waves of the node classes' ``STOP_WAVE`` -- the software, then simulated
+   hardware (the KRC simulator sees its remote's last datagram, as a real KRC outlives the
+   software), then the recorder: to each wave a stop request on ``<prefix>/control/stop``,
+   then SIGTERM to each process group, then SIGKILL; a summary; exit status 0 only if no
+   node failed.
 """
 
 from __future__ import annotations
@@ -80,6 +83,7 @@ class Proc:
     health: Health | None = None
     zenoh: bool = True  # False: a plain process (the FRI loop): stopped by SIGTERM directly
     first: bool = False  # started, and ready, before the others (the recorder: START_FIRST)
+    stop_wave: int = 0  # stopped after every node of a lower wave is gone (Node.STOP_WAVE)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -179,7 +183,8 @@ def prepare(args: argparse.Namespace) -> tuple[Graph, list[Proc], dict[str, Any]
         spec.params = configs[spec.id].model_dump(mode="json")
         procs.append(Proc(spec, resolve_run(spec.run, base_dir),
                           zenoh=bool(getattr(cls, "ZENOH", True)),
-                          first=bool(getattr(cls, "START_FIRST", False))))
+                          first=bool(getattr(cls, "START_FIRST", False)),
+                          stop_wave=int(getattr(cls, "STOP_WAVE", 0))))
         checks.append((spec, getattr(cls, "preflight", None)))
         peer_checks.append((spec, getattr(cls, "graph_check", None)))
     # Once every node's params are valid: the nodes' own checks of the outside world
@@ -502,11 +507,10 @@ class Launcher:
             return
         why = self.stop_requested or "end of run"
         log(f"stopping {len(alive)} node(s) ({why}): stop request")
-        # The recorder stops last, so it records what the others publish until they stop.
-        last = [p for p in alive if p.spec.run.split(":")[0] == "recorder"]
-        for group in ([p for p in alive if p not in last], last):
-            if group:
-                self._stop_group(group)
+        # In waves (Node.STOP_WAVE): the software, then simulated hardware, then the recorder,
+        # which so records what the others publish until they stop.
+        for wave in sorted({p.stop_wave for p in alive}):
+            self._stop_group([p for p in alive if p.stop_wave == wave])
         self._reap()
 
     def _stop_group(self, group: list[Proc]) -> None:

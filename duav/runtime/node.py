@@ -289,6 +289,10 @@ class Node:
     HEALTH_PERIOD_S: ClassVar[float] = 1.0
     AUTO_READY: ClassVar[bool] = True
     DRAIN_ON_STOP: ClassVar[bool] = False  # dispatch queued messages before on_stop()
+    #: the launcher stops the graph in waves of increasing STOP_WAVE, each gone before the
+    #: next is asked: 0 the software, 1 simulated hardware (a KRC outlives the remote that
+    #: drives it), 2 the recorder (it records everyone's last messages)
+    STOP_WAVE: ClassVar[int] = 0
     DRAIN_TIMEOUT_S: ClassVar[float] = 5.0  # at most this long (the launcher's SIGKILL: ~10 s)
     PRESTART_PERIOD_S: ClassVar[float] = 0.5
     MAX_QUEUE: ClassVar[int] = 1024  # messages waiting per input (keep_last inputs: 1)

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import (
+    FIXTURE_NODES,
     LauncherProc,
     client_session,
     run_launcher,
@@ -186,3 +187,20 @@ def test_a_storm_of_signals_still_stops_a_node(tmp_path: Path, port: int,
             break
     wait_until(lambda: not _alive(pid), 10, "node a to stop after 200 SIGTERMs")
     lp.stop()
+
+
+def test_the_graph_stops_in_waves(tmp_path: Path, port: int) -> None:
+    """A node of a later STOP_WAVE (simulated hardware, the recorder) is asked to stop only
+    once every node of the earlier waves is gone: a KRC outlives the remote driving it."""
+    log = tmp_path / "stops.log"
+    nodes = [{"id": i, "run": str(FIXTURE_NODES / f"{m}.py"), "params": {"log": str(log)}}
+             for i, m in (("late", "stopwatch_late"), ("a", "stopwatch"), ("b", "stopwatch"))]
+    r = run_launcher(str(write_graph(tmp_path / "g.yaml", nodes, port)), "--duration", "2")
+    assert r.returncode == 0, r.stderr
+    rows = [ln.split() for ln in log.read_text().splitlines()]
+    assert sorted(row[0] for row in rows) == ["a", "b", "late"], rows
+    t = {row[0]: int(row[1]) for row in rows}
+    assert t["late"] > max(t["a"], t["b"]), rows
+    late = next(row for row in rows if row[0] == "late")
+    assert late[3] == "-", f"wave-0 processes still running at wave 1's stop: {rows}"
+

@@ -69,3 +69,15 @@ def test_every_shipped_graph_validates(graph_file: Path) -> None:
     g = load_graph(graph_file)
     for n in g.nodes:
         validate_params(n, node_class(n, g.source, graph_file.parent), g.source)
+
+
+def test_stop_waves_software_then_krc_then_recorder() -> None:
+    """The launcher stops in waves of ``Node.STOP_WAVE``: fri and the operators first, the KRC
+    simulator after them (it answers fri's ENDCMD, or sees its death and publishes the trip,
+    as a real KRC outlives the software), the recorder last (everyone's last messages)."""
+    import importlib
+
+    wave = {run: getattr(importlib.import_module(f"nodes.{run}").NODE, "STOP_WAVE", 0)
+            for run in ("fri", "fri_bridge", "strategy", "fusion", "krc_sim", "recorder")}
+    assert len({wave[r] for r in ("fri", "fri_bridge", "strategy", "fusion")}) == 1, wave
+    assert wave["fri"] < wave["krc_sim"] < wave["recorder"], wave
