@@ -7,7 +7,7 @@ distance term intercepts, the ``1/K_p`` term removes the steady-state lag of the
 generator on a target moving at constant velocity and ``arm_lag_s`` the lag of the
 measured flange behind the command (Cartesian impedance).  The grab is declared when the
 MEASURED flange is within ``grab_trigger_m`` of the docking pose of the marker predicted
-for now; the grabber closes only if the predicted error at the grab time, mean + 2 sigma
+for now; the grabber closes only if the predicted error at the grab time, mean + k sigma
 (:meth:`CatchPlanner.grab_prediction`), is inside the tolerance -- otherwise the attempt
 is aborted after ``grab_window_s`` and retried.  In
 "tracked" mode the prediction is re-seeded from every fresh reliable estimate that agrees with

@@ -253,14 +253,19 @@ class StrategyConfig(BaseModel):
     catch_max_horizon_s: float = Field(1.5, gt=0.0, le=10.0)
     #: honest grab decision: the grabber closes only when the measured flange is within
     #: grab_trigger_m of the predicted dock point AND the predicted error at the grab time
-    #: (mean + 2 sigma, sigma the RMS of the error: the estimate's covariance propagated
+    #: (mean + k sigma, sigma the RMS of the error: the estimate's covariance propagated
     #: to the grab plus the arm's own tracking error) is inside the grabber's tolerance
     #: (thesis magnetic grabber: 1 cm, 5 deg); if that does not happen within
     #: grab_window_s of the first trigger the attempt is aborted (and retried)
     grab_trigger_m: float = Field(0.004, gt=0.0, le=0.1)
     grab_tol_m: float = Field(0.01, gt=0.0, le=0.1)
     grab_tol_rad: float = Field(math.radians(5.0), gt=0.0, le=math.pi)
-    grab_sigma_k: float = Field(2.0, ge=0.0, le=10.0)
+    #: k = 2.5, beyond the 2 the rule asks: over the resilience matrix's seeds 501-505 (195
+    #: grabs judged against truth, docs/reliability.md) the error's tail is heavier than a
+    #: Gaussian's (truth beyond mean + 3 sigma in 2.1 % of the grabs: faults at the grab);
+    #: at 2.5 two of the three false grabs near the edge would have been retried, and 4 of
+    #: 195 good grabs (a retry each)
+    grab_sigma_k: float = Field(2.5, ge=0.0, le=10.0)
     grab_window_s: float = Field(0.3, gt=0.0, le=10.0)
     #: time from the decision to the grabber holding (the flange and the marker are
     #: predicted to then)

@@ -61,7 +61,8 @@ def test_strategy_verdict_agrees_with_truth_over_seeded_grabs() -> None:
     rng = np.random.default_rng(20261216)
     grabs, agree = 0, 0
     for k in range(12):
-        sig = (0.001, 0.002, 0.0025)[k % 3]
+        # per axis; the largest near the edge: 2.5 (grab_sigma_k) x sqrt(3) x 2 mm = 8.7 mm
+        sig = (0.001, 0.0015, 0.002)[k % 3]
         offset = sig * rng.standard_normal(3)
         amp = rng.uniform(0.003, 0.015, 3)
         cfg = StrategyConfig()
