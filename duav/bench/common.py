@@ -38,6 +38,23 @@ def _autogroup() -> bool | None:
         return None
 
 
+def code_version() -> dict[str, Any]:
+    """The checkout the benchmark ran from: ``{"commit": sha, "dirty": bool}`` (``commit``
+    None where it is not a git checkout or git is missing)."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10, check=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "-C", str(repo), "status", "--porcelain",
+                                     "--untracked-files=no"], capture_output=True, text=True,
+                                    timeout=10, check=True).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": sha, "dirty": dirty}
+
+
 def machine_facts() -> dict[str, Any]:
     return {
         "python": sys.version.split()[0],
@@ -71,12 +88,15 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join([line, sep, *body])
 
 
-def write_result(name: str, result: dict[str, Any], out_dir: Path) -> Path:
+def write_result(name: str, result: dict[str, Any], out_dir: Path,
+                 code: dict[str, Any] | None = None) -> Path:
+    """The JSON record ``out_dir/<name>-<utc>.json``; ``code``: the checkout the run started
+    from (default: now)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     path = out_dir / f"{name}-{stamp}.json"
-    record = {"benchmark": name, "utc": stamp, "argv": sys.argv, "machine": machine_facts(),
-              **result}
+    record = {"benchmark": name, "utc": stamp, "argv": sys.argv, "code": code or code_version(),
+              "machine": machine_facts(), **result}
     path.write_text(json.dumps(record, indent=2, default=float))
     return path
 
@@ -103,8 +123,9 @@ def main(argv: list[str] | None = None) -> int:
                        help="folder for the JSON record (default: bench-results/)")
         mod.add_arguments(p)
     args = parser.parse_args(argv)
+    code = code_version()  # before the run: a checkout changed during it is not what ran
     result = modules[args.name].run(args)
     print(format_table(result.get("rows", [])))
-    path = write_result(args.name, result, args.out)
+    path = write_result(args.name, result, args.out, code)
     print(f"\nwritten: {path}")
     return 0
