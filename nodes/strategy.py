@@ -1,33 +1,23 @@
 """Strategy operator: Idle/Spot/Watch/Stalk/Prey/Catch, setpoint and path generator.
 
-Commands (idle, start, allow/disallow a strategy, release) are JSON queries on
-``<prefix>/strategy/command``; parameters change on ``<prefix>/config/strategy``.  The grabber
-command goes out on ``grabber`` (if wired) on every change and with the state.  Estimate and arm
-stamps go on this host's clock with their publishers' measured offsets (``duav.runtime.clock``)."""
+Commands (idle, start, allow/disallow, release): JSON queries on ``<prefix>/strategy/command``;
+parameters on ``<prefix>/config/strategy``.  The grabber command goes out on ``grabber`` (if
+wired) on every change and with the state; a restart keeps it (``duav.strategy.resume_file``).
+Input stamps go on this host's clock with their publishers' offsets (``duav.runtime.clock``)."""
 
 from __future__ import annotations
 
 import json
 import time
-from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
 from duav.runtime.clock import ClockMapping
 from duav.runtime.node import ConfigRejectedError, Node, Rx, run_node
 from duav.strategy import StrategyConfig, StrategyOperator, StrategyOutput, graph_limiter_conflicts
+from duav.strategy.config import NODE_FIELDS, StrategyNodeConfig
+from duav.strategy.resume_file import HeldState, ResumeFile, start_operator
 from schemas import ArmState, Estimate, GrabberCommand, Setpoint, StrategyState
-
-_NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s", "clock"}
-
-
-class StrategyNodeConfig(StrategyConfig):
-    rate_hz: float = Field(default=100.0, gt=0, le=1000)
-    auto_start: bool = Field(default=True, description="leave Idle for Spot at start")
-    state_period_s: float = Field(default=0.5, gt=0, le=60)
-    clock: Literal["wall", "data"] = Field(
-        default="wall", description="data: now = the inputs' stamps (open loop on a replay)")
 
 
 class StrategyNode(Node):
@@ -40,14 +30,15 @@ class StrategyNode(Node):
 
     def setup(self) -> None:
         self.op = StrategyOperator(StrategyConfig.model_validate(
-            self.config.model_dump(exclude=_NODE_FIELDS)))
+            self.config.model_dump(exclude=NODE_FIELDS)))
         self.last_est_trace: dict[str, int] = {}
         self.last_reason, self.last_catch = "start", None  # (last_catch: a catch summary)
         self._clock_offset_ns: int | None = None if self.config.clock == "data" else 0
         self.clocks = {"estimate": ClockMapping(), "arm": ClockMapping()}  # wall clock: skews
         self.advertise("setpoint", priority="control")
         self.advertise("state")
-        self.grabber, self.grabber_reason = "grabber" in self.spec.outputs, "engaged at start"
+        self.grabber, self.grabber_reason = "grabber" in self.spec.outputs, "open at start"
+        self.resume_file = ResumeFile.for_node(self.prefix, self.id)
         if self.grabber:
             self.advertise("grabber")
         self.subscribe("estimate", Estimate, self.on_estimate)
@@ -60,26 +51,27 @@ class StrategyNode(Node):
         self.timer(self.config.state_period_s, self.publish_state)
 
     def on_config(self, new: StrategyNodeConfig) -> None:  # type: ignore[override]
-        ok, why = self.op.update_config(new.model_dump(exclude=_NODE_FIELDS))
+        ok, why = self.op.update_config(new.model_dump(exclude=NODE_FIELDS))
         if not ok:
             raise ConfigRejectedError(why)
         self.config = new
 
     def on_command(self, raw: bytes) -> bytes:
-        try:
-            cmd = json.loads(raw or b"{}")
-            ok, why = self.op.request(cmd, time.time_ns()) if isinstance(cmd, dict) else (
-                False, "a command must be a JSON object such as {\"cmd\": \"idle\"}")
-        except json.JSONDecodeError as exc:
-            ok, why = False, f"not JSON: {exc}"
+        ok, why = self.op.request_json(raw, time.time_ns())
         self.event(f"command {raw!r}: {'accepted' if ok else 'refused'}: {why}")
         return json.dumps({"ok": ok, "reason": why}).encode()
 
-    def _start(self) -> None:  # a restarted operator resumes from the arm's measured pose
+    def _start(self) -> None:  # a restarted operator resumes: the arm's pose, the grabber
         self._start_pending = False
-        ok, why = (self.op.resume(self._now()) if self.spec.restarts else
-                   self.op.request({"cmd": "start"}, self._now()))
+        ok, why, held = start_operator(self.op, self.spec.restarts, self._now(), self.resume_file)
+        if held is not None and held.engaged:
+            self.last_catch, self.grabber_reason = held.catch, "kept across the restart"
         self.last_reason = why if ok else f"auto start refused: {why}"
+        self._save()
+
+    def _save(self) -> None:
+        self.resume_file.save(HeldState(self.op.grabber_engaged, self.op.hold_until_ns,
+                                        self.last_catch))
 
     def _now(self) -> int:
         return time.time_ns() + (self._clock_offset_ns or 0)
@@ -113,6 +105,11 @@ class StrategyNode(Node):
         if self._clock_offset_ns is None:  # data clock (input stamp - receipt), no input yet:
             return  # a step on the wall's clock would put the data clock in its "past"
         out: StrategyOutput = self.op.step(now := self._now())
+        changed = bool(out.events or out.grabber_events or out.catch_outcome is not None)
+        if out.catch_outcome is not None:
+            self.last_catch = out.catch_outcome.summary()
+        if changed:
+            self._save()  # before anything goes out: a restart resumes from what was said
         for ev in out.events:
             self.last_reason = ev.reason
             self.event(f"{ev.from_strategy} -> {ev.to_strategy}: {ev.reason}")
@@ -122,12 +119,10 @@ class StrategyNode(Node):
                        engaged=engaged, stamp_ns=stamp)
         if out.grabber_events:
             self.publish_grabber()
-        if out.catch_outcome is not None:
-            c = out.catch_outcome
-            self.last_catch = c.summary()
+        if (c := out.catch_outcome) is not None:
             self.event(f"catch {'SUCCESS' if c.success else 'FAILED'}: {c.reason}",
                        **self.last_catch)
-        if out.events or out.catch_outcome is not None:
+        if changed:
             self.publish_state(out)
         if out.g_T_s is not None and np.all(np.isfinite(out.g_T_s)):
             trace = {**self.last_est_trace, "setpoint": now}
@@ -152,6 +147,9 @@ class StrategyNode(Node):
             catch=self.last_catch, counters=counters))
         if out is None:
             self.publish_grabber()
+
+    def on_stop(self) -> None:
+        self.resume_file.remove()  # a clean stop ends the run: the next start is a fresh one
 
 
 NODE = StrategyNode

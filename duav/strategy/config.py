@@ -410,3 +410,17 @@ def graph_limiter_conflicts(cfg: StrategyConfig, configs: Mapping[str, Any]) -> 
             workspace_sphere=None if box else (lim.sphere_center_m, lim.sphere_radius_m),
             workspace_box=(lim.box_min_m, lim.box_max_m) if box else None)]
     return out
+
+
+#: the strategy node's own fields (not the operator's): see :class:`StrategyNodeConfig`
+NODE_FIELDS = {"rate_hz", "auto_start", "state_period_s", "clock"}
+
+
+class StrategyNodeConfig(StrategyConfig):
+    """The strategy node's parameters: the operator's and how the node runs it."""
+
+    rate_hz: float = Field(default=100.0, gt=0, le=1000)
+    auto_start: bool = Field(default=True, description="leave Idle for Spot at start")
+    state_period_s: float = Field(default=0.5, gt=0, le=60)
+    clock: Literal["wall", "data"] = Field(
+        default="wall", description="data: now = the inputs' stamps (open loop on a replay)")

@@ -17,6 +17,7 @@ Spot.  The user can force Idle, start (Idle -> Spot) and (dis)allow strategies.
 from __future__ import annotations
 
 import collections
+import json
 import math
 from dataclasses import fields
 from typing import Any
@@ -151,20 +152,54 @@ class StrategyOperator:
         self._n["requests_ok" if ok else "requests_refused"] += 1
         return ok, reason
 
-    def resume(self, now_ns: int | None = None) -> tuple[bool, str]:
+    def request_json(self, raw: bytes, now_ns: int | None = None) -> tuple[bool, str]:
+        """:meth:`request` from an external client's bytes (a JSON object), validated."""
+        try:
+            cmd = json.loads(raw or b"{}")
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            self._n["requests_refused"] += 1
+            return False, f"not JSON: {exc}"
+        if not isinstance(cmd, dict):
+            self._n["requests_refused"] += 1
+            return False, "a command must be a JSON object such as {\"cmd\": \"idle\"}"
+        return self.request(cmd, now_ns)
+
+    def resume(self, now_ns: int | None = None, holding: bool = False,
+               hold_until_ns: int | None = None) -> tuple[bool, str]:
         """Start as a restarted operator: Idle -> Spot, holding the arm's measured pose.
 
         The arm is wherever the previous operator left it (often following the drone): Spot
         then holds the first measured pose instead of driving to the spot pose, so the
         camera keeps looking where the drone was and the chain resumes from there.  The
         next Spot after leaving this one is the configured spot pose again.
+
+        ``holding``: the previous operator had grabbed (the grabber is still closed on the
+        drone): the grabber stays engaged and the machine holds in Idle until
+        ``hold_until_ns`` (None: ``release_after_s`` from now, or no release if that is
+        None), then releases and goes on as after any catch.
         """
+        if holding:
+            self.grabber_engaged = True  # the previous operator's grab: it still holds
+            rel = self.cfg.release_after_s
+            if hold_until_ns is None and rel is not None and now_ns is not None:
+                hold_until_ns = int(now_ns) + int(rel * 1e9)
+            note = ("" if hold_until_ns is None or now_ns is None else
+                    f"; release in {max(hold_until_ns - int(now_ns), 0) * 1e-9:.1f} s")
+            why = f"resumed: holding the drone caught before the restart (catch success){note}"
+            self._go(Strategy.IDLE, now_ns, why)
+            self._hold_until_ns = hold_until_ns
+            return True, why
         ok, why = self.request({"cmd": "start"}, now_ns)
         if ok:
             self._resume_at_arm = True
             self._resume_T = None
             return True, "resumed: spot, holding the measured pose"
         return ok, why
+
+    @property
+    def hold_until_ns(self) -> int | None:
+        """When the hold of a caught drone ends (operator clock), or None."""
+        return self._hold_until_ns
 
     def _spot_target(self) -> np.ndarray | None:
         """The Spot pose, or (resuming) the measured pose at the first arm state."""

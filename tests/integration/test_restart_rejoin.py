@@ -80,3 +80,47 @@ def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
         restart = next(i for i in range(1, len(arms))
                        if arms[i].counters["sent"] < arms[i - 1].counters["sent"])
         assert any(a.fri_state == int(FriState.CMD) for a in arms[restart:])
+
+
+def test_strategy_killed_holding_a_caught_drone_keeps_it_and_the_mission_goes_on(
+        tmp_path: Path, launcher_proc: list[LauncherProc]) -> None:
+    """The resilience bench (kill-strategy-catch, seed 506) killed the strategy right after
+    its grab: the restarted strategy started with the grabber open and the magnet dropped
+    the drone.  Killed while holding a caught drone, the restarted strategy keeps the
+    grabber closed (the drone stays attached, judged by the simulated grabber), releases it
+    at the end of the saved hold, and the repeating mission catches again."""
+    import time
+
+    from schemas import GrabberCommand, SimDrone
+
+    rec = tmp_path / "mission.mcap"
+    udp = free_port()
+    lp = LauncherProc(
+        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec), "--repeat", "2",
+        "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5",
+        "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
+        "--set", f"fri.shm_name=duav_fri_rh_{udp}",
+        "--set", f"fri_bridge.shm_name=duav_fri_rh_{udp}")
+    launcher_proc.append(lp)
+    lp.wait_for("holding the drone", timeout=120)
+    pid = next(int(m.group(1)) for m in (re.search(r"started strategy \(pid (\d+)", ln)
+                                          for ln in lp.lines) if m)
+    os.kill(pid, signal.SIGKILL)
+    t_kill = time.time_ns()
+    lp.wait_for("restarting 'strategy'", timeout=30)
+    code = lp.wait(timeout=150)
+    out = lp.output
+    assert code == 0, out[-4000:]
+    assert "mission complete: 2 catch cycle(s)" in out, out[-4000:]
+    assert "resumed: holding the drone caught before the restart" in out, out[-4000:]
+
+    cmds = [decode(p, GrabberCommand) for _k, _l, _p, p in
+            iter_recording(rec, ["duav/arm/grabber"])]
+    after = [c for c in cmds if c.stamp_ns > t_kill]
+    release = next(c for c in after if not c.engaged)
+    # the first release after the kill is the resumed hold's end, not a fresh operator's
+    # grabber "open at start"
+    assert release.reason.startswith("held"), [(c.engaged, c.reason) for c in after[:5]]
+    drone = [decode(p, SimDrone) for _k, _l, _p, p in iter_recording(rec, ["duav/sim/drone"])]
+    held = [d.attached for d in drone if t_kill <= d.stamp_ns < release.stamp_ns]
+    assert len(held) > 50 and all(held), (len(held), held.count(False))

@@ -282,6 +282,68 @@ def test_resumed_spot_too_close_to_see_backs_off_along_the_coasting_estimate() -
     assert d.op.strategy is Strategy.WATCH
 
 
+def test_resumed_while_holding_a_caught_drone_keeps_the_grabber_closed_until_the_release(
+        ) -> None:
+    """The real graph (kill-strategy-catch, seed 506): the strategy died right after its
+    grab; the restarted one started with the grabber open and the simulated magnet dropped
+    the drone.  Resumed with the previous operator's hold, the grabber stays engaged (no
+    grabber event), the machine holds in Idle until the saved end of the hold, then
+    releases and goes on as after any catch (Spot)."""
+    d = Driver(release_after_s=2.0, after_catch="spot")
+    until = d.now + int(1.5e9)
+    ok, why = d.op.resume(d.now, holding=True, hold_until_ns=until)
+    assert ok and "holding the drone caught before the restart" in why, why
+    assert "catch success" in why  # the launcher's cycle count ends a cycle on it
+    assert d.op.grabber_engaged and d.op.strategy is Strategy.IDLE
+    d.run(1.4, Est(MID))
+    assert d.op.grabber_engaged and d.op.strategy is Strategy.IDLE
+    assert not any(o.grabber_events for o in d.outs)
+    d.run(0.3, Est(MID))
+    released = [(t, e) for o in d.outs for t, e, _ in o.grabber_events]
+    assert len(released) == 1 and released[0][1] is False
+    assert until <= released[0][0] <= until + int(0.02e9)
+    assert d.op.strategy is Strategy.SPOT
+    # without a saved end of the hold: release_after_s from the resume
+    d2 = Driver(release_after_s=2.0)
+    d2.op.resume(d2.now, holding=True)
+    assert d2.op.hold_until_ns == d2.now + int(2e9)
+
+
+def test_resume_file_round_trip_and_refusals(tmp_path) -> None:
+    """What the node keeps for a restart: written atomically, read as a boundary (a bad
+    file resumes with the grabber open and names the file, the field and the value)."""
+    from duav.strategy.resume_file import HeldState, ResumeFile, start_operator
+
+    f = ResumeFile(tmp_path / "s.json")
+    assert f.load() == (None, f"{f.path}: no resume file")
+    st = HeldState(True, 123_000_000_000, {"success": True, "stamp_ns": 5})
+    f.save(st)
+    assert f.load() == (st, "ok")
+    assert not list(tmp_path.glob("*.tmp"))
+    op = StrategyOperator(StrategyConfig(release_after_s=2.0))
+    ok, why, held = start_operator(op, 1, 100_000_000_000, f)
+    assert ok and held == st and op.grabber_engaged and op.hold_until_ns == 123_000_000_000
+    # a first start ignores the file (it belongs to a run that ended)
+    op = StrategyOperator(StrategyConfig())
+    ok, why, held = start_operator(op, 0, 100_000_000_000, f)
+    assert ok and held is None and not op.grabber_engaged and op.strategy is Strategy.SPOT
+    for text, field in (('{"engaged": "yes"}', "'engaged' = 'yes'"),
+                        ('{"engaged": true, "hold_until_ns": 1.5}', "'hold_until_ns' = 1.5"),
+                        ('{"engaged": true, "catch": [1]}', "'catch' = [1]"),
+                        ("[1, 2]", "not a JSON object"), ("{", "unreadable")):
+        f.path.write_text(text)
+        held, why = f.load()
+        assert held is None and field in why and str(f.path) in why, why
+        op = StrategyOperator(StrategyConfig())
+        ok, why, _ = start_operator(op, 2, 100_000_000_000, f)
+        assert ok and not op.grabber_engaged and op.strategy is Strategy.SPOT
+        assert "grabber open" in why, why
+    f.remove()
+    f.remove()  # twice: no error
+    assert ResumeFile.for_node("duav", "strategy", 42).path.name == (
+        "duav-strategy-duav-strategy-42.json")
+
+
 @pytest.mark.parametrize("bad", ["unreliable", "nan", "stale_vision"])
 def test_bad_estimates_never_move_the_arm_and_lead_to_spot(bad: str) -> None:
     d = Driver()
