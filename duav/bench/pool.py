@@ -6,8 +6,9 @@ seed of the whole matrix is ~15 min of this machine).  This pools such records i
     python -m duav.bench.pool docs/results/resilience-A.json docs/results/resilience-B.json \
         --out docs/results
 
-Per cell: runs, passes, the seeds that failed; per grab judged against truth: whether the
-strategy's verdict agreed (every disagreement listed with its prediction and truth); per
+Per cell: runs, passes, the seeds that failed; per attempt judged against truth: whether the
+strategy's verdict agreed (every disagreement listed with its prediction and truth), over
+every attempt and over the grabs proper (the grabber closed; an abort is not a grab); per
 loss of the track: re-acquired within ``--reacq-s`` (3 s) or never.  The inputs are listed
 with their time, seeds, load and the code they ran (``code.commit``, where recorded), so a
 pool over code versions says so.  A (cell, seed) pair present in two inputs is an error:
@@ -84,14 +85,18 @@ def pool(recs: list[dict[str, Any]], reacq_s: float = 3.0) -> dict[str, Any]:
             "reacq_never": sum(1 for x in losses if x is None),
             "reacq_s_max": max((x for x in losses if x is not None), default=float("nan")),
         })
-    grabs = judged = agree = 0
+    grabs = judged = agree = closed = closed_agree = 0
     for r in runs:
-        for g in r.get("grabs", []):
+        for g in r.get("grabs", []):  # every attempt's verdict: a grab, or an abort
             grabs += 1
             truth = _judged(g)
             if truth is None:
                 continue
             judged += 1
+            abort = (g.get("reason") or "").startswith("aborted")
+            if not abort:  # the grabber closed
+                closed += 1
+                closed_agree += int(bool(g.get("strategy_success")) == truth)
             if bool(g.get("strategy_success")) == truth:
                 agree += 1
                 continue
@@ -99,6 +104,7 @@ def pool(recs: list[dict[str, Any]], reacq_s: float = 3.0) -> dict[str, Any]:
             disagreements.append({
                 "cell": r["cell"], "seed": r["seed"],
                 "strategy": "success" if g.get("strategy_success") else "fail",
+                "aborted": abort,
                 "truth_pos_mm": g["truth_pos_mm"], "truth_ang_deg": g["truth_ang_deg"],
                 "truth_dt_ms": g.get("truth_dt_ms"),
                 "predicted_mm": float(m.group(1)) if m else None,
@@ -116,6 +122,9 @@ def pool(recs: list[dict[str, Any]], reacq_s: float = 3.0) -> dict[str, Any]:
         "cells_ge_95_%": sum(1 for row in rows if row["pass_%"] >= 95.0),
         "grabs": grabs, "grabs_judged": judged, "agree": agree,
         "agree_%": round(100.0 * agree / judged, 2) if judged else float("nan"),
+        # the grabs proper (the grabber closed; aborts left out): the "of grabs"
+        "closed_grabs_judged": closed, "closed_agree": closed_agree,
+        "closed_agree_%": round(100.0 * closed_agree / closed, 2) if closed else float("nan"),
         "losses": len(losses), "reacq_fast": fast, "reacq_s_limit": reacq_s,
         "reacq_fast_%": round(100.0 * fast / len(losses), 1) if losses else float("nan"),
         "reacq_never": sum(1 for x in losses if x is None),

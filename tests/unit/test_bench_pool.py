@@ -45,8 +45,11 @@ def test_pool_counts_cells_grabs_and_reacquisitions(tmp_path: Path) -> None:
     # 5 grabs; judged: 4 mm ok, 12 mm false, 3 mm aborted (conservative); the 30 mm one has
     # truth 300 ms away and the last none: not judged
     assert (t["grabs"], t["grabs_judged"], t["agree"]) == (5, 3, 1)
-    assert sorted((d["cell"], d["seed"], d["strategy"]) for d in out["disagreements"]) == [
-        ("x", 2, "fail"), ("y", 1, "success")]
+    # the grabs proper: 4 mm (agrees) and 12 mm (false grab); the abort is left out
+    assert (t["closed_grabs_judged"], t["closed_agree"]) == (2, 1)
+    assert sorted((d["cell"], d["seed"], d["strategy"], d["aborted"])
+                  for d in out["disagreements"]) == [("x", 2, "fail", True),
+                                                     ("y", 1, "success", False)]
     assert out["disagreements"][0]["k"] == 2.5
     assert (t["losses"], t["reacq_fast"], t["reacq_never"]) == (4, 2, 1)
     assert t["seeds_per_cell_min"] == 2 and t["cells_all_passed"] == 1
