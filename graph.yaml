@@ -128,9 +128,16 @@ nodes:
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
   # The recorder is not on the control path: it takes the spare time of both cores at the
-  # normal scheduler, beneath the realtime pipeline.  Falling behind (a loaded machine), it
-  # sheds camera frames (counted), never the small messages (docs/reliability.md).  Not at
-  # round robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
+  # normal scheduler, beneath the realtime pipeline, but at nice -10 (relative to the
+  # launcher's) above ordinary work on the machine: it needs ~20 % of a core and, sharing a
+  # core with four busy nice-0 processes, still encodes 30 frames/s (at -5 it lagged up to
+  # 1.2 s, at 0 it fell to 17-19 frames/s).  The launcher runs its router at the same rank
+  # (the router carries every message; a node above it could starve it).  Falling behind
+  # all the same (its input backlog past behind_mb, 24 MB), it stores camera frames raw,
+  # unencoded, in uncompressed chunks -- lossless, counted in health (degraded_frames) --
+  # until it has caught up; frames are shed (counted, shed_frames) only at the hard bound,
+  # queue_max_mb (96 MB), never the small messages (docs/reliability.md).  Not at round
+  # robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
   # an idle machine, which dropped hundreds of state messages a mission; not pinned to core 1
   # beneath the simulators either (it shed 179 of 388 frames there).  Every camera frame is
   # stored as JPEG (q90 for the mission; a long run settles at the quality that holds
@@ -139,6 +146,7 @@ nodes:
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
+    nice: -10
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 30, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 

@@ -93,5 +93,6 @@ nodes:
   - id: recorder
     run: recorder
     cpu: [0]
+    nice: -10   # above ordinary work, beneath the realtime pipeline (graph.yaml says why)
     params:
       decimate: {camera/image: 3}   # 10 JPEG frames a second: enough for the time offset

@@ -92,5 +92,6 @@ nodes:
   restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
   run: recorder
   cpu: [0]
+  nice: -10   # above ordinary work, beneath the realtime pipeline (graph.yaml says why)
   params:
     decimate: {camera/image: 30}

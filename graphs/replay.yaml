@@ -53,4 +53,5 @@ nodes:
 
   - id: recorder
     run: recorder
+    nice: -10   # above ordinary work, beneath the realtime pipeline (graph.yaml says why)
     params: {images: jpeg, rate_mb_per_min: null}

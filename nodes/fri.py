@@ -17,7 +17,7 @@ from duav.fri.loop import run
 from duav.fri.realtime import enter_realtime
 from duav.fri.remote import FriConfig
 from duav.fri.shm import FriShm
-from duav.runtime.spec import die_with_parent, spec_from_env
+from duav.runtime.spec import die_with_parent, set_nice, spec_from_env
 
 
 class FriLoopNode:
@@ -39,9 +39,10 @@ def main() -> int:
     cfg = FriConfig.model_validate(spec.params)
     shm = FriShm.create(cfg.shm_name, replace=True)
     try:
+        nice_w = set_nice(spec.nice) if spec.nice is not None else []  # the fallback's rank
         rt = enter_realtime(cpu=spec.cpu, policy=spec.rt_policy,  # type: ignore[arg-type]
                             priority=max(1, spec.rt_priority))
-        for w in rt.warnings:
+        for w in nice_w + rt.warnings:
             print(f"[{spec.id}] warning: {w}", file=sys.stderr, flush=True)
         print(f"[{spec.id}] realtime: {', '.join(rt.done) or 'none'}; listening on UDP "
               f"{cfg.listen_host}:{cfg.port} for the KRC at {cfg.krc_host}", flush=True)

@@ -1,7 +1,9 @@
 """Recorder node: every key it is given to MCAP, images compressed, split, within a budget.
 
-See :mod:`duav.runtime.recording`: raw camera frames stored as JPEG, pieces by size or time,
-a stop at ``budget_mb`` with a warning in health (status line, summary) before it.
+See :mod:`duav.runtime.recording`: raw camera frames stored as JPEG -- or, while the
+recorder is behind (its input backlog past ``behind_mb``), as they came, so that it catches
+up without losing one -- pieces by size or time, a stop at ``budget_mb`` with a warning in
+health (status line, summary) before it.
 """
 
 from __future__ import annotations
@@ -10,46 +12,19 @@ import datetime as _dt
 import json
 import time
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from duav.runtime.node import Node, Rx, run_node
 from duav.runtime.recording import (
+    Backlog,
     ImageCompressor,
+    MessageRecorder,
     QualityControl,
+    RecorderConfig,
     SplitRecorder,
-    key_matches,
     link_latest,
 )
-from schemas.codec import pub_ns_of
-
-
-class RecorderConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    path: str | None = Field(default=None, description="MCAP file; default DIR/<graph>-<utc>.mcap")
-    dir: str = "runs"
-    keys: list[str] = Field(default_factory=lambda: ["**"],
-                            description="key patterns relative to the prefix")
-    exclude: list[str] = Field(default_factory=list, description="key patterns not recorded")
-    decimate: dict[str, int] = Field(
-        default_factory=dict, description="key -> keep every Nth message (replay refuses it)")
-    images: Literal["jpeg", "png", "raw"] = Field(
-        default="jpeg", description="how raw camera frames are stored (png: lossless)")
-    jpeg_quality: int = Field(default=90, ge=1, le=100, description="the best (and first)")
-    jpeg_quality_min: int = Field(default=30, ge=1, le=100, description="the rate control's floor")
-    rate_mb_per_min: float | None = Field(
-        default=45.0, gt=0, description="long-term rate the JPEG quality holds (None: fixed)")
-    burst_mb: float = Field(default=120.0, ge=0, description="allowance above the rate: a "
-                            "short run (the default mission) stays at jpeg_quality")
-    split_mb: float | None = Field(default=512.0, gt=0, description="new piece beyond this")
-    split_s: float | None = Field(default=None, gt=0, description="new piece after this long")
-    budget_mb: float = Field(default=3000.0, gt=0, description="all pieces together")
-    warn_fraction: float = Field(default=0.8, gt=0, lt=1)
-    chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
-    compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
-    queue_max_mb: float = Field(default=256.0, gt=0)  # per key pattern; beyond, frames go first
 
 
 class Recorder(Node):
@@ -70,9 +45,9 @@ class Recorder(Node):
         if self.spec.restarts and path.exists():
             # A restarted recorder keeps what its predecessor wrote: a new file beside it.
             path = path.with_name(f"{path.stem}-{self.spec.restarts}{path.suffix}")
-        self._decim = {f"{self.prefix}/{k}": n for k, n in cfg.decimate.items() if n > 1}
+        decim = {f"{self.prefix}/{k}": n for k, n in cfg.decimate.items() if n > 1}
         meta = {"graph": self.spec.graph, "prefix": self.prefix,
-                "decimate": json.dumps(self._decim), "images": cfg.images,
+                "decimate": json.dumps(decim), "images": cfg.images,
                 "jpeg_quality": str(cfg.jpeg_quality), "jpeg_quality_min":
                 str(cfg.jpeg_quality_min), "rate_mb_per_min": str(cfg.rate_mb_per_min)}
         self.rec = SplitRecorder(path, split_mb=cfg.split_mb, split_s=cfg.split_s,
@@ -81,11 +56,13 @@ class Recorder(Node):
                                  metadata=meta)
         self.images = ImageCompressor(cfg.images, cfg.jpeg_quality) if cfg.images != "raw" \
             else None
+        self.backlog = Backlog(int(cfg.behind_mb * 2**20))
+        self.mrec = MessageRecorder(self.rec, self.images, self.backlog,
+                                    [f"{self.prefix}/{k}" for k in cfg.exclude], decim)
         self.qc = QualityControl(cfg.jpeg_quality, min(cfg.jpeg_quality_min, cfg.jpeg_quality),
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()
-        self._seen: dict[str, int] = {}
-        self._excl, self._state = [f"{self.prefix}/{k}" for k in cfg.exclude], "ok"
+        self._state, self._behind_episodes = "ok", 0
         for i, pattern in enumerate(cfg.keys):
             self.subscribe(f"keys{i}", None, self.on_payload, key=pattern, max_queue=16384,
                            max_queue_bytes=int(cfg.queue_max_mb * 2**20), bulk_bytes=2**16)
@@ -99,22 +76,7 @@ class Recorder(Node):
         self.event(f"recording to {path}", path=str(path))
 
     def on_payload(self, payload: bytes, rx: Rx) -> None:
-        key = rx.key
-        if self._excl and key_matches(key, self._excl):
-            return
-        n = self._decim.get(key)
-        if n:
-            seen = self._seen.get(key, 0)
-            self._seen[key] = seen + 1
-            if seen % n:
-                return
-        pub = pub_ns_of(payload)  # fixed offset: no parsing per message
-        if pub is None:
-            self.count("undecodable_recorded")
-            pub = rx.recv_ns
-        if self.images is not None and not self.rec.full:
-            payload = self.images(key, payload, pub)
-        self.rec.write(key, payload, rx.recv_ns, pub)
+        self.mrec.write(rx.key, payload, rx.recv_ns, self.backlog_bytes())
 
     def _budget(self) -> None:
         st = self.rec.status()
@@ -122,7 +84,15 @@ class Recorder(Node):
         h.update(messages=sum(self.rec.counts.values()), rec_mb=round(st.bytes / 1e6, 1),
                  budget_mb=round(st.budget_bytes / 1e6, 1), rec_state=st.state,
                  rec_line=st.line(), pieces=len(self.rec.pieces),
-                 dropped_over_budget=self.rec.dropped)
+                 dropped_over_budget=self.rec.dropped,
+                 degraded_frames=sum(self.mrec.degraded.values()), shed_frames=self.shed(),
+                 backlog_mb_max=round(self.backlog.max_bytes / 2**20, 1),
+                 undecodable_recorded=self.mrec.undecodable)
+        if self.backlog.episodes != self._behind_episodes:  # once a second at most
+            self._behind_episodes = self.backlog.episodes
+            self.event(f"recorder behind (backlog >= {self.config.behind_mb:.0f} MB): camera "
+                       f"frames stored raw, unencoded ({h['degraded_frames']} so far)",
+                       level="warning", degraded_frames=h["degraded_frames"])
         if np.isfinite(st.mb_per_min):
             h["rec_mb_per_min"] = round(st.mb_per_min, 2)
         if self.images is not None and self.images.encode_ms:
@@ -147,11 +117,16 @@ class Recorder(Node):
         Path(str(self.rec.path) + ".counts.json").write_text(json.dumps(
             {"path": str(self.rec.path), "pieces": [str(p) for p in self.rec.pieces],
              "bytes": self.rec.bytes, "dropped_over_budget": self.rec.dropped,
-             "decimate": self._decim, "stopped_ns": time.time_ns(), "counts": counts},
+             "degraded": self.mrec.degraded, "shed_frames": self.shed(),
+             "backlog_mb_max": round(self.backlog.max_bytes / 2**20, 1),
+             "decimate": self.mrec.decimate, "stopped_ns": time.time_ns(), "counts": counts},
             indent=1))
         total = sum(counts.values())
+        deg, shed = sum(self.mrec.degraded.values()), self.shed()
         print(f"[{self.id}] wrote {total} messages on {len(counts)} keys to {self.rec.path} "
-              f"({self.rec.bytes / 1e6:.1f} MB in {len(self.rec.pieces)} piece(s))", flush=True)
+              f"({self.rec.bytes / 1e6:.1f} MB in {len(self.rec.pieces)} piece(s))"
+              + (f"; {deg} frame(s) stored raw (behind)" if deg else "")
+              + (f"; {shed} frame(s) SHED at the queue bound" if shed else ""), flush=True)
 
 
 NODE = Recorder

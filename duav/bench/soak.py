@@ -233,6 +233,17 @@ def _published_vs_recorded(rec_path: Path, health: dict[str, Any], graph: Any
     return out
 
 
+def _recorder_frames(rec_path: Path) -> dict[str, Any]:
+    """The recorder's own account of camera frames (its counts file): stored raw because it
+    was behind (``degraded``, per key), shed at its queue's hard bound, its backlog peak."""
+    counts_file = Path(str(rec_path) + ".counts.json")
+    if not counts_file.exists():
+        return {}
+    c = json.loads(counts_file.read_text())
+    return {"degraded": c.get("degraded", {}), "shed": c.get("shed_frames"),
+            "backlog_mb_max": c.get("backlog_mb_max")}
+
+
 def run_inprocess(n: int, seed: int = 1) -> dict[str, Any]:
     """``n`` catch cycles of the default mission on a simulated clock, judged on truth."""
     from duav.sim.mission import MissionConfig, run_mission
@@ -327,6 +338,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if obs is not None:
         obs.close()
     lost = _published_vs_recorded(rec, snap["health"], graph)
+    rec_frames = _recorder_frames(rec)
     # memory over the whole run after the first window (warm-up)
     mem_run = {}
     for node, hs in snap["health"].items():
@@ -357,6 +369,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     table = [{k: v for k, v in r.items() if k != "_memory"} for r in rows]
     return {"rows": table, "windows": rows, "total": total, "memory_after_warmup": mem_run,
             "published_vs_recorded": lost, "recording_seq_losses": rec_losses,
+            "recorder_frames": rec_frames,
             "recording_bytes": rec_size, "floors": floors,
             "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
             "launcher_tail": tail, "command": cmd, "minutes": minutes,

@@ -60,6 +60,9 @@ class NodeSpec(_Strict):
     outputs: dict[str, str] = Field(default_factory=dict)
     cpu: list[int] | None = None
     realtime: RealtimeSpec = Field(default_factory=RealtimeSpec)
+    nice: int = Field(default=0, description="niceness relative to the launcher's, as nice(1): "
+                      "-20..19, negative ranks the node above ordinary processes (at the "
+                      "normal scheduler; a realtime node's fallback when its policy is refused)")
     restart: RestartSpec = Field(default_factory=RestartSpec)
     host: str | None = None
     env: dict[str, str] = Field(default_factory=dict)
@@ -81,6 +84,14 @@ class NodeSpec(_Strict):
             if not _KEY.match(key):
                 raise ValueError(f"{name}: key {key!r} must be slash-separated words relative "
                                  "to the prefix (e.g. camera/image)")
+        return v
+
+    @field_validator("nice", mode="before")
+    @classmethod
+    def _nice(cls, v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or not -20 <= v <= 19:
+            raise ValueError("allowed: an integer from -20 (ranked highest) to 19 (lowest), "
+                             "relative to the launcher's niceness; 0 = the launcher's")
         return v
 
     @field_validator("cpu")
@@ -374,6 +385,7 @@ def apply_replacements(graph: Graph, replaces: list[str]) -> None:
         else:
             spec.params = {}
         spec.realtime = RealtimeSpec()
+        spec.nice = 0
 
 
 def this_host() -> str:

@@ -58,6 +58,7 @@ from duav.runtime.graph import (
 )
 from duav.runtime.node import SPEC_ENV, NodeRuntimeSpec
 from duav.runtime.progress import Progress
+from duav.runtime.spec import set_nice
 from duav.runtime.zsession import ZenohStartError, open_session
 from duav.security import SecurityError
 from duav.security.launch import SessionPlan
@@ -237,6 +238,9 @@ class Launcher:
         self.progress: Progress | None = None
         self._decls: list[Any] = []
         self.started_ns: int | None = None  # when every node was ready (restarts get it)
+        # Niceness: a node's 'nice' is relative to the launcher's as started (nice(1)); a graph
+        # run under `nice -n 19` keeps all of it at the bottom.
+        self.base_nice = os.getpriority(os.PRIO_PROCESS, 0)
 
     # -- process management ----------------------------------------------------------------
 
@@ -247,10 +251,28 @@ class Launcher:
             listen=self.graph.zenoh.node_listen, params=spec.params, inputs=spec.inputs,
             outputs=spec.outputs, validated_inputs=validated_inputs(self.graph, spec),
             cpu=spec.cpu, rt_policy=spec.realtime.policy,
-            rt_priority=spec.realtime.priority, restarts=restarts,
+            rt_priority=spec.realtime.priority, nice=self.node_nice(spec), restarts=restarts,
             graph_started_ns=self.started_ns,
             **({"mode": "client", "zenoh": self.security.nodes[spec.id]}
                if self.security is not None else {}))
+
+    def node_nice(self, spec: NodeSpec) -> int:
+        """The absolute niceness node ``spec`` runs at: the launcher's (as started) + its own."""
+        return max(-20, min(19, self.base_nice + spec.nice))
+
+    def rank_router(self) -> None:
+        """Rank this process (its Zenoh router) with the highest-ranked normal-scheduler node.
+
+        The router carries every session's messages (with security on, every node is its
+        client): a node ranked above it could starve it, as the recorder at SCHED_RR 10 did.
+        Called before the router starts its threads (the niceness is per thread; new threads
+        inherit it); the nodes it starts then set their own (raising a niceness is always
+        allowed).  Refused: a warning, and the router keeps the launcher's niceness.
+        """
+        want = min([self.base_nice, *(self.node_nice(p.spec) for p in self.procs)])
+        if want < self.base_nice:
+            for w in set_nice(want):
+                log(f"warning: router: {w}; a node ranked above it may delay its messages")
 
     def start(self, proc: Proc) -> None:
         env = dict(os.environ)
@@ -269,7 +291,8 @@ class Launcher:
         log(f"started {proc.spec.id} (pid {proc.popen.pid}, {proc.path.name}"
             + (f", cpu {proc.spec.cpu}" if proc.spec.cpu else "")
             + (f", {proc.spec.realtime.policy} {proc.spec.realtime.priority}"
-               if proc.spec.realtime.policy != "other" else "") + ")")
+               if proc.spec.realtime.policy != "other" else "")
+            + (f", nice {self.node_nice(proc.spec)}" if proc.spec.nice else "") + ")")
 
     def _pump(self, proc: Proc, popen: subprocess.Popen[bytes]) -> None:
         assert popen.stdout is not None
@@ -325,6 +348,7 @@ class Launcher:
             f"{self.security.directory}")
 
     def run(self) -> int:
+        self.rank_router()
         self._open_router()
         pfx = self.graph.prefix
         self._decls.append(self.session.liveliness().declare_subscriber(

@@ -363,6 +363,16 @@ class Node:
             raise KeyError(f"node {self.id!r} has no input {name!r} in the graph; declared "
                            f"inputs: {sorted(self.spec.inputs)}") from None
 
+    def backlog_bytes(self) -> int:
+        """Bytes received and not yet dispatched, over every input (read without the inputs'
+        locks: a snapshot, exact to the message).  A node that falls behind (the recorder)
+        reads it to choose a cheaper way before its queues reach their bounds."""
+        return sum(i.pending_bytes for i in self._inputs.values())
+
+    def shed(self) -> int:
+        """Bulk payloads shed at the inputs' byte bounds so far (``bulk_bytes``), all inputs."""
+        return sum(i.shed for i in self._inputs.values())
+
     def subscribe(self, name: str, msg_type: type[M] | None, callback: Callable[..., None],
                   keep_last: bool = False, key: str | None = None,
                   max_queue: int | None = None, max_queue_bytes: int | None = None,
@@ -876,7 +886,7 @@ def run_node(cls: type[Node], argv: list[str] | None = None) -> None:
     else:
         parser.error(f"no node spec: run me from the launcher, or give --graph and --node "
                      f"(or set {SPEC_ENV})")
-    for w in apply_scheduling(spec.cpu, spec.rt_policy, spec.rt_priority):
+    for w in apply_scheduling(spec.cpu, spec.rt_policy, spec.rt_priority, spec.nice):
         print(f"[{spec.id}] warning: {w}", file=sys.stderr, flush=True)
     try:
         node = cls(spec)

@@ -32,7 +32,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -40,12 +40,14 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas import DecodeError, Image, decode, encode
-from schemas.codec import decode_header
+from schemas.codec import decode_header, pub_ns_of
 from schemas.image import COMPRESSED_ENCODINGS, encode_pixels
 
 MESSAGE_ENCODING = "msgpack"
+_WRITER_COMPRESSION = "_Writer__compression"  # mcap.writer.Writer's chunk compression
 
 
 class RecordingError(ValueError):
@@ -68,6 +70,16 @@ class McapRecorder:
         comp = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4,
                 "zstd": CompressionType.ZSTD}[compression]
         self._w = Writer(self._f, chunk_size=chunk_size, compression=comp)
+        self._comp = comp
+        # The chunk compression is switched off for a chunk that holds an incompressible
+        # payload (a raw camera frame stored because the recorder fell behind: zstd would
+        # take ~5x the JPEG encode on it for ~20 %).  mcap's Writer has one compression for
+        # every chunk and reads it when it closes a chunk; it is its private attribute, so
+        # without it (another mcap version) every chunk keeps the configured compression.
+        self._can_switch = hasattr(self._w, _WRITER_COMPRESSION) and \
+            comp != CompressionType.NONE
+        self._plain_chunk = False  # the open chunk will be written uncompressed
+        self.plain_chunks = 0  # chunks written uncompressed for an incompressible payload
         self._w.start(profile="duav", library="duav")
         if metadata:
             self._w.add_metadata("duav", metadata)
@@ -76,15 +88,25 @@ class McapRecorder:
         self.bytes = 0
         self._closed = False
 
-    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int,
+              incompressible: bool = False) -> None:
+        """Add one message; ``incompressible``: the chunk it lands in is not compressed."""
         ch = self._channels.get(key)
         if ch is None:
             ch = self._w.register_channel(topic=key, message_encoding=MESSAGE_ENCODING,
                                           schema_id=0)
             self._channels[key] = ch
         n = self.counts.get(key, 0)
+        if incompressible and self._can_switch and not self._plain_chunk:
+            setattr(self._w, _WRITER_COMPRESSION, CompressionType.NONE)
+            self._plain_chunk = True
+        at = self._f.tell()
         self._w.add_message(ch, log_time=log_time_ns, data=payload,
                             publish_time=publish_time_ns, sequence=n)
+        if self._plain_chunk and self._f.tell() != at:  # that chunk is written: back to normal
+            setattr(self._w, _WRITER_COMPRESSION, self._comp)
+            self._plain_chunk = False
+            self.plain_chunks += 1
         self.counts[key] = n + 1
         self.bytes += len(payload)
 
@@ -193,6 +215,7 @@ class SplitRecorder:
         self.budget_limited_by_disk = self.budget_bytes < int(budget_mb * 1e6)
         self.pieces: list[Path] = []
         self.closed_bytes = 0
+        self._closed_plain = 0
         self.counts: dict[str, int] = {}
         self.dropped = 0
         self.full = False
@@ -215,8 +238,10 @@ class SplitRecorder:
     def bytes(self) -> int:
         return self.closed_bytes + (self._cur.file_bytes if self._cur is not None else 0)
 
-    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int) -> bool:
-        """Write one message; False if the budget is reached (the message is dropped)."""
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int,
+              incompressible: bool = False) -> bool:
+        """Write one message; False if the budget is reached (the message is dropped).
+        ``incompressible``: its chunk is stored uncompressed (see :class:`McapRecorder`)."""
         if self.full or self._cur is None:
             self.dropped += 1
             return False
@@ -236,14 +261,20 @@ class SplitRecorder:
             cur = self._cur
             assert cur is not None
             self._piece_t0 = log_time_ns
-        cur.write(key, payload, log_time_ns, publish_time_ns)
+        cur.write(key, payload, log_time_ns, publish_time_ns, incompressible)
         self.counts[key] = self.counts.get(key, 0) + 1
         return True
+
+    @property
+    def plain_chunks(self) -> int:
+        """Chunks written uncompressed (raw frames stored while behind), the open piece's."""
+        return self._closed_plain + (self._cur.plain_chunks if self._cur is not None else 0)
 
     def _close_current(self) -> None:
         if self._cur is not None:
             self._cur.close()
             self.closed_bytes += self._cur.file_bytes
+            self._closed_plain += self._cur.plain_chunks
             self._cur = None
 
     def status(self, now_s: float | None = None) -> BudgetStatus:
@@ -308,11 +339,45 @@ class QualityControl:
         return self.quality
 
 
+class Backlog:
+    """Whether a recorder is behind: its input backlog passed ``behind_bytes``, and has not
+    yet come back under ``resume_fraction`` of it (hysteresis: no flapping per frame).
+
+    ``max_bytes`` is the high-water mark seen; ``episodes`` counts the times it fell behind.
+    """
+
+    def __init__(self, behind_bytes: int, resume_fraction: float = 0.5) -> None:
+        if behind_bytes < 1 or not 0 <= resume_fraction < 1:
+            raise ValueError(f"need behind_bytes >= 1 ({behind_bytes}) and 0 <= "
+                             f"resume_fraction < 1 ({resume_fraction})")
+        self.behind_bytes = behind_bytes
+        self.resume_bytes = int(behind_bytes * resume_fraction)
+        self.behind = False
+        self.max_bytes = 0
+        self.episodes = 0
+
+    def update(self, backlog_bytes: int) -> bool:
+        """The state for the message at hand, given the bytes still queued behind it."""
+        self.max_bytes = max(self.max_bytes, backlog_bytes)
+        if not self.behind and backlog_bytes >= self.behind_bytes:
+            self.behind = True
+            self.episodes += 1
+        elif self.behind and backlog_bytes <= self.resume_bytes:
+            self.behind = False
+        return self.behind
+
+
 class ImageCompressor:
     """Re-encodes raw ``Image`` payloads (JPEG/PNG) before they are written.
 
     Keeps stamp, seq, trace and the publish time; a payload that is not an Image, or is
     already compressed, passes unchanged.  ``encode_ms`` collects the time per frame.
+
+    :meth:`store` with ``behind=True`` (the recorder's backlog is past its threshold) keeps a
+    raw frame as it came -- lossless, no decode, no encode -- counted per key in
+    ``degraded``, so that the backlog drains instead of frames being shed; the frame's
+    ``encoding`` (bgr8/mono8) says so to every reader.  :meth:`_encode` is the expensive
+    step (tests slow it down to make a recorder fall behind).
     """
 
     def __init__(self, encoding: str = "jpeg", quality: int = 90) -> None:
@@ -323,31 +388,144 @@ class ImageCompressor:
         # long enough (seconds on a loaded machine) for the transport to drop messages.
         encode_pixels(np.zeros((16, 16, 3), np.uint8), encoding, quality)
         self._is_image: dict[str, bool] = {}
-        self.encode_ms: list[float] = []
+        self.encode_ms: list[float] = []  # the newest ENCODE_MS_KEPT
         self.raw_bytes = self.stored_bytes = 0
+        self.degraded: dict[str, int] = {}  # key -> raw frames kept raw because behind
+
+    ENCODE_MS_KEPT = 1000
 
     def __call__(self, key: str, payload: bytes, pub_ns: int) -> bytes:
+        return self.store(key, payload, pub_ns)[0]
+
+    def store(self, key: str, payload: bytes, pub_ns: int,
+              behind: bool = False) -> tuple[bytes, bool]:
+        """``(payload to write, True if it is a raw frame kept raw because behind)``."""
         known = self._is_image.get(key)
         if known is False:
-            return payload
+            return payload, False
         try:
             header, _ = decode_header(payload)
         except DecodeError:
-            return payload
+            return payload, False
         is_img = header.get("_t") == "Image"
         self._is_image[key] = is_img
         if not is_img or header.get("encoding") in COMPRESSED_ENCODINGS:
-            return payload
+            return payload, False
+        if behind:
+            self.degraded[key] = self.degraded.get(key, 0) + 1
+            return payload, True
         try:
             msg = decode(payload, Image)
         except DecodeError:
-            return payload
+            return payload, False
         t0 = time.perf_counter()
-        out = encode(msg.compress(self.encoding, self.quality), pub_ns=pub_ns)
+        out = self._encode(msg, pub_ns)
         self.encode_ms.append((time.perf_counter() - t0) * 1e3)
+        if len(self.encode_ms) > 2 * self.ENCODE_MS_KEPT:
+            del self.encode_ms[:-self.ENCODE_MS_KEPT]
         self.raw_bytes += len(payload)
         self.stored_bytes += len(out)
-        return out
+        return out, False
+
+    def _encode(self, msg: Image, pub_ns: int) -> bytes:
+        """A raw frame's payload, compressed (the expensive step)."""
+        return encode(msg.compress(self.encoding, self.quality), pub_ns=pub_ns)
+
+
+class MessageRecorder:
+    """The recorder node's work per message: exclusions, decimation, images, the budget.
+
+    Parameters
+    ----------
+    rec : where the messages go.
+    images : the frames' encoder (None: every payload stored as it came).
+    backlog : when the bytes still queued behind a message (``backlog_bytes`` of
+        :meth:`write`) pass its threshold, raw frames are stored raw -- no decode, no
+        encode, an uncompressed chunk -- until the backlog is back under half of it: a
+        recorder that falls behind (a loaded machine) catches up losslessly instead of its
+        queue reaching the hard bound, where frames are shed.  None: always encoded.
+    exclude : full-key patterns not recorded.
+    decimate : full key -> keep every Nth message.
+    """
+
+    def __init__(self, rec: SplitRecorder, images: ImageCompressor | None = None,
+                 backlog: Backlog | None = None, exclude: Iterable[str] = (),
+                 decimate: dict[str, int] | None = None) -> None:
+        self.rec, self.images, self.backlog = rec, images, backlog
+        self._excl = list(exclude)
+        self._decim = {k: n for k, n in (decimate or {}).items() if n > 1}
+        self._seen: dict[str, int] = {}
+        self.undecodable = 0  # payloads without a duav envelope (recorded at receipt time)
+
+    def write(self, key: str, payload: bytes, recv_ns: int, backlog_bytes: int = 0) -> bool:
+        """Record one message as received; False if it was not written (excluded,
+        decimated, or the budget is reached)."""
+        if self._excl and key_matches(key, self._excl):
+            return False
+        n = self._decim.get(key)
+        if n:
+            seen = self._seen.get(key, 0)
+            self._seen[key] = seen + 1
+            if seen % n:
+                return False
+        pub = pub_ns_of(payload)  # fixed offset: no parsing per message
+        if pub is None:
+            self.undecodable += 1
+            pub = recv_ns
+        raw = False
+        if self.images is not None and not self.rec.full:
+            behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
+            payload, raw = self.images.store(key, payload, pub, behind)
+        return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
+
+    @property
+    def decimate(self) -> dict[str, int]:
+        return dict(self._decim)
+
+    @property
+    def degraded(self) -> dict[str, int]:
+        """Key -> frames stored raw because the recorder was behind."""
+        return dict(self.images.degraded) if self.images is not None else {}
+
+
+class RecorderConfig(BaseModel):
+    """The recorder node's params (``nodes/recorder.py``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    path: str | None = Field(default=None, description="MCAP file; default DIR/<graph>-<utc>.mcap")
+    dir: str = "runs"
+    keys: list[str] = Field(default_factory=lambda: ["**"],
+                            description="key patterns relative to the prefix")
+    exclude: list[str] = Field(default_factory=list, description="key patterns not recorded")
+    decimate: dict[str, int] = Field(
+        default_factory=dict, description="key -> keep every Nth message (replay refuses it)")
+    images: Literal["jpeg", "png", "raw"] = Field(
+        default="jpeg", description="how raw camera frames are stored (png: lossless)")
+    jpeg_quality: int = Field(default=90, ge=1, le=100, description="the best (and first)")
+    jpeg_quality_min: int = Field(default=30, ge=1, le=100, description="the rate control's floor")
+    rate_mb_per_min: float | None = Field(
+        default=45.0, gt=0, description="long-term rate the JPEG quality holds (None: fixed)")
+    burst_mb: float = Field(default=120.0, ge=0, description="allowance above the rate: a "
+                            "short run (the default mission) stays at jpeg_quality")
+    split_mb: float | None = Field(default=512.0, gt=0, description="new piece beyond this")
+    split_s: float | None = Field(default=None, gt=0, description="new piece after this long")
+    budget_mb: float = Field(default=3000.0, gt=0, description="all pieces together")
+    warn_fraction: float = Field(default=0.8, gt=0, lt=1)
+    chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
+    compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
+    behind_mb: float = Field(default=24.0, gt=0, description="input backlog (all patterns) "
+                             "beyond which raw frames are stored raw, unencoded (lossless, "
+                             "~2.7 MB a 720p frame) until it is back under half of it")
+    queue_max_mb: float = Field(default=96.0, gt=0, description="per key pattern, the hard "
+                                "bound: beyond it frames are shed (counted), the last resort")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> RecorderConfig:
+        if self.behind_mb >= self.queue_max_mb:
+            raise ValueError(f"behind_mb ({self.behind_mb}) must be below queue_max_mb "
+                             f"({self.queue_max_mb}): frames would be shed before the "
+                             "recorder stores them raw to catch up")
+        return self
 
 
 def raw_image_payload(payload: bytes) -> bytes:

@@ -38,6 +38,9 @@ class NodeRuntimeSpec(BaseModel):
     cpu: list[int] | None = None
     rt_policy: str = "other"
     rt_priority: int = 0
+    nice: int | None = Field(default=None, ge=-20, le=19, description="the niceness to run at "
+                             "(absolute; the launcher computes it from the graph's relative "
+                             "'nice' and its own); None: keep the inherited one")
     restarts: int = Field(default=0, ge=0, description="0 at the first start; n at the n-th "
                           "restart by the launcher (a node may resume instead of starting over)")
     graph_started_ns: int | None = Field(
@@ -45,13 +48,19 @@ class NodeRuntimeSpec(BaseModel):
         "(None at the first start: the graph has not started yet)")
 
 
-def apply_scheduling(cpu: list[int] | None, policy: str, priority: int) -> list[str]:
-    """Pin this process and set its scheduling policy; returns warnings (never raises).
+def apply_scheduling(cpu: list[int] | None, policy: str, priority: int,
+                     nice: int | None = None) -> list[str]:
+    """Pin this process, set its niceness and its scheduling policy; returns warnings
+    (never raises).
 
     Called first thing in a node process, before Zenoh starts its threads, so that
-    every thread inherits the core and the policy.
+    every thread inherits the core, the niceness and the policy (on Linux all three are
+    per thread: a thread started earlier would keep the old ones).  ``nice`` is absolute
+    (-20..19, None: unchanged); it ranks the process among the normal scheduler's
+    (``other``) processes, and is what a realtime node falls back to when its policy is
+    refused.
     """
-    warnings: list[str] = []
+    warnings = set_nice(nice) if nice is not None else []
     if cpu:
         have = os.sched_getaffinity(0)
         want = set(cpu) & have
@@ -74,6 +83,28 @@ def apply_scheduling(cpu: list[int] | None, policy: str, priority: int) -> list[
             warnings.append(f"realtime policy {policy} {priority} failed: {exc}; running with "
                             "the normal scheduler")
     return warnings
+
+
+def set_nice(nice: int) -> list[str]:
+    """Set this thread's (and its future threads') niceness; returns warnings (never raises).
+
+    Lowering the niceness (a higher rank) needs root, CAP_SYS_NICE or an ``RLIMIT_NICE``
+    (``ulimit -e``) that allows it; refused, the process keeps its niceness and says so.
+    """
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, 0)
+    except OSError as exc:
+        return [f"nice {nice}: cannot read the current niceness: {exc}"]
+    if now == nice:
+        return []
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except PermissionError:
+        return [f"nice {nice} refused by the OS (needs root, CAP_SYS_NICE or a nice limit, "
+                f"ulimit -e); running at nice {now}"]
+    except OSError as exc:
+        return [f"nice {nice} failed: {exc}; running at nice {now}"]
+    return []
 
 
 def die_with_parent(sig: int = 15) -> None:

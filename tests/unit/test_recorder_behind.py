@@ -1,0 +1,175 @@
+"""A recorder fed faster than it can encode: behind, it stores camera frames raw (lossless,
+no encode, uncompressed chunks) and catches up -- every frame is in the MCAP file, its
+queue stays within its bound and nothing is shed; without that, the same feed sheds frames.
+
+The feed goes through the node's real input queue (:class:`duav.runtime.node._Input`, the
+recorder's bounds and ``bulk_bytes``) from a producer thread at the camera's pace, and the
+consumer is the recorder's own per-message code (:class:`MessageRecorder`) with the real
+JPEG path, slowed down (:meth:`ImageCompressor._encode`) as a loaded machine slows it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from duav.runtime.node import _Input
+from duav.runtime.recording import (
+    Backlog,
+    ImageCompressor,
+    McapRecorder,
+    MessageRecorder,
+    SplitRecorder,
+    iter_recording,
+)
+from schemas import Image, ImuSample, decode, encode
+
+MB = 2**20
+CAM, IMU = "duav/camera/image", "duav/imu"
+
+
+class SlowJpeg(ImageCompressor):
+    """The real JPEG path, ``extra_s`` slower a frame (a recorder preempted mid-encode)."""
+
+    def __init__(self, extra_s: float) -> None:
+        super().__init__("jpeg", 90)
+        self.extra_s = extra_s
+
+    def _encode(self, msg: Image, pub_ns: int) -> bytes:
+        time.sleep(self.extra_s)
+        return super()._encode(msg, pub_ns)
+
+
+def _frame(i: int, rng: np.random.Generator) -> np.ndarray:
+    f = np.full((480, 640, 3), 60, np.uint8)
+    f[:, : 40 + 5 * i] = 200  # a bar that grows: each frame is different
+    return f + rng.integers(0, 3, f.shape, dtype=np.uint8)  # sensor noise
+
+
+def _run(tmp: Path, behind: bool, n_frames: int = 75, fps: float = 30.0,
+         queue_mb: float = 20.0, behind_mb: float = 6.0) -> dict:
+    """Feed ``n_frames`` 640x480 frames at ``fps`` and 200 Hz IMU samples through the queue;
+    the consumer encodes at ~16 frames/s.  Returns what happened."""
+    path = tmp / f"rec-{behind}.mcap"
+    rec = SplitRecorder(path, reserve_mb=0, metadata={"prefix": "duav"})
+    images = SlowJpeg(extra_s=0.06)
+    mrec = MessageRecorder(rec, images, Backlog(int(behind_mb * MB)) if behind else None)
+    inp = _Input("keys0", "duav/**", None, lambda *a: None, False, max_queue=16384,
+                 max_queue_bytes=int(queue_mb * MB), bulk_bytes=2**16)
+    bell, done = threading.Event(), threading.Event()
+    high = [0]
+    rng = np.random.default_rng(7)
+    frames = [_frame(i, rng) for i in range(n_frames)]
+
+    def produce() -> None:
+        try:
+            feed()
+        finally:
+            done.set()
+            bell.set()
+
+    def feed() -> None:
+        t0 = time.monotonic()
+        imu_seq = 0
+        for i, px in enumerate(frames):
+            due = t0 + i / fps
+            time.sleep(max(0.0, due - time.monotonic()))
+            now = time.time_ns()
+            for _ in range(int(200 / fps)):
+                imu_seq += 1
+                p = encode(ImuSample(stamp_ns=now, seq=imu_seq, accel_i=np.zeros(3),
+                                     gyro_i=np.zeros(3), q_w_i=np.array([1.0, 0, 0, 0])),
+                           pub_ns=now)
+                inp.put((p, now, IMU))
+            inp.put((encode(Image(stamp_ns=now, seq=i + 1, data=px), pub_ns=now), now, CAM))
+            high[0] = max(high[0], inp.pending_bytes)
+            bell.set()
+
+    th = threading.Thread(target=produce)
+    th.start()
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        item, _ = inp.pop() if inp.pending else (None, 0)
+        if item is None:
+            if done.is_set() and not inp.pending:
+                break
+            bell.wait(0.05)
+            bell.clear()
+            continue
+        payload, recv_ns, key = item
+        mrec.write(key, payload, recv_ns, inp.pending_bytes)
+    th.join(5)
+    rec.close()
+    seqs = [decode(p).seq for k, _l, _p, p in iter_recording(path, [CAM])]
+    return {"path": path, "seqs": seqs, "shed": inp.shed, "overflow": inp.overflow,
+            "degraded": mrec.degraded.get(CAM, 0), "jpeg": len(images.encode_ms),
+            "high_bytes": high[0], "max_seen": mrec.backlog.max_bytes if mrec.backlog else 0,
+            "imu": rec.counts.get(IMU, 0), "frames": frames, "plain": rec.plain_chunks}
+
+
+def test_behind_recorder_keeps_every_frame_raw_within_its_bound(tmp_path: Path) -> None:
+    r = _run(tmp_path, behind=True)
+    n = len(r["frames"])
+    assert r["seqs"] == list(range(1, n + 1))  # every frame, in order
+    assert r["shed"] == 0 and r["overflow"] == 0
+    assert r["imu"] == n * int(200 / 30)  # every small message
+    assert r["degraded"] > 0 and r["jpeg"] > 0  # behind for a while, then caught up
+    assert r["degraded"] + r["jpeg"] == n
+    assert r["plain"] > 0  # the raw frames' chunks were written uncompressed
+    assert r["high_bytes"] < 20 * MB  # never at the hard bound
+    # raw frames are the pixels sent, exactly; the JPEG ones within JPEG's tolerance
+    by_seq = {}
+    for _k, _l, _p, payload in iter_recording(r["path"], [CAM]):
+        m = decode(payload)
+        by_seq[m.seq] = m
+    for seq, m in by_seq.items():
+        sent = r["frames"][seq - 1]
+        if m.encoding == "bgr8":
+            assert np.array_equal(m.pixels(), sent)
+        else:
+            assert m.encoding == "jpeg"
+            err = np.abs(m.pixels().astype(int) - sent.astype(int))
+            assert err.mean() < 3.0
+
+
+def test_same_feed_without_the_raw_path_sheds_frames(tmp_path: Path) -> None:
+    r = _run(tmp_path, behind=False)
+    assert r["shed"] > 0  # the feed really outpaces the encoder
+    assert len(r["seqs"]) == len(r["frames"]) - r["shed"]
+    assert r["degraded"] == 0
+
+
+def test_backlog_hysteresis() -> None:
+    b = Backlog(100)
+    states = [b.update(x) for x in (0, 99, 100, 80, 51, 50, 60, 99, 120, 10)]
+    assert states == [False, False, True, True, True, False, False, False, True, False]
+    assert b.episodes == 2 and b.max_bytes == 120
+
+
+def test_incompressible_payload_gets_an_uncompressed_chunk(tmp_path: Path) -> None:
+    """Chunks holding a raw frame are stored without zstd; the others keep it."""
+    path = tmp_path / "c.mcap"
+    w = McapRecorder(path, chunk_size=1 * MB, compression="zstd")
+    rng = np.random.default_rng(1)
+    small = [bytes(200) for _ in range(2000)]
+    for i, p in enumerate(small[:1000]):
+        w.write("duav/imu", p, i, i)  # ~0.2 MB: compressed chunk(s)
+    raw = rng.integers(0, 255, 2 * MB, dtype=np.uint8).tobytes()
+    w.write("duav/camera/image", raw, 1000, 1000, incompressible=True)
+    for i, p in enumerate(small[1000:]):
+        w.write("duav/imu", p, 2000 + i, 2000 + i)
+    w.close()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    comps = [(c.compression, c.uncompressed_size) for c in summary.chunk_indexes]
+    plain = [c for c in comps if c[0] == ""]
+    assert len(plain) == 1 and plain[0][1] > 2 * MB  # the raw frame's chunk
+    assert all(c[0] == "zstd" for c in comps if c[1] < 2 * MB) and len(comps) >= 2
+    assert w.plain_chunks == 1
+    got = [p for k, _l, _p, p in iter_recording(path) if k == "duav/camera/image"]
+    assert got == [raw]
