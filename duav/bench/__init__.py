@@ -14,4 +14,4 @@ Every benchmark is a module ``duav.bench.<name>`` exposing
 """
 
 BENCHMARKS = ("transport", "vision", "fusion", "fri", "camera", "docking", "occlusion", "krc",
-              "resilience", "foxglove", "recording", "soak")
+              "resilience", "foxglove", "recording", "soak", "recorder_write")
