@@ -192,6 +192,11 @@ def _window_row(snap: dict[str, Any], lo: float, hi: float, floor: dict[str, Any
         row["rec_msgs"] = int(rec[-1][2].get("messages", 0))
         row["rec_lost"] = int(rec[-1][1]) - int(prev.get("rec_bad", 0))
         prev["rec_bad"] = int(rec[-1][1])
+        for col, name in (("rec_frames_raw", "degraded_frames"), ("rec_frames_shed",
+                                                                  "shed_frames")):
+            n = int(rec[-1][2].get(name, 0))  # camera frames stored raw (behind) / shed
+            row[col] = n - int(prev.get(col, 0))
+            prev[col] = n
     gaps = sum(snap["seq_gaps"].values())
     row["seq_gaps"] = gaps - int(prev.get("gaps", 0))
     prev["gaps"] = gaps

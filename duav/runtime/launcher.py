@@ -601,7 +601,12 @@ class Launcher:
         rate = extra.get("rec_mb_per_min")
         log(f"  {extra['rec_mb']:.0f} MB in {extra.get('pieces', 1)} piece(s)"
             + (f", {rate:.0f} MB/min" if rate is not None else "")
-            + f"; budget {extra.get('budget_mb', 0):.0f} MB")
+            + f"; budget {extra.get('budget_mb', 0):.0f} MB"
+            + (f"; {extra['degraded_frames']} camera frame(s) stored raw (the recorder was "
+               "behind)" if extra.get("degraded_frames") else ""))
+        if extra.get("shed_frames"):
+            log(f"WARNING: {extra['shed_frames']} camera frame(s) not recorded: the recorder's "
+                "queue reached its bound (queue_max_mb)")
         state = extra.get("rec_state")
         if state == "full":
             log(f"WARNING: recording budget reached: recording stopped early, "
