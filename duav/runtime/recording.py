@@ -48,6 +48,7 @@ from schemas.image import COMPRESSED_ENCODINGS, encode_pixels
 
 MESSAGE_ENCODING = "msgpack"
 _WRITER_COMPRESSION = "_Writer__compression"  # mcap.writer.Writer's chunk compression
+_WRITER_CRCS = "_Writer__enable_crcs"  # ...and whether it computes chunk (and summary) CRCs
 
 
 class RecordingError(ValueError):
@@ -71,13 +72,14 @@ class McapRecorder:
                 "zstd": CompressionType.ZSTD}[compression]
         self._w = Writer(self._f, chunk_size=chunk_size, compression=comp)
         self._comp = comp
-        # The chunk compression is switched off for a chunk that holds an incompressible
-        # payload (a raw camera frame stored because the recorder fell behind: zstd would
-        # take ~5x the JPEG encode on it for ~20 %).  mcap's Writer has one compression for
-        # every chunk and reads it when it closes a chunk; it is its private attribute, so
-        # without it (another mcap version) every chunk keeps the configured compression.
+        # The chunk compression (and CRC) is switched off for a chunk that holds an
+        # incompressible payload (a raw camera frame stored because the recorder fell behind:
+        # zstd would take ~5x the JPEG encode on it for ~20 %).  mcap's Writer has one
+        # compression for every chunk and reads it when it closes a chunk; these are its
+        # private attributes, so without them (another mcap version) every chunk keeps the
+        # configured compression (tests/unit/test_recorder_behind.py notices).
         self._can_switch = hasattr(self._w, _WRITER_COMPRESSION) and \
-            comp != CompressionType.NONE
+            hasattr(self._w, _WRITER_CRCS) and comp != CompressionType.NONE
         self._plain_chunk = False  # the open chunk will be written uncompressed
         self.plain_chunks = 0  # chunks written uncompressed for an incompressible payload
         self._w.start(profile="duav", library="duav")
@@ -98,17 +100,25 @@ class McapRecorder:
             self._channels[key] = ch
         n = self.counts.get(key, 0)
         if incompressible and self._can_switch and not self._plain_chunk:
-            setattr(self._w, _WRITER_COMPRESSION, CompressionType.NONE)
-            self._plain_chunk = True
+            self._plain(True)
         at = self._f.tell()
         self._w.add_message(ch, log_time=log_time_ns, data=payload,
                             publish_time=publish_time_ns, sequence=n)
         if self._plain_chunk and self._f.tell() != at:  # that chunk is written: back to normal
-            setattr(self._w, _WRITER_COMPRESSION, self._comp)
-            self._plain_chunk = False
+            self._plain(False)
             self.plain_chunks += 1
         self.counts[key] = n + 1
         self.bytes += len(payload)
+
+    def _plain(self, on: bool) -> None:
+        """The open chunk written uncompressed and without its CRC (on) or as configured.
+
+        The CRC of a raw frame's chunk is skipped as its compression is: zlib.crc32 over
+        ~2.7 MB costs ~0.6 ms, a fifth of the raw path (an MCAP CRC of 0 means "none";
+        readers skip the check).  The summary keeps its CRC (see :meth:`close`)."""
+        setattr(self._w, _WRITER_COMPRESSION, CompressionType.NONE if on else self._comp)
+        setattr(self._w, _WRITER_CRCS, not on)
+        self._plain_chunk = on
 
     @property
     def file_bytes(self) -> int:
@@ -118,6 +128,9 @@ class McapRecorder:
     def close(self) -> None:
         if self._closed:
             return
+        if self._plain_chunk:  # the last chunk: uncompressed, but the CRCs (summary) back on
+            setattr(self._w, _WRITER_CRCS, True)
+            self.plain_chunks += 1
         self._w.finish()
         self._f.flush()
         self._f.close()

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Chunk, Footer
+from mcap.stream_reader import StreamReader
 
 from duav.runtime.node import _Input
 from duav.runtime.recording import (
@@ -171,5 +173,33 @@ def test_incompressible_payload_gets_an_uncompressed_chunk(tmp_path: Path) -> No
     assert len(plain) == 1 and plain[0][1] > 2 * MB  # the raw frame's chunk
     assert all(c[0] == "zstd" for c in comps if c[1] < 2 * MB) and len(comps) >= 2
     assert w.plain_chunks == 1
+    crcs = {}
+    with open(path, "rb") as f:
+        for rec in StreamReader(f, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                crcs[rec.compression] = crcs.get(rec.compression, []) + [rec.uncompressed_crc]
+    assert crcs[""] == [0]  # no CRC over the raw frame ("none" in MCAP)
+    assert all(c != 0 for c in crcs["zstd"])  # every other chunk keeps its CRC
+    with open(path, "rb") as f:  # and the whole file reads with CRC validation on
+        reader = make_reader(f, validate_crcs=True)
+        n = sum(1 for _ in reader.iter_messages())
+    assert n == 2001
     got = [p for k, _l, _p, p in iter_recording(path) if k == "duav/camera/image"]
     assert got == [raw]
+
+
+def test_last_chunk_raw_at_close_keeps_the_summary_crc(tmp_path: Path) -> None:
+    path = tmp_path / "last.mcap"
+    w = McapRecorder(path, chunk_size=4 * MB, compression="zstd")
+    w.write("duav/imu", bytes(100), 1, 1)
+    w.write("duav/camera/image", bytes(range(256)) * 4096, 2, 2, incompressible=True)
+    w.close()  # the raw frame's chunk is still open: closed uncompressed, CRCs back on
+    assert w.plain_chunks == 1
+    with open(path, "rb") as f:
+        recs = list(StreamReader(f, emit_chunks=True).records)
+    chunks = [r for r in recs if isinstance(r, Chunk)]
+    assert [c.compression for c in chunks] == [""]
+    footer = [r for r in recs if isinstance(r, Footer)][0]
+    assert footer.summary_crc != 0
+    with open(path, "rb") as f:
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 2
