@@ -133,10 +133,11 @@ nodes:
   # core with four busy nice-0 processes, still encodes 30 frames/s (at -5 it lagged up to
   # 1.2 s, at 0 it fell to 17-19 frames/s).  The launcher runs its router at the same rank
   # (the router carries every message; a node above it could starve it).  Falling behind
-  # all the same (its input backlog past behind_mb, 24 MB), it stores camera frames raw,
-  # unencoded, in uncompressed chunks -- lossless, counted in health (degraded_frames) --
-  # until it has caught up; frames are shed (counted, shed_frames) only at the hard bound,
-  # queue_max_mb (96 MB), never the small messages (docs/reliability.md).  Not at round
+  # all the same (its input backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores
+  # camera frames raw, unencoded, in uncompressed chunks -- lossless, counted in health
+  # (degraded_frames), at most raw_max_mb (300 MB) of them in a run -- until it has caught
+  # up; frames are shed (counted, shed_frames) only at the hard bound, queue_max_mb
+  # (128 MB), never the small messages (docs/reliability.md).  Not at round
   # robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
   # an idle machine, which dropped hundreds of state messages a mission; not pinned to core 1
   # beneath the simulators either (it shed 179 of 388 frames there).  Every camera frame is

@@ -57,8 +57,9 @@ class Recorder(Node):
         self.images = ImageCompressor(cfg.images, cfg.jpeg_quality) if cfg.images != "raw" \
             else None
         self.backlog = Backlog(int(cfg.behind_mb * 2**20))
-        self.mrec = MessageRecorder(self.rec, self.images, self.backlog,
-                                    [f"{self.prefix}/{k}" for k in cfg.exclude], decim)
+        self.mrec = MessageRecorder(
+            self.rec, self.images, self.backlog, [f"{self.prefix}/{k}" for k in cfg.exclude],
+            decim, None if cfg.raw_max_mb is None else int(cfg.raw_max_mb * 1e6))
         self.qc = QualityControl(cfg.jpeg_quality, min(cfg.jpeg_quality_min, cfg.jpeg_quality),
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()
@@ -87,7 +88,7 @@ class Recorder(Node):
                  dropped_over_budget=self.rec.dropped,
                  degraded_frames=sum(self.mrec.degraded.values()), shed_frames=self.shed(),
                  backlog_mb_max=round(self.backlog.max_bytes / 2**20, 1),
-                 undecodable_recorded=self.mrec.undecodable)
+                 raw_refused=self.mrec.raw_refused, undecodable_recorded=self.mrec.undecodable)
         if self.backlog.episodes != self._behind_episodes:  # once a second at most
             self._behind_episodes = self.backlog.episodes
             self.event(f"recorder behind (backlog >= {self.config.behind_mb:.0f} MB): camera "
@@ -99,7 +100,8 @@ class Recorder(Node):
             h["image_encode_ms_p50"] = round(float(np.median(self.images.encode_ms[-300:])), 2)
             h["image_ratio"] = round(self.images.raw_bytes / max(1, self.images.stored_bytes), 1)
         if self.images is not None and self.images.encoding == "jpeg":
-            q = self.qc.update(time.monotonic() - self._t0, st.bytes)
+            # raw frames (behind) have their own allowance (raw_max_mb): not the rate's
+            q = self.qc.update(time.monotonic() - self._t0, st.bytes - self.images.degraded_bytes)
             if q != self.images.quality:
                 self.event(f"JPEG quality {self.images.quality} -> {q} to hold "
                            f"{self.config.rate_mb_per_min} MB/min", quality=q)
@@ -117,7 +119,8 @@ class Recorder(Node):
         Path(str(self.rec.path) + ".counts.json").write_text(json.dumps(
             {"path": str(self.rec.path), "pieces": [str(p) for p in self.rec.pieces],
              "bytes": self.rec.bytes, "dropped_over_budget": self.rec.dropped,
-             "degraded": self.mrec.degraded, "shed_frames": self.shed(),
+             "degraded": self.mrec.degraded, "raw_refused": self.mrec.raw_refused,
+             "shed_frames": self.shed(),
              "backlog_mb_max": round(self.backlog.max_bytes / 2**20, 1),
              "decimate": self.mrec.decimate, "stopped_ns": time.time_ns(), "counts": counts},
             indent=1))

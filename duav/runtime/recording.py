@@ -404,6 +404,7 @@ class ImageCompressor:
         self.encode_ms: list[float] = []  # the newest ENCODE_MS_KEPT
         self.raw_bytes = self.stored_bytes = 0
         self.degraded: dict[str, int] = {}  # key -> raw frames kept raw because behind
+        self.degraded_bytes = 0  # their bytes
 
     ENCODE_MS_KEPT = 1000
 
@@ -426,6 +427,7 @@ class ImageCompressor:
             return payload, False
         if behind:
             self.degraded[key] = self.degraded.get(key, 0) + 1
+            self.degraded_bytes += len(payload)
             return payload, True
         try:
             msg = decode(payload, Image)
@@ -459,12 +461,18 @@ class MessageRecorder:
         queue reaching the hard bound, where frames are shed.  None: always encoded.
     exclude : full-key patterns not recorded.
     decimate : full key -> keep every Nth message.
+    raw_max_bytes : frames stored raw, at most this many bytes in all (a raw 720p frame takes
+        the disk of ~28 JPEG ones); beyond, frames are encoded even when behind (and shed
+        at the queue's bound).  None: no limit.
     """
 
     def __init__(self, rec: SplitRecorder, images: ImageCompressor | None = None,
                  backlog: Backlog | None = None, exclude: Iterable[str] = (),
-                 decimate: dict[str, int] | None = None) -> None:
+                 decimate: dict[str, int] | None = None,
+                 raw_max_bytes: int | None = None) -> None:
         self.rec, self.images, self.backlog = rec, images, backlog
+        self.raw_max_bytes = raw_max_bytes
+        self.raw_refused = 0  # frames encoded while behind: the raw allowance was spent
         self._excl = list(exclude)
         self._decim = {k: n for k, n in (decimate or {}).items() if n > 1}
         self._seen: dict[str, int] = {}
@@ -488,6 +496,10 @@ class MessageRecorder:
         raw = False
         if self.images is not None and not self.rec.full:
             behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
+            if behind and self.raw_max_bytes is not None and \
+                    self.images.degraded_bytes + len(payload) > self.raw_max_bytes:
+                behind = False
+                self.raw_refused += 1
             payload, raw = self.images.store(key, payload, pub, behind)
         return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
 
@@ -526,10 +538,13 @@ class RecorderConfig(BaseModel):
     warn_fraction: float = Field(default=0.8, gt=0, lt=1)
     chunk_size: int = Field(default=4 * 2**20, ge=4096, le=2**30)
     compression: str = Field(default="zstd", pattern="^(none|lz4|zstd)$")
-    behind_mb: float = Field(default=24.0, gt=0, description="input backlog (all patterns) "
+    behind_mb: float = Field(default=40.0, gt=0, description="input backlog (all patterns) "
                              "beyond which raw frames are stored raw, unencoded (lossless, "
                              "~2.7 MB a 720p frame) until it is back under half of it")
-    queue_max_mb: float = Field(default=96.0, gt=0, description="per key pattern, the hard "
+    raw_max_mb: float | None = Field(default=300.0, ge=0, description="frames stored raw "
+                                     "(behind), at most this much disk in all; beyond, "
+                                     "encoded even when behind (None: no limit)")
+    queue_max_mb: float = Field(default=128.0, gt=0, description="per key pattern, the hard "
                                 "bound: beyond it frames are shed (counted), the last resort")
 
     @model_validator(mode="after")

@@ -203,3 +203,20 @@ def test_last_chunk_raw_at_close_keeps_the_summary_crc(tmp_path: Path) -> None:
     assert footer.summary_crc != 0
     with open(path, "rb") as f:
         assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 2
+
+
+def test_raw_allowance_bounds_the_disk_then_frames_are_encoded(tmp_path: Path) -> None:
+    """Behind for 5 frames with room for 2 raw ones: 2 raw, then 3 JPEG (counted)."""
+    rec = SplitRecorder(tmp_path / "a.mcap", reserve_mb=0)
+    rng = np.random.default_rng(3)
+    payloads = [encode(Image(stamp_ns=i + 1, seq=i + 1, data=_frame(i, rng)), pub_ns=i + 1)
+                for i in range(5)]
+    mrec = MessageRecorder(rec, ImageCompressor("jpeg", 90), Backlog(1 * MB),
+                           raw_max_bytes=2 * len(payloads[0]) + 10)
+    for i, p in enumerate(payloads):
+        assert mrec.write(CAM, p, i + 1, backlog_bytes=5 * MB)  # behind all along
+    rec.close()
+    assert mrec.degraded == {CAM: 2} and mrec.raw_refused == 3
+    assert mrec.images is not None and mrec.images.degraded_bytes == 2 * len(payloads[0])
+    encs = [decode(p).encoding for _k, _l, _p, p in iter_recording(rec.path)]
+    assert encs == ["bgr8", "bgr8", "jpeg", "jpeg", "jpeg"]
