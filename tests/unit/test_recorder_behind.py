@@ -52,13 +52,13 @@ def _frame(i: int, rng: np.random.Generator) -> np.ndarray:
     return f + rng.integers(0, 3, f.shape, dtype=np.uint8)  # sensor noise
 
 
-def _run(tmp: Path, behind: bool, n_frames: int = 75, fps: float = 30.0,
-         queue_mb: float = 20.0, behind_mb: float = 6.0) -> dict:
-    """Feed ``n_frames`` 640x480 frames at ``fps`` and 200 Hz IMU samples through the queue;
-    the consumer encodes at ~16 frames/s.  Returns what happened."""
+def _run(tmp: Path, behind: bool, n_frames: int = 90, fps: float = 30.0,
+         queue_mb: float = 48.0, behind_mb: float = 6.0) -> dict:
+    """Feed ``n_frames`` 640x480 frames (0.9 MB) at ``fps`` and 200 Hz IMU samples through
+    the queue; the consumer encodes < 7 frames/s.  Returns what happened."""
     path = tmp / f"rec-{behind}.mcap"
     rec = SplitRecorder(path, reserve_mb=0, metadata={"prefix": "duav"})
-    images = SlowJpeg(extra_s=0.06)
+    images = SlowJpeg(extra_s=0.15)
     mrec = MessageRecorder(rec, images, Backlog(int(behind_mb * MB)) if behind else None)
     inp = _Input("keys0", "duav/**", None, lambda *a: None, False, max_queue=16384,
                  max_queue_bytes=int(queue_mb * MB), bulk_bytes=2**16)
@@ -122,7 +122,7 @@ def test_behind_recorder_keeps_every_frame_raw_within_its_bound(tmp_path: Path) 
     assert r["degraded"] > 0 and r["jpeg"] > 0  # behind for a while, then caught up
     assert r["degraded"] + r["jpeg"] == n
     assert r["plain"] > 0  # the raw frames' chunks were written uncompressed
-    assert r["high_bytes"] < 20 * MB  # never at the hard bound
+    assert r["high_bytes"] < 48 * MB  # never at the hard bound
     # raw frames are the pixels sent, exactly; the JPEG ones within JPEG's tolerance
     by_seq = {}
     for _k, _l, _p, payload in iter_recording(r["path"], [CAM]):
