@@ -129,11 +129,13 @@ nodes:
 
   # The recorder is not on the control path: it takes the spare time of both cores at the
   # normal scheduler, beneath the realtime pipeline, but at nice -10 (relative to the
-  # launcher's) above ordinary work on the machine: it needs ~20 % of a core and, sharing a
-  # core with four busy nice-0 processes, still encodes 30 frames/s (at -5 it lagged up to
-  # 1.2 s, at 0 it fell to 17-19 frames/s).  The launcher runs its router at the same rank
-  # (the router carries every message; a node above it could starve it).  Falling behind
-  # all the same (its input backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores
+  # launcher's) above ordinary work on the machine: it needs ~20 % of a core, and at -10 its
+  # scheduler weight is ~9x an ordinary (nice 0) process's (9548 against 1024): beside four
+  # busy processes on its core it may take ~70 % of it, at nice 0 only 20 % -- its average
+  # need with no margin for its bursts (a niced check on the shared machine agreed: 30
+  # frames/s beside four busy loops at -10, 17-19 at 0; not a record).  The launcher runs
+  # its router at the same rank (the router carries every message; a node above it could
+  # starve it).  Falling behind all the same (its input backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores
   # camera frames raw, unencoded, in uncompressed chunks -- lossless, counted in health
   # (degraded_frames), at most raw_max_mb (300 MB) of them in a run -- until it has caught
   # up; frames are shed (counted, shed_frames) only at the hard bound, queue_max_mb
