@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -31,15 +32,22 @@ def test_recorder_loses_nothing_at_graph_rates(tmp_path: Path, port: int,
     expected = {"t/camera/image": 90, "t/imu": 1500, "t/arm/state": 750}
     seen: dict[str, list[int]] = {k: [] for k in expected}
     stats = RecordingStats()
-    stored = []
+    stored, raw = [], 0
     for key, _log, _pub, payload in iter_recording(rec, list(expected), stats):
         msg = decode(payload)
         seen[key].append(msg.trace["i"])
         if key == "t/camera/image":
+            # the recorder's default: every frame compressed -- but for those it stored raw
+            # while it was behind (a loaded machine), counted in its counts file
+            if msg.encoding == "bgr8":
+                raw += 1
+                continue
             stored.append(len(payload))
-            assert msg.encoding == "jpeg"  # the recorder's default: every frame compressed
+            assert msg.encoding == "jpeg"
             last_image = msg
     assert not stats.truncated
+    counted = json.loads(Path(str(rec) + ".counts.json").read_text())["degraded"]
+    assert raw == counted.get("t/camera/image", 0) and len(stored) >= 45
     # q90 of a rendered 1280x720 frame: ~0.1 MB instead of 2.76 MB raw
     assert max(stored) < 2764800 / 10
     assert last_image.pixels().shape == (720, 1280, 3)

@@ -119,5 +119,6 @@ def test_rate_control_lowers_the_jpeg_quality_while_recording(source: Path,
     out, log = _run(source, tmp_path, replay_images="bgr8", rate_mb_per_min=0.5,
                     burst_mb=0.0, jpeg_quality_min=40)
     assert "JPEG quality 90 -> 85" in log, log[-2000:]
-    sizes = [len(p) for _t, p in _frames(out)]
+    # (frames the recorder stored raw while behind, if any, are not the rate control's)
+    sizes = [len(p) for _t, p in _frames(out) if decode(p).encoding == "jpeg"]
     assert len(sizes) >= 50 and np.median(sizes[-10:]) < 0.8 * np.median(sizes[:5]), sizes
