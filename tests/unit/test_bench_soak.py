@@ -3,9 +3,11 @@ minute, memory slope, recorder losses, timing percentiles."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
-from duav.bench.soak import _window_row
+from duav.bench.soak import _recorder_frames, _window_row
 
 
 def test_window_row_from_known_samples() -> None:
@@ -40,3 +42,28 @@ def test_window_row_from_known_samples() -> None:
     assert row["rss_slope_max_mb_min"] == row["_memory"]["fusion"]["slope_mb_per_min"]
     assert row["rec_lost"] == 3 and row["rec_msgs"] == 1234 and row["seq_gaps"] == 2
     assert row["vision_ms_p50"] == 4.5 and row["fusion_ms_p99"] == 2.0
+
+
+def test_recorder_frames_raw_and_shed_per_window_and_in_total(tmp_path: Path) -> None:
+    """Camera frames the recorder stored raw (behind) and shed, per window from its health
+    (counters since its start) and in total from its counts file."""
+    rec = [(100.0, 60.0, 0, {"path": "", "messages": 10, "degraded_frames": 4,
+                             "shed_frames": 0}, {}),
+           (299.0, 60.0, 0, {"path": "", "messages": 20, "degraded_frames": 9,
+                             "shed_frames": 1}, {}),
+           (599.0, 60.0, 0, {"path": "", "messages": 30, "degraded_frames": 9,
+                             "shed_frames": 3}, {})]
+    snap = {"health": {"recorder": rec}, "attempts": [], "cycles": [], "vision_ms": [],
+            "fusion_ms": [], "seq_gaps": {}}
+    prev: dict = {}
+    w0 = _window_row(snap, 0.0, 300.0, None, prev)
+    w1 = _window_row(snap, 300.0, 600.0, None, prev)
+    assert (w0["rec_frames_raw"], w0["rec_frames_shed"]) == (9, 1)
+    assert (w1["rec_frames_raw"], w1["rec_frames_shed"]) == (0, 2)
+    path = tmp_path / "r.mcap"
+    Path(str(path) + ".counts.json").write_text(json.dumps(
+        {"counts": {}, "degraded": {"duav/camera/image": 9}, "shed_frames": 3,
+         "backlog_mb_max": 41.5}))
+    assert _recorder_frames(path) == {"degraded": {"duav/camera/image": 9}, "shed": 3,
+                                      "backlog_mb_max": 41.5}
+    assert _recorder_frames(tmp_path / "none.mcap") == {}
