@@ -81,6 +81,7 @@ DROP = """
 import json, os, resource
 from duav.runtime.spec import apply_scheduling
 resource.setrlimit(resource.RLIMIT_NICE, (0, 0))  # no lowering without the capability
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))  # nor a realtime policy
 if os.geteuid() == 0:
     os.setgid(65534)
     os.setuid(65534)  # nobody: no CAP_SYS_NICE
