@@ -128,9 +128,19 @@ nodes:
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
   # The recorder is not on the control path: it takes the spare time of both cores at the
-  # normal scheduler, beneath the realtime pipeline.  Falling behind (a loaded machine), it
-  # sheds camera frames (counted), never the small messages (docs/reliability.md).  Not at
-  # round robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
+  # normal scheduler, beneath the realtime pipeline, but at nice -10 (relative to the
+  # launcher's) above ordinary work on the machine: it needs ~20 % of a core, and at -10 its
+  # scheduler weight is ~9x an ordinary (nice 0) process's (9548 against 1024): beside four
+  # busy processes on its core it may take ~70 % of it, at nice 0 only 20 % -- its average
+  # need with no margin for its bursts (a niced check on the shared machine agreed: 30
+  # frames/s beside four busy loops at -10, 17-19 at 0; not a record).  The launcher runs
+  # its router at the same rank (the router carries every message; a node above it could
+  # starve it).  Falling behind all the same (its input backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores
+  # camera frames raw, unencoded, in uncompressed chunks -- lossless, counted in health
+  # (degraded_frames), at most raw_max_mb (300 MB) of them in a run -- until it has caught
+  # up; frames are shed (counted, shed_frames) only at the hard bound, queue_max_mb
+  # (128 MB), never the small messages (docs/reliability.md).  Not at round
+  # robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
   # an idle machine, which dropped hundreds of state messages a mission; not pinned to core 1
   # beneath the simulators either (it shed 179 of 388 frames there).  Every camera frame is
   # stored as JPEG (q90 for the mission; a long run settles at the quality that holds
@@ -139,6 +149,7 @@ nodes:
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
+    nice: -10
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 30, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 
