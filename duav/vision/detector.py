@@ -157,6 +157,19 @@ class VisionConfig(BaseModel):
     residual_scale_min: float = Field(
         0.44, gt=0.0, le=1.0, description="the measured noise scale is at least this x the "
                                          "a-priori model")
+    sigma_mix_k: float = Field(
+        2.0, ge=0.0, le=100.0, description="a dot's 1-sigma grows (in quadrature) by this x "
+                                          "(two-colour disagreement - mix_free_px)+ px: its "
+                                          "window holds a third colour (DOT_INFO mix_px)")
+    sigma_scale_mix_k: float = Field(
+        2.0, ge=0.0, le=100.0, description="the common scale 1-sigma grows (in quadrature) by "
+                                           "this x the RMS over the dots of (two-colour "
+                                           "disagreement - mix_free_px)+ px")
+    mix_free_px: float = Field(
+        0.4, ge=0.0, le=20.0, description="two-colour disagreement [px] explained by the "
+                                          "compression alone (JPEG's 4:2:0 chroma moves the "
+                                          "yellowness centroid by up to 0.41 px in the vision "
+                                          "bench's Bayer + JPEG frames)")
     sigma_common_per_soft_px: float = Field(
         0.0, ge=0.0, le=20.0, description="added to sigma_common_px: this x (edge softness - "
                                           "soft_sharp_px)^2 (motion blur)")
@@ -284,8 +297,9 @@ def _open(mask: np.ndarray, k: int) -> np.ndarray:
 _K5 = np.ones((5, 5), np.uint8)  # = two 3x3 dilations
 #: columns of the per-dot blob info carried with each dot centre: second moments l1 >= l2
 #: [px^2], surround rays that met no plate colour, edge softness [px] (yellow coverage in the
-#: 2-px border per px of perimeter)
-DOT_INFO = ("l1_px2", "l2_px2", "failed_rays", "soft_px")
+#: 2-px border per px of perimeter), two-colour disagreement [px] (distance between the luma
+#: and the yellowness coverage centroids; 0 with ``subpixel_signal="yellowness"``)
+DOT_INFO = ("l1_px2", "l2_px2", "failed_rays", "soft_px", "mix_px")
 #: ring samples of the surround test: semi-axis scale and offset [px] of each radius
 _RING_SCALES = (1.0, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
 _RING_OFFSETS_PX = (1.5, 2.5, 3.0, 3.5, 4.0, 4.0, 4.0)
@@ -917,13 +931,13 @@ class MarkerPipeline:
         rx1 = min(x1 - x0, int((st[:, 0] + st[:, 2] + e).max()))
         ry1 = min(y1 - y0, int((st[:, 1] + st[:, 3] + e).max()))
         sh = np.array([rx0, ry0, 0, 0])
-        ring_ok, _, cx, cy, soft = self._ring_subpixel(
+        ring_ok, _, cx, cy, soft, mix = self._ring_subpixel(
             crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1], yel[ry0:ry1, rx0:rx1], xs - rx0,
             ys - ry0, ids, st - sh, area, mx, my, (0, 0, rx1 - rx0, ry1 - ry0))
         cx, cy = cx + rx0, cy + ry0
         if not np.all(ring_ok):
             return None
-        info = np.stack([l1, l2, failed, soft], axis=1)
+        info = np.stack([l1, l2, failed, soft, mix], axis=1)
         centres = np.stack([cx + x0, cy + y0], axis=1)  # model order
         # the crop's other yellow blobs as large as the general path's "big" ones
         big = np.flatnonzero(bl.keep & (bl.area >= cfg.dot_min_area_frac_of_median * _median(area)))
@@ -1124,12 +1138,12 @@ class MarkerPipeline:
         dx, dy = bx - px0, by - py0
         yel_p = np.zeros((py1 - py0, px1 - px0), np.uint8)
         yel_p[dy:dy + bh, dx:dx + bw] = yel
-        ring_ok, contrast, cx, cy, soft = self._ring_subpixel(
+        ring_ok, contrast, cx, cy, soft, mix = self._ring_subpixel(
             crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1], yel_p, xs + dx, ys + dy, ids,
             st + np.array([dx, dy, 0, 0]), area, mx, my, (0, 0, px1 - px0, py1 - py0))
         cx, cy = cx - dx, cy - dy
         ok &= ring_ok
-        info = np.stack([l1, l2, failed, soft], axis=1)
+        info = np.stack([l1, l2, failed, soft, mix], axis=1)
         idx = np.flatnonzero(ok)
         if len(idx) > nd_model:
             # specks (edge colour mixing, noise) far smaller than the typical dot
@@ -1240,6 +1254,7 @@ class MarkerPipeline:
         contrast = s_fg - s_bg
         cx = mx + st[:, 0]
         cy = my + st[:, 1]
+        mix = np.zeros(k)
         if cfg.subpixel:
             # coverage-weighted centroid: a colour signal normalised between the ring's
             # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
@@ -1264,12 +1279,25 @@ class MarkerPipeline:
             good = con_ok & (wm > 0)
             cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
             cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+            if cfg.subpixel_signal == "luma":
+                # the same centroid from the yellowness: under the two-colour mixing the
+                # coverage assumes (plate and dot) both signals are linear in it and the two
+                # centroids agree; a third colour in the window (the background blurred over
+                # the plate's rim, a shadow) moves them apart
+                wy_ = np.clip((np.concatenate([px_y, bd_y]) - s_bg[aid])
+                              / np.where(con_ok, contrast, np.inf)[aid], 0.0, 1.0)
+                my_ = np.bincount(aid, wy_, k)
+                gy = good & (my_ > 0)
+                my_ = np.where(gy, my_, 1.0)
+                mix = np.where(gy, np.hypot(
+                    np.bincount(aid, wy_ * np.concatenate([xs, bxs]), k) / my_ - cx,
+                    np.bincount(aid, wy_ * np.concatenate([ys, bys]), k) / my_ - cy), 0.0)
         # per blob, carried with its centre: second moments, failed surround rays, and the
         # yellow coverage in the 2-px border outside the thresholded blob per px of its
         # perimeter (edge softness [px]: small when sharp, more under blur / compression)
         soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
             / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
-        return ring_ok, contrast, cx, cy, soft
+        return ring_ok, contrast, cx, cy, soft, mix
 
     def _layout_err(self, sets_px: np.ndarray) -> np.ndarray:
         """(G,) layout error of candidate sets (G, 8, 2) distorted px, in units of the
@@ -1506,12 +1534,24 @@ class MarkerPipeline:
         sharp and 0.6-1.0 at 4 px blur or after Bayer + JPEG, where it adds nothing). Isotropic:
         the blob's own moment axis is too unsure to carry the streak's direction (its ends are
         below the threshold).
+
+        In quadrature, the two-colour term ``sigma_mix_k x (mix - mix_free_px)+``, mix the
+        distance between the dot's luma and yellowness coverage centroids (:data:`DOT_INFO`).
+        Both signals are linear in the yellow coverage while only the plate's and the dot's
+        colours mix in the window, so the two centroids agree (< 0.06 px on clean, sharp,
+        blurred 4 px or dim renders); a third colour moves them apart -- at 16 px blur the
+        background blurred over the plate's rim into a corner dot's window (the vision bench's
+        two wrong poses there: the luma centroids 0.7-1.0 px off along the streak, the
+        disagreement 0.4-1.1 px). JPEG's subsampled chroma alone moves the yellowness centroid
+        by up to 0.41 px (``mix_free_px``), which is not the luma centroid's error.
         """
         cfg = self.config
         a = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
         b = 2.0 * np.sqrt(np.maximum(info[:, 1], 0.25))
         s = np.maximum(cfg.dot_sigma_floor_px, cfg.sigma_dot_k / np.sqrt(b))
         s = np.hypot(s, cfg.sigma_streak_k * np.maximum(0.0, info[:, 3] - cfg.soft_sharp_px) ** 3)
+        if info.shape[1] > 4:
+            s = np.hypot(s, cfg.sigma_mix_k * np.maximum(0.0, info[:, 4] - cfg.mix_free_px))
         return np.where(info[:, 2] > 0, np.maximum(s, cfg.dot_suspect_sigma_frac * a), s)
 
     def _dot_covariance(self, T: np.ndarray, p_m: np.ndarray, fit: pnp.PoseFit,
@@ -1523,7 +1563,11 @@ class MarkerPipeline:
           sigma_common_per_soft_px * (soft - soft_sharp_px)+^2`` (b_med the median minor
           semi-axis, soft the median sharp dot's edge softness);
         * shared by all dots, a radial displacement (scale, read as range):
-          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius;
+          ``sigma_scale_k / sqrt(b_med)`` at the dots' RMS radius, in quadrature with
+          ``sigma_scale_mix_k`` x the RMS over the dots of the two-colour term's excess (a third
+          colour in the windows is mostly the background over the rim: it lies outward of
+          every rim-side dot and moves them outward together, a scale the residuals cannot
+          show);
         * all of it scaled by the noise measured on this frame (``sigma_from_residual``): the
           a-priori model counts as ``residual_prior_dof`` degrees of freedom beside the fit's
           own ``2N - 6`` weighted residuals, ``scale^2 = (prior_dof + sum (r / sigma)^2) /
@@ -1558,6 +1602,12 @@ class MarkerPipeline:
         sig_c = max(cfg.sigma_common_px, cfg.sigma_common_k / math.sqrt(b_med)) \
             + cfg.sigma_common_per_soft_px * max(0.0, soft - cfg.soft_sharp_px) ** 2
         sig_s = cfg.sigma_scale_k / math.sqrt(b_med)
+        if info.shape[1] > 4 and cfg.sigma_scale_mix_k > 0:
+            # a third colour in the dots' windows is mostly the background blurred over the
+            # plate's rim: it lies outward of every rim-side dot and moves their centroids
+            # outward together -- a common scale error (range), invisible in the residuals
+            mx_ex = np.maximum(0.0, info[:, 4] - cfg.mix_free_px)
+            sig_s = math.hypot(sig_s, cfg.sigma_scale_mix_k * math.sqrt(float(np.mean(mx_ex ** 2))))
         uv = pnp.project_ideal(T, p_m, self._K)
         cov = pnp.covariance_image_noise(fit.J, sig_dot, sig_c, uv, sig_s)
         cov = cov * scale * scale

@@ -3,6 +3,7 @@ clutter touching the plate, partly covered dots, blur, Bayer + JPEG -- judged by
 rule (reported ok yet > 1 cm or > 5 deg off = wrong) and by NEES against the reported
 covariance; and the image-noise covariance model itself."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -15,7 +16,7 @@ from duav.bench.vision import (
     is_wrong_absolute,
     nees,
 )
-from duav.geometry import interpolate
+from duav.geometry import interpolate, make_T
 from duav.sim.camera import ImageRect, RenderConfig, Renderer
 from duav.vision import pose as pnp
 from duav.vision.detector import MarkerPipeline, VisionConfig
@@ -127,3 +128,60 @@ def test_weighted_refinement_ignores_a_down_weighted_outlier(cam, marker):
     assert dt < 3e-4
     fit_u = pnp.refine_lm(T0, marker.dots_m, uv, cam.K, 30)
     assert pnp.pose_errors(T, fit_u.c_T_m)[0] > dt
+
+
+def _rim_streak_pose():
+    """Known truth from the vision bench's 16 px blur condition (seed 2024, frame 88): 0.77 m,
+    the streak nearly vertical; corner dot B's streak ends at the plate's blurred top rim, where
+    the grey background mixes into the plate. Its luma coverage centroid was 1.0 px off along
+    the streak (the yellowness one 0.4 px): the pose came out 11 mm off, reported ok."""
+    T = make_T(cv2.Rodrigues(np.array([-2.5064405811170474, 0.3816290811725625,
+                                       0.4618256947661952]))[0],
+               [-0.1270528559687214, -0.042845013547433586, 0.771563696628839])
+    T1 = T.copy()
+    T1[:3, 3] = [-0.12591233684642736, -0.02925187156332331, 0.771563696628839]
+    return T, T1
+
+
+def test_blur_over_the_rim_is_down_weighted(cam, marker):
+    """The same rim-crossing blurred frame under 6 noise draws: with the two-colour
+    disagreement in the noise model (a dot's own sigma and the common scale) no pose is wrong
+    and every NEES stays below the 99.9 % point of chi-square(6); without it one draw is a
+    wrong pose with a NEES of 33."""
+    T, T1 = _rim_streak_pose()
+    T_mid = interpolate(T, T1, 0.5)
+
+    def run(cfg):
+        det = MarkerPipeline(cfg, cam, marker)
+        r = Renderer(RenderConfig(scene="office", seed=14), cam, marker)
+        out = []
+        for _ in range(6):
+            det.reset_tracking()
+            res = det.process(r.render(T, T1))
+            out.append(None if not res.ok else
+                       (is_wrong_absolute(T_mid, res.c_T_m), nees(T_mid, res.c_T_m, res.cov)))
+        return out
+
+    with_mix = run(VisionConfig())
+    assert all(o is not None for o in with_mix)  # still detected: down-weighted, not refused
+    assert not any(w for w, _ in with_mix)
+    assert max(n for _, n in with_mix) < 22.46
+    without = run(VisionConfig(sigma_mix_k=0.0, sigma_scale_mix_k=0.0))
+    assert any(o is not None and o[0] for o in without)
+
+
+def test_two_colour_disagreement_small_on_sharp_dots(cam, marker):
+    """Sharp, clean frames: the luma and yellowness centroids agree (the two-colour model
+    holds) -- the mix term adds nothing there."""
+    det = MarkerPipeline(VisionConfig(), cam, marker)
+    r = Renderer(RenderConfig(scene="office", seed=20), cam, marker)
+    rng = np.random.default_rng(20)
+    mixes = []
+    for _ in range(6):
+        det.reset_tracking()
+        res = det.process(r.render(_pose(rng, 0.3, 1.2, 45.0)))
+        assert res.ok
+        mixes.append(res.extra["dot_info"][:, 4])
+    mixes = np.concatenate(mixes)
+    assert float(mixes.max()) < VisionConfig().mix_free_px
+    assert float(np.median(mixes)) < 0.03
