@@ -42,7 +42,7 @@ def main() -> int:
         nice_w = set_nice(spec.nice) if spec.nice is not None else []  # the fallback's rank
         rt = enter_realtime(cpu=spec.cpu, policy=spec.rt_policy,  # type: ignore[arg-type]
                             priority=max(1, spec.rt_priority))
-        for w in nice_w + rt.warnings:
+        for w in (*nice_w, *rt.warnings):
             print(f"[{spec.id}] warning: {w}", file=sys.stderr, flush=True)
         print(f"[{spec.id}] realtime: {', '.join(rt.done) or 'none'}; listening on UDP "
               f"{cfg.listen_host}:{cfg.port} for the KRC at {cfg.krc_host}", flush=True)
