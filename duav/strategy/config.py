@@ -133,8 +133,9 @@ class StrategyConfig(BaseModel):
     lost_timeout_s: float = Field(3.0, ge=0.0, le=30.0)
     silent_timeout_s: float = Field(
         10.0, ge=0.0, le=120.0,
-        description="no estimate at all (the estimator is silent, e.g. restarting): hold the "
-        "arm where it is, still looking at the drone, this long before falling back to Spot")
+        description="no estimate at all (the estimator is silent, e.g. restarting): keep "
+        "looking where the drone was (from where the marker fits the image, no search) this "
+        "long before falling back to Spot")
     watch_sigma_pos_m: float = Field(0.25, gt=0.0)
     stalk_sigma_pos_m: float = Field(0.05, gt=0.0)
     prey_sigma_pos_m: float = Field(0.02, gt=0.0)

@@ -676,9 +676,9 @@ class StrategyOperator:
             if self._lost_since_ns is None:
                 self._lost_since_ns = now_ns
                 # An estimator that went silent (no estimate at all: it is restarting) has
-                # not lost the drone: hold the arm, still looking where the drone was, so
-                # that the restarted estimator initialises from the next frames; the
-                # episode gets silent_timeout_s (restart and initialisation) before Spot.
+                # not lost the drone: keep looking where the drone was, so that the
+                # restarted estimator initialises from the next frames; the episode gets
+                # silent_timeout_s (restart and initialisation) before Spot.
                 self._lost_silent = self._estimator_silent(now_ns)
                 self._n["tracks_lost"] += 1
             lost_s = (now_ns - self._lost_since_ns) * 1e-9
@@ -691,8 +691,13 @@ class StrategyOperator:
                 else:
                     hold_reason = "idle"
             else:
-                t = (self._reacquire(now_ns, lost_s)
-                     if (self.cfg.reacquire and arm_ok and not silent) else None)
+                # Silent: the re-acquisition's aim only (no search), from where the marker and
+                # its uncertainty fit the image -- held at Prey distance, the drone's own
+                # drift soon cut the marker off and vision failed for the whole 10 s
+                # (kill-fusion-prey): the restarted estimator had nothing to start from.
+                t = (self._reacquire(now_ns, min(lost_s, self.cfg.reacq_backoff_s)
+                                     if silent else lost_s)
+                     if (self.cfg.reacquire and arm_ok) else None)
                 if t is None:
                     hold_reason = f"{'estimator silent' if silent else 'pose lost'}: {why}"
                 else:

@@ -181,9 +181,9 @@ def test_lost_pose_reacquires_then_goes_to_spot_after_the_timeout() -> None:
     assert out.counters.estimates_unreliable > 0 and out.counters.tracks_lost == 1
 
 
-def test_silent_estimator_holds_for_the_silent_timeout_then_spot() -> None:
-    """No estimate at all (the estimator restarting) is not a lost drone: the arm holds
-    where it is for silent_timeout_s (not lost_timeout_s), then goes to Spot."""
+def test_silent_estimator_looks_for_the_silent_timeout_then_spot() -> None:
+    """No estimate at all (the estimator restarting) is not a lost drone: the arm keeps
+    looking where the drone was for silent_timeout_s (not lost_timeout_s), then Spot."""
     d = Driver(silent_timeout_s=3.0)
     d.start()
     d.run(8.0, Est(MID), until=at(Strategy.STALK))
@@ -195,9 +195,40 @@ def test_silent_estimator_holds_for_the_silent_timeout_then_spot() -> None:
     cfg = d.op.cfg
     assert cfg.silent_timeout_s + cfg.max_estimate_age_s - 0.02 <= lost_for
     assert lost_for <= cfg.silent_timeout_s + cfg.max_estimate_age_s + 0.05
-    held = [o for o in d.outs[n0:] if o.hold_reason.startswith("estimator silent")]
-    assert held and all(o.g_T_target is None for o in held)
+    silent = d.outs[n0 + 30:-2]  # past max_estimate_age_s, before Spot
+    assert silent and all(o.target_method == "reacquire_aim" for o in silent), {
+        o.target_method for o in silent}
     assert out.counters.estimates_stale_steps > 0
+
+
+def test_silent_estimator_in_prey_backs_off_until_the_marker_fits() -> None:
+    """The real graph (kill-fusion-prey): the fusion was killed in Prey, the strategy held
+    the arm 0.25 m from a drifting drone, the marker was soon cut off and vision failed for
+    the whole silent_timeout_s -- the restarted fusion had no pose to start from.  Silent,
+    the arm backs off along the line of sight to where the marker and its uncertainty fit
+    the image, still aimed at where the drone was, and never searches."""
+    d = Driver()
+    d.start()
+    d.run(12.0, Est(MID), until=at(Strategy.PREY))
+    d.run(2.0, Est(MID))
+    cfg = d.op.cfg
+
+    def cam() -> np.ndarray:
+        return (d.g_T_h @ d.op.sp.h_T_c)
+
+    d0 = float(np.linalg.norm(cam()[:3, 3] - MID))
+    assert d0 == pytest.approx(cfg.d_prey_m, abs=0.03)
+    n0 = len(d.outs)
+    d.run(4.0, Est(MID, send=False))
+    assert d.op.strategy is Strategy.PREY  # silent_timeout_s not over: no Spot
+    methods = {o.target_method for o in d.outs[n0:]}
+    assert "reacquire_search" not in methods and "reacquire_aim" in methods, methods
+    T = cam()
+    assert float(np.linalg.norm(T[:3, 3] - MID)) >= d0 + 0.1  # backed off
+    to_m = (MID - T[:3, 3]) / np.linalg.norm(MID - T[:3, 3])
+    assert float(to_m @ T[:3, 2]) > np.cos(np.radians(3.0))  # still looking at it
+    d.run(4.0, Est(MID), until=at(Strategy.PREY))  # the restarted estimator: back to Prey
+    assert d.op.strategy is Strategy.PREY
 
 
 def test_estimator_back_within_the_silent_timeout_resumes_the_chain() -> None:
