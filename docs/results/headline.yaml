@@ -61,3 +61,16 @@
            nmin: rows.22.nees_in_band, c: rows.17.rate, wc: rows.25.rate, wcw: rows.25.wrong_abs, load: machine.loadavg.0}
   figure: "full frame {full:.2f}× AprilTag 3 (goal ≤ 0.5×, met); ROI tracking {roi:.1f} ms (goal < 1 ms — not met); marker-free clutter {clut:.1f}× (not met); clutter 0.3–0.5 m {c:.0%} detected; the webcam combination (clutter, Bayer, JPEG q75, auto-exposure, white-balance drift) {wc:.0%} detected, {wcw} wrong; 16 px blur {b16:.1%} detected but {w16} wrong poses (goal 0 — not met); NEES in band down to {nmin:.0%} (exposure 0.5; goal ≥ 90 % in every condition — not met); load {load:.0f}"
   command: python -m duav.bench vision --frames 600 --out docs/results
+- what: "resilience matrix on the real graph (every node killed in Watch/Prey/Catch, camera/IMU/FRI-link faults, load, the issue-11 conditions), 39 cells × 10 seeds, judged against truth"
+  record: resilience-pooled-20261216T221016Z.json
+  values: {p: total.pass, n: total.runs, c: total.cells_all_passed, cn: total.cells, s: total.seeds_per_cell_min,
+           ga: total.closed_agree, gn: total.closed_grabs_judged, g: total.closed_agree_%, a: total.agree_%,
+           r: total.reacq_fast_%, rf: total.reacq_fast, rn: total.losses, l0: total.load_before_range.0, l1: total.load_before_range.1}
+  figure: "{p}/{n} runs passed; {c} of {cn} cells passed on all {s} seeds (goal ≥ 95 % in every cell — not met: the 8 failures are all in seeds 501–505, on code since fixed); strategy and truth agreed on {ga} of {gn} grabs ({g:.1f} %, goal ≥ 99 % — met; the 3 false grabs in seeds 502–503), {a:.1f} % counting aborted attempts; lost tracks re-acquired within 3 s: {rf} of {rn} ({r:.0f} %, goal ≥ 95 % — not met); load {l0:.1f}–{l1:.0f}"
+  command: "python -m duav.bench resilience --seeds 1 --first-seed N --out docs/results (N = 501…510), then python -m duav.bench.pool RECORDS --out docs/results"
+- what: "the same matrix, the five seeds on the current code (506–510: the KRC simulator stops after the software, grab_sigma_k 2.5)"
+  record: resilience-pooled-20261216T221019Z.json
+  values: {p: total.pass, n: total.runs, ga: total.closed_agree, gn: total.closed_grabs_judged, a: total.agree_%,
+           r: total.reacq_fast_%, rf: total.reacq_fast, rn: total.losses, l: total.load_before_p50}
+  figure: "{p}/{n} runs passed (every cell 5/5); {ga} of {gn} grabs agreed with truth; {a:.1f} % counting the 2 attempts aborted on a dead estimator or KRC that truth would have allowed; re-acquired within 3 s: {rf} of {rn} ({r:.0f} %; since then a silent estimator is looked for instead of held: the kill-fusion cells lost no track in 6 of 6 runs, resilience-20261216T221005Z.json); load p50 {l:.0f}"
+  command: "python -m duav.bench.pool docs/results/resilience-20261216T2{05923,11432,12908,14335,15811}Z.json --out docs/results"
