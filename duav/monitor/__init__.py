@@ -1,8 +1,9 @@
-"""``python -m duav.monitor``: watch a running graph from a laptop (see duav.runtime.monitor).
+"""``python -m duav.monitor``: watch a running graph from a laptop (:mod:`duav.monitor.app`).
 
-Only :mod:`duav.runtime` imports Zenoh, so this package is a thin entry point.
+A client app: its transport is :class:`duav.runtime.client.ClientSession` (only
+:mod:`duav.runtime` imports Zenoh).
 """
 
-from duav.runtime.monitor import main
+from duav.monitor.app import main
 
 __all__ = ["main"]

@@ -15,7 +15,7 @@ import threading
 import yaml
 from pydantic import ValidationError
 
-from duav.runtime.monitor import client_security
+from duav.monitor.app import client_security
 from duav.runtime.node import NodeRuntimeSpec
 from duav.runtime.zsession import ZenohStartError, open_session
 from duav.security.policy import SecurityError

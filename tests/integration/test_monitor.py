@@ -114,7 +114,7 @@ def test_unreachable_endpoint_is_a_clear_error(tmp_path: Path) -> None:
 
 def test_state_renders_strategy_estimate_arm_events() -> None:
     """The view's content for the mission keys (fed directly: no process needed)."""
-    from duav.runtime.monitor import MonitorState, position_sigma_g
+    from duav.monitor.app import MonitorState, position_sigma_g
     from schemas import ArmState, Estimate, Event, StrategyState, encode
 
     st = MonitorState("t")

@@ -1,4 +1,4 @@
-"""The laptop monitor: a Zenoh client that shows a running graph (``python -m duav.monitor``).
+"""The laptop monitor: a client app that shows a running graph (``python -m duav.monitor``).
 
 It opens a **client** session to the robot's endpoint (``--connect tcp/ROBOT:7447``) and
 subscribes only to small keys -- health, events, liveliness, the strategy state, the
@@ -29,8 +29,9 @@ needs (exit status 3).
 ``KEY`` is relative to ``--prefix`` unless it already starts with ``<prefix>/``.
 ``--count N`` / ``--duration S`` bound ``--echo`` and ``--hz``.
 
-The state is kept by :class:`MonitorState`, fed raw ``(key, payload, recv_ns)``, which
-knows nothing about Zenoh (and is unit-testable); :func:`main` wires it to a session.
+The state is kept by :class:`MonitorState`, fed raw ``(key, payload, recv_ns)`` (and is
+unit-testable); :func:`main` wires it to a :class:`duav.runtime.client.ClientSession` -- the
+app imports no Zenoh (only ``duav.runtime`` does).
 """
 
 from __future__ import annotations
@@ -50,9 +51,8 @@ from typing import Any, TextIO
 
 import numpy as np
 import yaml
-import zenoh
 
-from duav.runtime.zsession import ZenohStartError, open_session
+from duav.runtime.client import ClientSession, ZenohStartError, query_params
 from duav.security import SecurityError
 from duav.security.credentials import load_users, security_dir, tls_files
 from duav.security.launch import client_config
@@ -428,14 +428,11 @@ class _Stopper:
         return self.ev.is_set() or time.monotonic() >= self.deadline
 
 
-def run_view(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_view(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     st = MonitorState(args.prefix)
-    decls = [session.liveliness().declare_subscriber(
-        st.alive_key(), lambda s: st.on_alive(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
-        history=True)]
+    decls = [session.subscribe_alive(st.alive_key(), st.on_alive)]
     for k in st.sample_keys():
-        decls.append(session.declare_subscriber(
-            k, lambda s: st.on_sample(str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
+        decls.append(session.subscribe(k, st.on_sample))
     try:
         if args.once:
             _Stopper(args.wait).wait(args.wait)
@@ -469,16 +466,16 @@ def run_view(session: Any, args: argparse.Namespace, out: TextIO) -> int:
             d.undeclare()
 
 
-def run_echo(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_echo(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     key = _full_key(args.prefix, args.echo)
     q: collections.deque[tuple[str, bytes, int]] = collections.deque()
     got = threading.Event()
 
-    def on_sample(s: Any) -> None:
-        q.append((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
+    def on_sample(k: str, payload: bytes, recv_ns: int) -> None:
+        q.append((k, payload, recv_ns))
         got.set()
 
-    sub = session.declare_subscriber(key, on_sample)
+    sub = session.subscribe(key, on_sample)
     stop = _Stopper(args.duration)
     n = 0
     try:
@@ -505,7 +502,7 @@ def run_echo(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     return EXIT_OK
 
 
-def run_hz(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_hz(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     key = _full_key(args.prefix, args.hz)
     lock = threading.Lock()
     window_ns = int(args.window * 1e9)
@@ -513,17 +510,16 @@ def run_hz(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     sizes: collections.deque[int] = collections.deque()
     total = [0]
 
-    def on_sample(s: Any) -> None:
-        now = time.time_ns()
+    def on_sample(_k: str, payload: bytes, now: int) -> None:
         with lock:
             times.append(now)
-            sizes.append(len(s.payload))
+            sizes.append(len(payload))
             total[0] += 1
             while times and times[0] < now - window_ns:
                 times.popleft()
                 sizes.popleft()
 
-    sub = session.declare_subscriber(key, on_sample)
+    sub = session.subscribe(key, on_sample)
     stop = _Stopper(args.duration)
     out.write(f"{key}: window {args.window:g} s\n")
     try:
@@ -541,31 +537,7 @@ def run_hz(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     return EXIT_OK if n_total else EXIT_REJECTED
 
 
-def _query_config(session: Any, prefix: str, node: str, payload: bytes | None,
-                  timeout_s: float, family: str = "config"
-                  ) -> list[tuple[str, dict[str, Any] | str]]:
-    """(node, reply dict or error text) for each reply on ``<prefix>/<family>/<node>``
-    (``config``: read or change; ``params``: read only)."""
-    out: list[tuple[str, dict[str, Any] | str]] = []
-    kw: dict[str, Any] = {"timeout": timeout_s}
-    if payload is not None:
-        kw["payload"] = payload
-    for reply in session.get(f"{prefix}/{family}/{node}", **kw):
-        if reply.ok is not None:
-            name = node
-            try:
-                doc = json.loads(reply.ok.payload.to_bytes())
-            except ValueError as exc:
-                out.append((name, f"unreadable reply: {exc}"))
-                continue
-            out.append((name, doc if isinstance(doc, dict) else f"unexpected reply {doc!r}"))
-        else:
-            text = reply.err.payload.to_bytes().decode(errors="replace")
-            out.append((node, f"error reply: {text}"))
-    return out
-
-
-def _no_reply(session: Any, prefix: str, node: str, out: TextIO, family: str = "config",
+def _no_reply(session: ClientSession, prefix: str, node: str, out: TextIO, family: str = "config",
               user: str | None = None, what: str = "changing parameters",
               key: str | None = None) -> int:
     """No answer: the node is not there -- or it is alive and the router dropped the query
@@ -601,7 +573,7 @@ def _set_nested(params: dict[str, Any], path: list[str], value: Any) -> dict[str
     return {path[0]: top}
 
 
-def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_set(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     node, sep, param = args.target.partition(".")
     if not sep or not node or not param:
         print(f"error: expected NODE.PARAM, got {args.target!r}", file=sys.stderr)
@@ -613,7 +585,7 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_ERROR
     path = param.split(".")
     if len(path) > 1:
-        cur = _query_config(session, args.prefix, node, None, args.timeout, "params")
+        cur = query_params(session, args.prefix, node, None, args.timeout, "params")
         if not cur or not isinstance(cur[0][1], dict):
             return _no_reply(session, args.prefix, node, out, "params")
         try:
@@ -623,7 +595,7 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
             return EXIT_ERROR
     else:
         update = {param: value}
-    replies = _query_config(session, args.prefix, node, json.dumps(update).encode(),
+    replies = query_params(session, args.prefix, node, json.dumps(update).encode(),
                             args.timeout)
     if not replies:
         return _no_reply(session, args.prefix, node, out, user=args.user)
@@ -640,13 +612,11 @@ def run_set(session: Any, args: argparse.Namespace, out: TextIO) -> int:
     return EXIT_REJECTED
 
 
-def _alive_nodes(session: Any, prefix: str) -> list[str]:
-    return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1]
-                  for r in session.liveliness().get(f"{prefix}/alive/*", timeout=2.0)
-                  if r.ok is not None)
+def _alive_nodes(session: ClientSession, prefix: str) -> list[str]:
+    return sorted(k.rsplit("/", 1)[-1] for k in session.alive(f"{prefix}/alive/*"))
 
 
-def run_get(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_get(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     # Nodes reply on the query's key expression, so a wildcard query cannot tell who
     # answered: ask each alive node by name.
     nodes = [args.node] if args.node else _alive_nodes(session, args.prefix)
@@ -655,7 +625,7 @@ def run_get(session: Any, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_ERROR
     status = EXIT_OK
     for node in nodes:
-        replies = _query_config(session, args.prefix, node, None, args.timeout, "params")
+        replies = query_params(session, args.prefix, node, None, args.timeout, "params")
         if not replies:
             status = max(status, _no_reply(session, args.prefix, node, out, "params"))
             continue
@@ -682,24 +652,23 @@ def parse_command(words: list[str]) -> dict[str, Any]:
     raise ValueError(f"expected CMD [STRATEGY] or a JSON object, got {' '.join(words)!r}")
 
 
-def run_command(session: Any, args: argparse.Namespace, out: TextIO) -> int:
+def run_command(session: ClientSession, args: argparse.Namespace, out: TextIO) -> int:
     try:
         cmd = parse_command(args.words)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     key = f"{args.prefix}/strategy/command"
-    replies = [r for r in session.get(key, payload=json.dumps(cmd).encode(),
-                                      timeout=args.timeout)]
+    replies = session.query(key, json.dumps(cmd).encode(), args.timeout)
     if not replies:
         return _no_reply(session, args.prefix, "strategy", out, "command", args.user,
                          "strategy commands", key=key)
     r = replies[0]
-    if r.ok is None:
-        print(f"error: {r.err.payload.to_bytes().decode(errors='replace')}", file=sys.stderr)
+    if not r.ok:
+        print(f"error: {r.payload.decode(errors='replace')}", file=sys.stderr)
         return EXIT_ERROR
     try:
-        body = json.loads(r.ok.payload.to_bytes())
+        body = json.loads(r.payload)
     except ValueError as exc:
         print(f"error: unreadable reply on {key}: {exc}", file=sys.stderr)
         return EXIT_ERROR
@@ -803,18 +772,17 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     try:
         extra, auto = client_security(args, connect)
         try:
-            session = open_session("client", connect=connect, extra=extra)
+            session = ClientSession.open(connect, extra)
         except ZenohStartError:
             if not auto:
                 raise
             # The directory's monitor user was a guess: the graph may have security off.
             args.user = None
-            session = open_session("client", connect=connect,
-                                   extra=client_config(None, None, args.ca))
+            session = ClientSession.open(connect, client_config(None, None, args.ca))
     except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    runner: Callable[[Any, argparse.Namespace, TextIO], int]
+    runner: Callable[[ClientSession, argparse.Namespace, TextIO], int]
     if args.cmd == "set":
         runner = run_set
     elif args.cmd == "command":
