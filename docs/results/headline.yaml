@@ -10,16 +10,18 @@
   figure: "{cpu:.2f} % of a core [{lo:.2f}–{hi:.2f}] (goal ≤ 5 %); FRI misses per window {miss:.0f} [{m_lo:.0f}–{m_hi:.0f}] vs {miss0:.0f} [{m0_lo:.0f}–{m0_hi:.0f}] with no view; load {load:.0f}"
   command: python -m duav.bench foxglove
 - what: repeating mission on the real graph (30-minute soak)
-  record: soak-20261216T180345Z.json
+  record: soak-20261216T224103Z.json
   values: {caught: total.caught, n: total.attempts, pct: total.catch_%, cyc: total.cycle_s.p50,
            lost: published_vs_recorded.camera/image.lost_at_least,
            pub: published_vs_recorded.camera/image.published_last_health,
-           arm: published_vs_recorded.arm/state.lost_at_least,
+           arm: published_vs_recorded.arm/state.lost_at_least, armn: published_vs_recorded.arm/state.recorded,
+           raw: recorder_frames.degraded.duav/camera/image, shed: recorder_frames.shed, bk: recorder_frames.backlog_mb_max,
            rec: memory_after_warmup.recorder.slope_mb_per_min, vis: memory_after_warmup.vision.slope_mb_per_min,
+           v0: memory_after_warmup.vision.first_mb, v1: memory_after_warmup.vision.last_mb,
            r0: memory_after_warmup.recorder.first_mb, r1: memory_after_warmup.recorder.last_mb,
-           f2: rows.2.fri_miss_per_min, fl2: rows.2.floor_miss_per_min,
+           f0: rows.0.fri_miss_per_min, fl0: rows.0.floor_miss_per_min, f1: rows.1.fri_miss_per_min, fl1: rows.1.floor_miss_per_min,
            l0: rows.1.loadavg_1m, l1: rows.2.loadavg_1m}
-  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses at or below the floor measured in the same window in 5 of 6 windows, above it in one ({f2:.0f} vs {fl2:.0f} a minute); memory: the recorder +{rec:.1f} MB/min ({r0:.0f} → {r1:.0f} MB, the high-water mark of its input backlog, bounded at 256 MB), vision +{vis:.2f}, the others flat; not recorded: {lost} of {pub} camera frames (shed while the recorder, the only non-realtime node, was starved) and {arm} arm/state (every other key complete: published vs recorded); quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
+  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute; neither is flat); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
 - what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth
   record: docking-20261216T131410Z.json
