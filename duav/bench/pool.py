@@ -76,9 +76,10 @@ def pool(recs: list[dict[str, Any]], reacq_s: float = 3.0) -> dict[str, Any]:
         rs = [r for r in runs if r["cell"] == cell]
         losses = [x for r in rs for x in r.get("reacquire_s", [])]
         fast = sum(1 for x in losses if x is not None and x <= reacq_s)
+        passed = sum(bool(r.get("pass")) for r in rs)
         rows.append({
-            "cell": cell, "runs": len(rs), "pass": sum(bool(r.get("pass")) for r in rs),
-            "pass_%": round(100.0 * sum(bool(r.get("pass")) for r in rs) / len(rs), 1),
+            "cell": cell, "runs": len(rs), "pass": passed,
+            "pass_%": round(100.0 * passed / len(rs), 1),
             "seeds": len({r["seed"] for r in rs}),
             "failed_seeds": sorted(r["seed"] for r in rs if not r.get("pass")),
             "losses": len(losses), f"reacq_le_{reacq_s:g}s": fast,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,23 +33,36 @@ from tests.conftest import REPO, LauncherProc, free_port
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-@pytest.mark.parametrize("node", ["krc_sim", "fusion", "strategy"])
-def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
-        tmp_path: Path, launcher_proc: list[LauncherProc], node: str) -> None:
-    rec = tmp_path / "mission.mcap"
+def _launch(launcher_proc: list[LauncherProc], rec: Path, *extra: str) -> LauncherProc:
+    """The default graph on its own ports, recorded to ``rec``."""
     udp = free_port()
     lp = LauncherProc(
-        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec),
+        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec), *extra,
         "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5",
         "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
         "--set", f"fri.shm_name=duav_fri_rj_{udp}",
         "--set", f"fri_bridge.shm_name=duav_fri_rj_{udp}")
     launcher_proc.append(lp)
-    lp.wait_for("-> prey", timeout=120)
+    return lp
+
+
+def _kill(lp: LauncherProc, node: str) -> int:
+    """SIGKILL ``node``'s process; waits for the launcher's restart; the kill's wall time."""
     pid = next(int(m.group(1)) for m in (re.search(rf"started {node} \(pid (\d+)", ln)
                                           for ln in lp.lines) if m)
     os.kill(pid, signal.SIGKILL)
+    t_kill = time.time_ns()
     lp.wait_for(f"restarting '{node}'", timeout=30)
+    return t_kill
+
+
+@pytest.mark.parametrize("node", ["krc_sim", "fusion", "strategy"])
+def test_node_killed_in_prey_rejoins_and_the_drone_is_caught(
+        tmp_path: Path, launcher_proc: list[LauncherProc], node: str) -> None:
+    rec = tmp_path / "mission.mcap"
+    lp = _launch(launcher_proc, rec)
+    lp.wait_for("-> prey", timeout=120)
+    _kill(lp, node)
     code = lp.wait(timeout=150)
     out = lp.output
     assert code == 0, out[-4000:]
@@ -89,25 +103,12 @@ def test_strategy_killed_holding_a_caught_drone_keeps_it_and_the_mission_goes_on
     the drone.  Killed while holding a caught drone, the restarted strategy keeps the
     grabber closed (the drone stays attached, judged by the simulated grabber), releases it
     at the end of the saved hold, and the repeating mission catches again."""
-    import time
-
     from schemas import GrabberCommand, SimDrone
 
     rec = tmp_path / "mission.mcap"
-    udp = free_port()
-    lp = LauncherProc(
-        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec), "--repeat", "2",
-        "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5",
-        "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
-        "--set", f"fri.shm_name=duav_fri_rh_{udp}",
-        "--set", f"fri_bridge.shm_name=duav_fri_rh_{udp}")
-    launcher_proc.append(lp)
+    lp = _launch(launcher_proc, rec, "--repeat", "2")
     lp.wait_for("holding the drone", timeout=120)
-    pid = next(int(m.group(1)) for m in (re.search(r"started strategy \(pid (\d+)", ln)
-                                          for ln in lp.lines) if m)
-    os.kill(pid, signal.SIGKILL)
-    t_kill = time.time_ns()
-    lp.wait_for("restarting 'strategy'", timeout=30)
+    t_kill = _kill(lp, "strategy")
     code = lp.wait(timeout=150)
     out = lp.output
     assert code == 0, out[-4000:]
