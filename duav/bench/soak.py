@@ -17,7 +17,9 @@ window reports:
 * the recording's size and the messages lost (recorder drops and decode errors, sequence gaps
   seen by the observer; at the end: published vs recorded per key);
 * vision (image arrival -> detection) and fusion (vision arrival -> estimate) timing
-  percentiles; the load average at the window's end.
+  percentiles; the load average at the window's end;
+* at the end, ``trends`` (:mod:`duav.bench.trend`): whether the FRI misses (against the floor)
+  or any node's memory grow over the windows, by a Mann-Kendall test and a Theil-Sen slope.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import numpy as np
 
 from duav.bench.common import percentiles
 from duav.bench.fri import _ENV
+from duav.bench.trend import soak_trends
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -372,10 +375,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.keep_recording:
         shutil.rmtree(tmp, ignore_errors=True)
     table = [{k: v for k, v in r.items() if k != "_memory"} for r in rows]
-    return {"rows": table, "windows": rows, "total": total, "memory_after_warmup": mem_run,
-            "published_vs_recorded": lost, "recording_seq_losses": rec_losses,
-            "recorder_frames": rec_frames,
-            "recording_bytes": rec_size, "floors": floors,
-            "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
-            "launcher_tail": tail, "command": cmd, "minutes": minutes,
-            "window_s": window_s, "floor_s": floor_s}
+    result = {"rows": table, "windows": rows, "total": total, "memory_after_warmup": mem_run,
+              "published_vs_recorded": lost, "recording_seq_losses": rec_losses,
+              "recorder_frames": rec_frames,
+              "recording_bytes": rec_size, "floors": floors,
+              "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
+              "launcher_tail": tail, "command": cmd, "minutes": minutes,
+              "window_s": window_s, "floor_s": floor_s}
+    result["trends"] = soak_trends(result) if rows else {}  # is anything growing?
+    return result
