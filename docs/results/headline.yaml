@@ -21,15 +21,21 @@
            r0: memory_after_warmup.recorder.first_mb, r1: memory_after_warmup.recorder.last_mb,
            f0: rows.0.fri_miss_per_min, fl0: rows.0.floor_miss_per_min, f1: rows.1.fri_miss_per_min, fl1: rows.1.floor_miss_per_min,
            l0: rows.1.loadavg_1m, l1: rows.2.loadavg_1m}
-  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute; neither is flat); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
+  figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
-- what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth
+- what: is anything growing over that soak? (one-sided Mann–Kendall test, exact, and a Theil–Sen slope over its windows; growing = p < 0.05 and a material slope)
+  record: soak-trend-20261216T234206Z.json
+  values: {rp: fri.ratio_to_floor.p_up, rs: fri.ratio_to_floor.s, vp: memory.vision.p_up, vs: memory.vision.slope_per_min,
+           fp: memory.fusion.slope_per_min}
+  figure: "FRI misses against the floor of the same window: no trend (S = {rs}, p = {rp:.2f}); memory: vision growing, {vs:.2f} MB/min (p = {vp:.3f}; goal: no node growing — not met, an hour-long soak would tell whether it levels off), every other node under 0.02 MB/min (fusion {fp:.3f})"
+  command: python -m duav.bench.trend docs/results/soak-20261216T224103Z.json --out docs/results
+- what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth (measured before the grab margin went from 2σ to 2.5σ)
   record: docking-20261216T131410Z.json
   values: {ours: rows.0.success_%, thesis: rows.1.success_%, n: rows.0.runs, err: rows.0.grab_err_mm_p50,
            emax: rows.0.grab_err_mm_max, s0: catch.seeds.0}
   figure: "{ours:.0f} % of {n} seeded missions (grab error p50 {err:.1f} mm, max {emax:.1f} mm) vs {thesis:.0f} % for the thesis's saved-pose rule; seeds {s0}+ (disjoint from development)"
   command: python -m duav.bench docking --runs 10 --cond-runs 10 --cond-baseline-runs 5 --graph-runs 0 --jobs 2
-- what: the issue-11 conditions (moving drone 8 cm RMS, gusts 4 cm, Y move in Prey with yaw, camera 50/400 ms ±30 ms, 2 s occlusion in the thesis Y move), in-process
+- what: the issue-11 conditions (moving drone 8 cm RMS, gusts 4 cm, Y move in Prey with yaw, camera 50/400 ms ±30 ms, 2 s occlusion in the thesis Y move), in-process (measured before the grab margin went from 2σ to 2.5σ; the real-graph resilience rows are on the current margin)
   record: docking-20261216T131410Z.json
   values: {a: rows.2.success_%, b: rows.4.success_%, c: rows.6.success_%, d: rows.8.success_%, e: rows.10.success_%,
            f: rows.12.success_%, g: rows.14.success_%, fb: rows.13.success_%, rb: rows.5.success_%,
