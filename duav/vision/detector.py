@@ -326,6 +326,16 @@ def _luma(bgr: np.ndarray) -> np.ndarray:
     return 0.114 * v[..., 0] + 0.587 * v[..., 1] + 0.299 * v[..., 2]
 
 
+def _yness_f(v: np.ndarray) -> np.ndarray:
+    """Yellowness R + G - 2B of (..., 3) float64 BGR values (no conversion)."""
+    return v[..., 2] + v[..., 1] - 2.0 * v[..., 0]
+
+
+def _luma_f(v: np.ndarray) -> np.ndarray:
+    """Luma of (..., 3) float64 BGR values (no conversion; :func:`_luma`)."""
+    return 0.114 * v[..., 0] + 0.587 * v[..., 1] + 0.299 * v[..., 2]
+
+
 def _median(x: np.ndarray) -> float:
     """Median of a small 1-D array (``np.median`` without its overhead; identical values)."""
     v = np.sort(np.asarray(x, float).ravel())
@@ -540,6 +550,95 @@ def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.nda
 
 #: up to this many blobs, the ring windows are summed one by one (else integral images)
 _FEW_BLOBS = 12
+#: ... and also when the crop has at least this many pixels per blob (the integral images'
+#: cost grows with the crop, the windows' with their count)
+_WINDOW_COST_PX = 4000
+
+class _RingPrep(NamedTuple):
+    """What the ring and sub-pixel measurements of a crop's blobs share (:func:`_ring_prep`):
+    ``free01`` (h, w) 1 off every yellow blob, ``magfree`` (h, w) 1 on magenta off yellow,
+    ``sub_free`` (h, w, 3) the BGR off yellow (0 on it); ``bxs, bys, bids`` (Q,) the 2-px
+    border pixels of the blobs (outside every yellow blob) and the blob each belongs to;
+    ``cache`` the integral images, made when first needed."""
+
+    free01: np.ndarray
+    magfree: np.ndarray
+    sub_free: np.ndarray
+    bxs: np.ndarray
+    bys: np.ndarray
+    bids: np.ndarray
+    cache: dict
+
+
+def _ring_prep(sub: np.ndarray, mag: np.ndarray, yel: np.ndarray, xs: np.ndarray,
+               ys: np.ndarray, ids: np.ndarray) -> _RingPrep:
+    """The crop-wide part of the ring test for k blobs: ``sub`` (h, w, 3) BGR, ``mag`` (h, w)
+    0/255 magenta (unopened), ``yel`` (h, w) 0/255 yellow (opened: every yellow blob), the
+    blobs' pixels ``xs, ys`` (P,) and blob index ``ids`` (P,) 0..k-1.
+
+    Each blob's border is its 5 x 5 dilation off every yellow blob; a pixel within 2 px of
+    two blobs goes to the higher index (the dilation's maximum)."""
+    bh, bw = yel.shape
+    idimg = np.zeros((bh, bw), np.uint16)
+    idimg[ys, xs] = ids + 1
+    dl = cv2.dilate(idimg, _K5)
+    free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
+    bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
+    bids = dl[bys, bxs].astype(np.int64) - 1
+    free01 = free & 1
+    return _RingPrep(free01, cv2.bitwise_and(mag, free01), cv2.bitwise_and(sub, sub, mask=free),
+                     bxs, bys, bids, {})
+
+
+def _window_sums(prep: _RingPrep, st: np.ndarray, area: np.ndarray,
+                 clip: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per blob (bbox ``st`` (m, 4), ``area`` (m,)), over its ring window (the bbox grown by
+    ``ceil(0.3 sqrt(area)) + 2`` px, clipped to ``clip``): the count of pixels off yellow
+    (m,), of magenta ones among them (m,) and their BGR sum (m, 3) -- exact integer sums,
+    window by window for few blobs or a large crop (three integral images of a frame-sized
+    crop cost more than a hundred small windows), else from integral images."""
+    e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
+    wx0 = np.maximum(clip[0], st[:, 0] - e)
+    wy0 = np.maximum(clip[1], st[:, 1] - e)
+    wx1 = np.minimum(clip[2], st[:, 0] + st[:, 2] + e)
+    wy1 = np.minimum(clip[3], st[:, 1] + st[:, 3] + e)
+    h, w = prep.free01.shape
+    if len(area) <= _FEW_BLOBS or len(area) * _WINDOW_COST_PX <= h * w:
+        fm = prep.cache.get("fm")
+        if fm is None:
+            fm = prep.cache["fm"] = cv2.merge([prep.free01, prep.magfree])
+        sf = prep.sub_free
+        sums = np.array([cv2.sumElems(fm[y0:y1, x0:x1])[:2] + cv2.sumElems(sf[y0:y1, x0:x1])[:3]
+                         for x0, y0, x1, y1 in zip(wx0.tolist(), wy0.tolist(), wx1.tolist(),
+                                                   wy1.tolist(), strict=True)]).reshape(-1, 5)
+        return sums[:, 0], sums[:, 1], sums[:, 2:5]
+    if "i_free" not in prep.cache:
+        prep.cache.update(i_free=cv2.integral(prep.free01), i_mag=cv2.integral(prep.magfree),
+                          i_bgr=cv2.integral(prep.sub_free))
+
+    def box(ii: np.ndarray) -> np.ndarray:
+        return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
+
+    return box(prep.cache["i_free"]), box(prep.cache["i_mag"]), box(prep.cache["i_bgr"])
+
+
+def _coverage_centroid(aid: np.ndarray, axs: np.ndarray, ays: np.ndarray, sig: np.ndarray,
+                       bg: np.ndarray, den: np.ndarray, con_ok: np.ndarray, cx: np.ndarray,
+                       cy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coverage-weighted centroids of m blobs from their pixels and borders: ``aid, axs, ays,
+    sig`` (P,) blob index, position and signal of each pixel; ``bg, den`` (m,) the ring's level
+    and the blob's contrast over it; ``con_ok`` (m,) contrast enough. Blobs without keep their
+    ``cx, cy`` (m,). Returns (cx, cy, good) (m,) each."""
+    k = len(bg)
+    w = np.clip((sig - bg[aid]) / den[aid], 0.0, 1.0)
+    wm = np.bincount(aid, w, k)
+    wx = np.bincount(aid, w * axs, k)
+    wy = np.bincount(aid, w * ays, k)
+    good = con_ok & (wm > 0)
+    cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
+    cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
+    return cx, cy, good
+
 
 #: chromaticity tolerances of "alike" dots: the marker's own dots differ by < 0.005 in clean
 #: frames, up to 0.035 under JPEG + white-balance drift; nearby clutter by 0.018-0.025 and more
@@ -800,7 +899,6 @@ class MarkerPipeline:
             mag = _open(mag_raw, cfg.magenta_open_px)
             yel_crop = _hue_mask(hsv, cfg.yellow_h_lo, cfg.yellow_h_hi, cfg.yellow_s_min,
                                  cfg.yellow_v_min)
-            i_yel: np.ndarray | None = None
             for comp, (bx, by, bw, bh), a_reg in _regions(mag, cfg.min_region_area_px,
                                                           cfg.max_regions):
                 # the same region seen whole in an earlier candidate rectangle: done already
@@ -809,10 +907,7 @@ class MarkerPipeline:
                     continue
                 done.add(key)
                 # early rejection: too little yellow in the region's box for the marker's dots
-                if i_yel is None:
-                    i_yel = cv2.integral(cv2.bitwise_and(yel_crop, 1))
-                n_yel = int(i_yel[by + bh, bx + bw] - i_yel[by, bx + bw] - i_yel[by + bh, bx]
-                            + i_yel[by, bx])
+                n_yel = cv2.countNonZero(yel_crop[by:by + bh, bx:bx + bw])
                 if n_yel < self.marker.n_dots * cfg.dot_min_area_px:
                     if best.reason == Reason.NO_MAGENTA:
                         best = _RegionOutcome(Reason.DOT_COUNT, 0)
@@ -931,9 +1026,11 @@ class MarkerPipeline:
         rx1 = min(x1 - x0, int((st[:, 0] + st[:, 2] + e).max()))
         ry1 = min(y1 - y0, int((st[:, 1] + st[:, 3] + e).max()))
         sh = np.array([rx0, ry0, 0, 0])
+        sub, sub_mag = crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1]
+        prep = _ring_prep(sub, sub_mag, yel[ry0:ry1, rx0:rx1], xs - rx0, ys - ry0, ids)
         ring_ok, _, cx, cy, soft, mix = self._ring_subpixel(
-            crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1], yel[ry0:ry1, rx0:rx1], xs - rx0,
-            ys - ry0, ids, st - sh, area, mx, my, (0, 0, rx1 - rx0, ry1 - ry0))
+            sub, sub_mag, prep, xs - rx0, ys - ry0, ids, st - sh, area, mx, my,
+            (0, 0, rx1 - rx0, ry1 - ry0))
         cx, cy = cx + rx0, cy + ry0
         if not np.all(ring_ok):
             return None
@@ -1138,27 +1235,33 @@ class MarkerPipeline:
         dx, dy = bx - px0, by - py0
         yel_p = np.zeros((py1 - py0, px1 - px0), np.uint8)
         yel_p[dy:dy + bh, dx:dx + bw] = yel
-        ring_ok, contrast, cx, cy, soft, mix = self._ring_subpixel(
-            crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1], yel_p, xs + dx, ys + dy, ids,
-            st + np.array([dx, dy, 0, 0]), area, mx, my, (0, 0, px1 - px0, py1 - py0))
-        cx, cy = cx - dx, cy - dy
-        ok &= ring_ok
+        sub, sub_mag = crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1]
+        xs_p, ys_p, st_p = xs + dx, ys + dy, st + np.array([dx, dy, 0, 0])
+        clip = (0, 0, px1 - px0, py1 - py0)
+        prep = _ring_prep(sub, sub_mag, yel_p, xs_p, ys_p, ids)
+        # only the blobs still in the running are measured (a blob's figures do not depend on
+        # which others are: :meth:`_ring_subpixel`); the rest keep their moment centres until
+        # one is needed as an "other" blob below
+        sel = np.flatnonzero(ok)
+        cx, cy = mx + st[:, 0], my + st[:, 1]
+        contrast, soft, mix = np.zeros(k), np.zeros(k), np.zeros(k)
+        ring_ok, contrast[sel], cx[sel], cy[sel], soft[sel], mix[sel] = self._ring_subpixel(
+            sub, sub_mag, prep, xs_p, ys_p, ids, st_p, area, mx, my, clip, sel)
+        cx[sel], cy[sel] = cx[sel] - dx, cy[sel] - dy
+        ok[sel] &= ring_ok
         info = np.stack([l1, l2, failed, soft, mix], axis=1)
-        idx = np.flatnonzero(ok)
-        if len(idx) > nd_model:
-            # specks (edge colour mixing, noise) far smaller than the typical dot
-            a = area[idx]
-            idx = idx[a >= cfg.dot_min_area_frac_of_median * _median(a)]
-        if len(idx) > nd_model:
-            # background seen through the cut-out's concave parts (olive, khaki, edge mixing):
-            # far less yellow against its surroundings than the typical dot
-            c = contrast[idx]
-            idx = idx[c >= cfg.dot_min_contrast_frac_of_median * _median(c)]
+        idx = self._typical_dots(np.flatnonzero(ok), area, contrast)
         nd = len(idx)
-        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
         # yellow blobs that are not dots: none may lie on the plate once the pose is known
         big = area >= cfg.dot_min_area_frac_of_median * _median(area[idx]) \
             if nd else np.zeros(k, bool)
+        if nd >= nd_model:
+            late = np.flatnonzero(big & ~np.isin(np.arange(k), sel))
+            if late.size:  # their sub-pixel centres, as every blob's were
+                _, _, lx, ly, _, _ = self._ring_subpixel(sub, sub_mag, prep, xs_p, ys_p, ids,
+                                                         st_p, area, mx, my, clip, late)
+                cx[late], cy[late] = lx - dx, ly - dy
+        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
         if nd < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
         if nd == nd_model:
@@ -1184,119 +1287,113 @@ class MarkerPipeline:
         pool = (centres[idx], info[idx], subsets, centres[np.setdiff1d(np.flatnonzero(big), idx)])
         return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
 
-    def _ring_subpixel(self, sub: np.ndarray, mag: np.ndarray, yel: np.ndarray,
+    def _typical_dots(self, idx: np.ndarray, area: np.ndarray, contrast: np.ndarray
+                      ) -> np.ndarray:
+        """The dots ``idx`` (m,) less, when more than the marker's remain, the specks (area
+        (k,) below ``dot_min_area_frac_of_median`` x the median) and then the weak ones
+        (yellowness ``contrast`` (k,) below ``dot_min_contrast_frac_of_median`` x the
+        median)."""
+        cfg, n = self.config, self.marker.n_dots
+        if len(idx) > n:
+            # specks (edge colour mixing, noise) far smaller than the typical dot
+            a = area[idx]
+            idx = idx[a >= cfg.dot_min_area_frac_of_median * _median(a)]
+        if len(idx) > n:
+            # background seen through the cut-out's concave parts (olive, khaki, edge mixing):
+            # far less yellow against its surroundings than the typical dot
+            c = contrast[idx]
+            idx = idx[c >= cfg.dot_min_contrast_frac_of_median * _median(c)]
+        return idx
+
+    def _ring_subpixel(self, sub: np.ndarray, mag: np.ndarray, prep: _RingPrep,
                        xs: np.ndarray, ys: np.ndarray, ids: np.ndarray, st: np.ndarray,
                        area: np.ndarray, mx: np.ndarray, my: np.ndarray,
-                       clip: tuple[int, int, int, int]
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Ring test, yellowness contrast, sub-pixel centre and edge softness of k blobs.
+                       clip: tuple[int, int, int, int], sel: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                  np.ndarray]:
+        """Ring test, yellowness contrast, sub-pixel centre, edge softness and two-colour
+        disagreement of the blobs ``sel`` among k.
 
         Parameters
         ----------
-        sub : (h, w, 3) BGR; mag : (h, w) 0/255 magenta mask (unopened); yel : (h, w) 0/255
-            yellow mask (opened: every yellow blob, the k measured ones among them).
-        xs, ys, ids : (P,) pixels of the measured blobs and their blob index 0..k-1.
+        sub : (h, w, 3) BGR; mag : (h, w) 0/255 magenta mask (unopened).
+        prep : :func:`_ring_prep` of the same ``sub`` and all k blobs.
+        xs, ys, ids : (P,) pixels of the k blobs and their blob index 0..k-1.
         st : (k, 4) blob bbox (x, y, w, h); area : (k,) pixels; mx, my : (k,) moment centres
             relative to the bbox corner.
         clip : (x0, y0, x1, y1) the ring windows are clipped to (the region's box).
+        sel : (m,) the blobs measured (None: all k). A blob's figures depend only on its own
+            pixels, its 2-px border (shared border pixels go to the higher index among all
+            k, as ``prep`` assigns them) and its window: the same for any ``sel``.
 
         Returns
         -------
-        ring_ok, contrast, cx, cy, soft : (k,) each (centres in ``sub``'s pixels).
+        ring_ok, contrast, cx, cy, soft, mix : (m,) each (centres in ``sub``'s pixels).
         """
+        if sel is not None:
+            lut = np.full(len(area), -1, np.int64)
+            lut[sel] = np.arange(len(sel))
+            pid, bid = lut[ids], lut[prep.bids]
+            keep, bkeep = pid >= 0, bid >= 0
+            xs, ys, ids = xs[keep], ys[keep], pid[keep]
+            bxs, bys, bids = prep.bxs[bkeep], prep.bys[bkeep], bid[bkeep]
+            st, area, mx, my = st[sel], area[sel], mx[sel], my[sel]
+        else:
+            bxs, bys, bids = prep.bxs, prep.bys, prep.bids
         cfg = self.config
         k = len(area)
-        bh, bw = yel.shape
-        # each blob's 2-px border outside every yellow blob ("inner ring": the sub-pixel zone)
-        idimg = np.zeros((bh, bw), np.uint16)
-        idimg[ys, xs] = ids + 1
-        dl = cv2.dilate(idimg, _K5)
-        free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
-        bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
-        bids = dl[bys, bxs].astype(np.int64) - 1
-        # ring = window (bbox + e) minus the blob's 2-px dilation minus all yellow: box sums of
-        # integral images minus the border's share
-        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
-        wx0 = np.maximum(clip[0], st[:, 0] - e)
-        wy0 = np.maximum(clip[1], st[:, 1] - e)
-        wx1 = np.minimum(clip[2], st[:, 0] + st[:, 2] + e)
-        wy1 = np.minimum(clip[3], st[:, 1] + st[:, 3] + e)
-        free01 = free & 1
-        magfree = cv2.bitwise_and(mag, free01)
-        sub_free = cv2.bitwise_and(sub, sub, mask=free)
-        if k <= _FEW_BLOBS:
-            # few blobs (tracking): each window summed on its own (exact integer sums, as the
-            # integral images give)
-            fm = cv2.merge([free01, magfree])
-            sums = np.array([cv2.sumElems(fm[y0:y1, x0:x1])[:2]
-                             + cv2.sumElems(sub_free[y0:y1, x0:x1])[:3]
-                             for x0, y0, x1, y1 in zip(wx0.tolist(), wy0.tolist(),
-                                                       wx1.tolist(), wy1.tolist(), strict=True)])
-            s_free, s_mag, bgr_box = sums[:, 0], sums[:, 1], sums[:, 2:5]
-        else:
-            i_free = cv2.integral(free01)
-            i_mag = cv2.integral(magfree)
-            i_bgr = cv2.integral(sub_free)
-
-            def box(ii: np.ndarray) -> np.ndarray:
-                return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
-
-            s_free, s_mag, bgr_box = box(i_free), box(i_mag), box(i_bgr)  # (k,), (k,), (k, 3)
+        s_free, s_mag, bgr_box = _window_sums(prep, st, area, clip)
         b_mag = mag[bys, bxs] & 1
         nring = s_free - np.bincount(bids, minlength=k)
         mring = s_mag - np.bincount(bids, b_mag, k)
         ring_ok = (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
         # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
-        px_y = _yness(sub[ys, xs])
-        bd_y = _yness(sub[bys, bxs])
+        px_v = sub[ys, xs].astype(np.float64)  # (P, 3), gathered once for both signals
+        bd_v = sub[bys, bxs].astype(np.float64)
+        px_y, bd_y = _yness_f(px_v), _yness_f(bd_v)
         s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
         s_fg = np.bincount(ids, px_y, k) / area
         contrast = s_fg - s_bg
         cx = mx + st[:, 0]
         cy = my + st[:, 1]
         mix = np.zeros(k)
-        if cfg.subpixel:
-            # coverage-weighted centroid: a colour signal normalised between the ring's
-            # (magenta) and the blob's (yellow) level = each pixel's yellow coverage (exact
-            # under linear colour mixing: anti-aliasing, blur); first moment over blob + 2-px
-            # border. Luma by default: a webcam's JPEG/MJPEG keeps luma at full resolution but
-            # subsamples and shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
-            if cfg.subpixel_signal == "luma":
-                px_s, bd_s = _luma(sub[ys, xs]), _luma(sub[bys, bxs])
-                bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
-                con_s = np.bincount(ids, px_s, k) / area - bg_s
-                thr = 8.0
-            else:
-                px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
-            con_ok = (contrast >= 20.0) & (con_s >= thr)
-            den = np.where(con_ok, con_s, np.inf)
-            aid = np.concatenate([ids, bids])
-            ay = np.concatenate([px_s, bd_s])
-            w = np.clip((ay - bg_s[aid]) / den[aid], 0.0, 1.0)
-            wm = np.bincount(aid, w, k)
-            wx = np.bincount(aid, w * np.concatenate([xs, bxs]), k)
-            wy = np.bincount(aid, w * np.concatenate([ys, bys]), k)
-            good = con_ok & (wm > 0)
-            cx = np.where(good, wx / np.where(good, wm, 1.0), cx)
-            cy = np.where(good, wy / np.where(good, wm, 1.0), cy)
-            if cfg.subpixel_signal == "luma":
-                # the same centroid from the yellowness: under the two-colour mixing the
-                # coverage assumes (plate and dot) both signals are linear in it and the two
-                # centroids agree; a third colour in the window (the background blurred over
-                # the plate's rim, a shadow) moves them apart
-                wy_ = np.clip((np.concatenate([px_y, bd_y]) - s_bg[aid])
-                              / np.where(con_ok, contrast, np.inf)[aid], 0.0, 1.0)
-                my_ = np.bincount(aid, wy_, k)
-                gy = good & (my_ > 0)
-                my_ = np.where(gy, my_, 1.0)
-                mix = np.where(gy, np.hypot(
-                    np.bincount(aid, wy_ * np.concatenate([xs, bxs]), k) / my_ - cx,
-                    np.bincount(aid, wy_ * np.concatenate([ys, bys]), k) / my_ - cy), 0.0)
+        if not cfg.subpixel:
+            return ring_ok, contrast, cx, cy, np.zeros(k), mix
+        # coverage-weighted centroid: a colour signal normalised between the ring's (magenta)
+        # and the blob's (yellow) level = each pixel's yellow coverage (exact under linear
+        # colour mixing: anti-aliasing, blur); first moment over blob + 2-px border. Luma by
+        # default: a webcam's JPEG/MJPEG keeps luma at full resolution but subsamples and
+        # shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
+        if cfg.subpixel_signal == "luma":
+            px_s, bd_s = _luma_f(px_v), _luma_f(bd_v)
+            bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
+            con_s = np.bincount(ids, px_s, k) / area - bg_s
+            thr = 8.0
+        else:
+            px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+        con_ok = (contrast >= 20.0) & (con_s >= thr)
+        den = np.where(con_ok, con_s, np.inf)
+        aid = np.concatenate([ids, bids])
+        axs, ays = np.concatenate([xs, bxs]), np.concatenate([ys, bys])
+        cx, cy, good = _coverage_centroid(aid, axs, ays, np.concatenate([px_s, bd_s]), bg_s,
+                                          den, con_ok, cx, cy)
+        if cfg.subpixel_signal == "luma":
+            # the same centroid from the yellowness: under the two-colour mixing the coverage
+            # assumes (plate and dot) both signals are linear in it and the two centroids
+            # agree; a third colour in the window (the background blurred over the plate's
+            # rim, a shadow) moves them apart
+            wy_ = np.clip((np.concatenate([px_y, bd_y]) - s_bg[aid])
+                          / np.where(con_ok, contrast, np.inf)[aid], 0.0, 1.0)
+            my_ = np.bincount(aid, wy_, k)
+            gy = good & (my_ > 0)
+            my_ = np.where(gy, my_, 1.0)
+            mix = np.where(gy, np.hypot(np.bincount(aid, wy_ * axs, k) / my_ - cx,
+                                        np.bincount(aid, wy_ * ays, k) / my_ - cy), 0.0)
         # per blob, carried with its centre: second moments, failed surround rays, and the
         # yellow coverage in the 2-px border outside the thresholded blob per px of its
         # perimeter (edge softness [px]: small when sharp, more under blur / compression)
         soft = np.bincount(bids, np.clip((bd_s - bg_s[bids]) / den[bids], 0.0, 1.0), k) \
-            / (2.0 * np.sqrt(math.pi * area)) if cfg.subpixel else np.zeros(k)
+            / (2.0 * np.sqrt(math.pi * area))
         return ring_ok, contrast, cx, cy, soft, mix
 
     def _layout_err(self, sets_px: np.ndarray) -> np.ndarray:
