@@ -684,20 +684,16 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
             free[ar, j] = False
             if grow == "group":
                 cost += d[j]
-    seen: set[tuple[int, ...]] = set()
-    groups: list[tuple[float, np.ndarray]] = []
-    for i in range(k):
-        for m in range(2):
-            if not valid[m, i]:
-                continue
-            key = tuple(sorted(chosen[m, i].tolist()))
-            if key in seen:
-                continue
-            seen.add(key)
-            g = np.array(key)
-            groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
-    groups.sort(key=lambda t: t[0])
-    return [g for _, g in groups[:max_groups]]
+    # the distinct groups (sorted members) in the order seed 0 "seed", seed 0 "group", seed 1
+    # ...; most compact first (a stable sort: ties keep that order)
+    cand = np.sort(chosen.transpose(1, 0, 2)[valid.T], axis=1)  # (G, n)
+    if len(cand) == 0:
+        return []
+    _, first = np.unique(cand, axis=0, return_index=True)
+    cand = cand[np.sort(first)]
+    score = d[cand[:, :, None], cand[:, None, :]].reshape(len(cand), -1).sum(axis=1) \
+        / r[cand].mean(axis=1)
+    return list(cand[np.argsort(score, kind="stable")[:max_groups]])
 
 
 def _inside_quad(q: np.ndarray, p: np.ndarray, margin: float) -> np.ndarray:
