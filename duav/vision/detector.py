@@ -783,6 +783,9 @@ class MarkerPipeline:
         self._aruco: cv2.aruco.ArucoDetector | None = None
         self._magenta_without_dots = False
         self._tracking = False
+        #: measure every blob of a region (rings, sub-pixel centres), not only those still in
+        #: the running: the same outputs, slower (kept for the equivalence test)
+        self._measure_all = False
         self._dot_outline_m = self.marker.dot_outline_m(32)  # (N, 32, 3)
         self._outline_and_centres_m = np.vstack([self._dot_outline_m.reshape(-1, 3),
                                                  self.marker.dots_m])
@@ -1238,7 +1241,7 @@ class MarkerPipeline:
         # only the blobs still in the running are measured (a blob's figures do not depend on
         # which others are: :meth:`_ring_subpixel`); the rest keep their moment centres until
         # one is needed as an "other" blob below
-        sel = np.flatnonzero(ok)
+        sel = np.arange(k) if self._measure_all else np.flatnonzero(ok)
         cx, cy = mx + st[:, 0], my + st[:, 1]
         contrast, soft, mix = np.zeros(k), np.zeros(k), np.zeros(k)
         ring_ok, contrast[sel], cx[sel], cy[sel], soft[sel], mix[sel] = self._ring_subpixel(

@@ -1,0 +1,180 @@
+"""Issue 14 item 4 (speed) changes nothing the detector reports.
+
+The faster mechanisms against the ones they replaced, on seeded bench-style frames (every
+webcam condition of the vision bench, marker-free clutter, tracked sequences with a grazed
+dot):
+
+* a region's rings and sub-pixel centres measured only for the blobs still in the running
+  (and late for the large "other" blobs) against every blob measured
+  (``MarkerPipeline._measure_all``), the ring windows summed one by one on large crops against
+  integral images (``_WINDOW_COST_PX``): the same ok/refused decision, reason, dot count,
+  search region, pose, covariance and per-dot info on every frame;
+* :func:`duav.vision.detector._dot_groups` (whole-array selection of the distinct groups)
+  against the per-seed loop it replaced, on seeded random dot sets: the same groups in the
+  same order.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from duav.bench.vision import _blur_end, _graze_one_dot, _pose, webcam_condition_list
+from duav.geometry import exp_se3
+from duav.sim.camera import RenderConfig, Renderer
+from duav.vision import detector
+from duav.vision.detector import MarkerPipeline, VisionConfig
+
+
+def _frames(cam, marker) -> list[list[np.ndarray]]:
+    """Sequences of frames: single frames of each (f) condition and of marker-free clutter
+    (sequences of one), and two tracked sequences (the last frame of one with a grazed dot)."""
+    seqs: list[list[np.ndarray]] = []
+    for k, (_name, rcfg, (lo, hi), extra) in enumerate(webcam_condition_list()):
+        rng = np.random.default_rng([77, k])
+        r = Renderer(rcfg, cam, marker)
+        for _ in range(2):
+            T = _pose(rng, lo, hi, 45.0)
+            T1 = _blur_end(T, extra["blur"], cam.fx, rng) if "blur" in extra else None
+            occ = [_graze_one_dot(r, T, rng)] if extra.get("graze") else []
+            seqs.append([r.render(T, T1, occluders=occ).copy()])
+    rc = Renderer(RenderConfig(scene="distractors", seed=77, n_distractors=80), cam, marker)
+    seqs += [[rc.render(None).copy()] for _ in range(3)]
+    for seed in (41, 42):
+        r = Renderer(RenderConfig(scene="distractors" if seed == 42 else "office", seed=seed,
+                                  plate_clutter=4 if seed == 42 else 0), cam, marker)
+        rng = np.random.default_rng(seed)
+        T = _pose(rng, 0.35, 1.0, 35.0)
+        step = exp_se3(np.concatenate([rng.uniform(-1, 1, 3) * math.radians(40.0) / 30.0,
+                                       rng.uniform(-1, 1, 3) * 0.3 / 30.0 / math.sqrt(3)]))
+        seq = []
+        for j in range(6):
+            occ = [_graze_one_dot(r, T, rng)] if seed == 41 and j == 5 else []
+            seq.append(r.render(T, occluders=occ).copy())
+            T = T @ step
+        seqs.append(seq)
+    return seqs
+
+
+def _run(det: MarkerPipeline, seqs: list[list[np.ndarray]]) -> tuple[list, list]:
+    """The results of every frame and the outcome of every magenta region examined."""
+    regions = []
+    region = det._region
+
+    def recording(*args):
+        regions.append(region(*args))
+        return regions[-1]
+
+    det._region = recording  # the instance's own attribute: the method it wraps unchanged
+    out = []
+    for seq in seqs:
+        det.reset_tracking()
+        out += [det.process(img) for img in seq]
+    return out, regions
+
+
+def _same_arrays(a: list, b: list) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+
+
+def _same_regions(got: list, expected: list) -> None:
+    """Region by region: the same dot count, candidate sets, other blobs, dot info, pool."""
+    assert len(got) == len(expected)
+    n_others = 0
+    for a, b in zip(got, expected, strict=True):
+        assert (a.reason, a.n_dots) == (b.reason, b.n_dots)
+        for f in ("centres_px", "others_px", "dot_info"):
+            _same_arrays(getattr(a, f), getattr(b, f))
+        n_others += sum(len(o) for o in a.others_px)
+        assert (a.pool is None) == (b.pool is None)
+        if a.pool is not None:
+            _same_arrays([a.pool[0], a.pool[1], a.pool[3]], [b.pool[0], b.pool[1], b.pool[3]])
+            _same_arrays(a.pool[2], b.pool[2])
+    assert n_others > 0  # the other blobs' sub-pixel centres are compared, not only dots
+
+
+def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypatch):
+    seqs = _frames(cam, marker)
+    ref = MarkerPipeline(VisionConfig(), cam, marker)
+    ref._measure_all = True
+    with monkeypatch.context() as mp:
+        mp.setattr(detector, "_WINDOW_COST_PX", 10 ** 12)  # integral images past 12 blobs
+        expected, reg_expected = _run(ref, seqs)
+    got, reg_got = _run(MarkerPipeline(VisionConfig(), cam, marker), seqs)
+    _same_regions(reg_got, reg_expected)
+    assert len(got) == len(expected) == sum(map(len, seqs))
+    n_ok = 0
+    for a, b in zip(got, expected, strict=True):
+        assert (a.ok, a.reason, a.n_dots, a.roi) == (b.ok, b.reason, b.n_dots, b.roi)
+        assert (a.c_T_m is None) == (b.c_T_m is None)
+        if a.c_T_m is None:
+            continue
+        n_ok += a.ok
+        np.testing.assert_allclose(a.c_T_m, b.c_T_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.image_points, b.image_points, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.cov, b.cov, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(a.extra["dot_info"], b.extra["dot_info"], rtol=0, atol=1e-9)
+    # the frames exercise both outcomes and the marker-free path (no pose at all)
+    assert 10 <= n_ok < len(got)
+    assert sum(r.c_T_m is None for r in got) >= 3
+
+
+def _dot_groups_loop(c, r, ring_bgr, n, max_groups, chroma_tol):
+    """The per-seed loop _dot_groups used before (the growth itself unchanged)."""
+    k = len(c)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    rmax = np.maximum(r[:, None], r[None])
+    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
+             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
+             & (d < 24.0 * rmax))
+    ar = np.arange(k)
+    chosen = np.empty((2, k, n), np.int64)
+    valid = np.ones((2, k), bool)
+    for m, grow in enumerate(("seed", "group")):
+        free = alike.copy()
+        free[ar, ar] = False
+        cost = d.copy()
+        chosen[m, :, 0] = ar
+        for step in range(1, n):
+            valid[m] &= free.any(axis=1)
+            j = np.argmin(np.where(free, cost, np.inf), axis=1)
+            chosen[m, :, step] = j
+            free &= alike[j]
+            free[ar, j] = False
+            if grow == "group":
+                cost += d[j]
+    seen, groups = set(), []
+    for i in range(k):
+        for m in range(2):
+            if not valid[m, i]:
+                continue
+            key = tuple(sorted(chosen[m, i].tolist()))
+            if key in seen:
+                continue
+            seen.add(key)
+            g = np.array(key)
+            groups.append((float(d[np.ix_(g, g)].sum() / np.mean(r[g])), g))
+    groups.sort(key=lambda t: t[0])
+    return [g for _, g in groups[:max_groups]]
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_dot_groups_are_the_loops_groups_in_its_order(seed):
+    rng = np.random.default_rng(seed)
+    n_groups = 0
+    for trial in range(60):
+        k = int(rng.integers(9, 100))
+        c = rng.uniform(0, rng.uniform(60, 1200), (k, 2))
+        r = rng.uniform(2, rng.uniform(2.5, 12), k)
+        ring = rng.uniform(50, 255, (k, 3)) if trial % 3 else np.ones((k, 3))
+        for tol in (0.025, 0.035, math.inf):
+            want = _dot_groups_loop(c, r, ring, 8, 12, tol)
+            got = detector._dot_groups(c, r, ring, 8, 12, tol)
+            assert len(got) == len(want)
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w)
+            n_groups += len(got)
+    assert n_groups > 100  # the draws form groups, not only empty lists
