@@ -381,6 +381,19 @@ def _labels(mask: np.ndarray) -> tuple[int, np.ndarray]:
     return cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
 
 
+def _component_at(mask: np.ndarray, x: int, y: int) -> np.ndarray | None:
+    """The 8-connected component of the 0/255 ``mask`` (h, w) holding pixel (x, y), as a 0/255
+    mask (h, w) (the component a labelling gives that pixel), or None when (x, y) is 0. A
+    flood fill: its cost is the component's, not the mask's."""
+    if mask[y, x] == 0:
+        return None
+    h, w = mask.shape
+    fill = np.zeros((h + 2, w + 2), np.uint8)
+    cv2.floodFill(mask, fill, (x, y), 255, 0, 0,
+                  8 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (255 << 8))
+    return fill[1:-1, 1:-1]
+
+
 def _nonzero_xy(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(xs, ys) int64 of the non-zero pixels of a single-channel image (``cv2.findNonZero``)."""
     pts = cv2.findNonZero(mask)
@@ -981,10 +994,9 @@ class MarkerPipeline:
         oi, oj = int(round(float(o[1]))), int(round(float(o[0])))
         if not (0 <= oi < y1 - y0 and 0 <= oj < x1 - x0):
             return None
-        _, lab_m = _labels(_open(mag, cfg.magenta_open_px))
-        if lab_m[oi, oj] == 0:
+        comp = _component_at(_open(mag, cfg.magenta_open_px), oj, oi)
+        if comp is None:
             return None
-        comp = cv2.compare(lab_m, int(lab_m[oi, oj]), cv2.CMP_EQ)
         contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         hull = cv2.convexHull(np.vstack(contours))
         bx, by, bw, bh = cv2.boundingRect(hull)
@@ -1001,8 +1013,8 @@ class MarkerPipeline:
         kl = np.flatnonzero(bl.keep)  # label - 1
         if len(kl) < nd:
             return None
-        cm = np.stack([np.add.reduceat(bl.xs, bl.starts)[kl] / bl.area[kl],
-                       np.add.reduceat(bl.ys, bl.starts)[kl] / bl.area[kl]], axis=1) + (x0, y0)
+        sx, sy = np.add.reduceat(bl.xs, bl.starts), np.add.reduceat(bl.ys, bl.starts)
+        cm = np.stack([sx[kl] / bl.area[kl], sy[kl] / bl.area[kl]], axis=1) + (x0, y0)
         d2 = pred[:, None, :] - cm[None, :, :]
         d2 = d2[..., 0] ** 2 + d2[..., 1] ** 2  # (model dot, kept blob)
         j = np.argmin(d2, axis=1)
@@ -1036,10 +1048,10 @@ class MarkerPipeline:
         info = np.stack([l1, l2, failed, soft, mix], axis=1)
         centres = np.stack([cx + x0, cy + y0], axis=1)  # model order
         # the crop's other yellow blobs as large as the general path's "big" ones
-        big = np.flatnonzero(bl.keep & (bl.area >= cfg.dot_min_area_frac_of_median * _median(area)))
-        big = big[~np.isin(big, labs)]  # not one of the model dots
-        others = np.stack([np.add.reduceat(bl.xs, bl.starts)[big] / bl.area[big] + x0,
-                           np.add.reduceat(bl.ys, bl.starts)[big] / bl.area[big] + y0], axis=1) \
+        is_big = bl.keep & (bl.area >= cfg.dot_min_area_frac_of_median * _median(area))
+        is_big[labs] = False  # not one of the model dots
+        big = np.flatnonzero(is_big)
+        others = np.stack([sx[big] / bl.area[big] + x0, sy[big] / bl.area[big] + y0], axis=1) \
             if big.size else np.zeros((0, 2))
         rect = (x0, y0, x1 - x0, y1 - y0)
         self._tracking = True

@@ -178,3 +178,25 @@ def test_dot_groups_are_the_loops_groups_in_its_order(seed):
                 np.testing.assert_array_equal(g, w)
             n_groups += len(got)
     assert n_groups > 100  # the draws form groups, not only empty lists
+
+
+def test_component_at_is_the_labelled_component(seed=5):
+    """The tracked path's flood fill of the plate's magenta component against labelling."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    n_hit = 0
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(20, 200, 2))
+        mask = np.where(rng.random((h, w)) < rng.uniform(0.5, 0.85), 255, 0).astype(np.uint8)
+        mask = detector._open(mask, 2)
+        _, lab = cv2.connectedComponents(mask, connectivity=8)
+        for _ in range(5):
+            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+            comp = detector._component_at(mask, x, y)
+            if lab[y, x] == 0:
+                assert comp is None
+                continue
+            n_hit += 1
+            np.testing.assert_array_equal(comp, np.where(lab == lab[y, x], 255, 0))
+    assert n_hit > 60  # most draws land on a component
