@@ -37,7 +37,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal, NamedTuple
@@ -525,6 +525,25 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
         yield comp, (x, y, w, h), int(area[lab])
 
 
+class _LazyPoints:
+    """(M, 2) distorted px made on first use (:meth:`MarkerPipeline._region`'s other yellow
+    blobs: their sub-pixel centres are measured only when a pose reaches the plate test)."""
+
+    def __init__(self, make: Callable[[], np.ndarray]) -> None:
+        self._make = make
+        self._pts: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        if self._pts is None:
+            self._pts = self._make()
+        return self._pts
+
+
+def _points(p: np.ndarray | _LazyPoints) -> np.ndarray:
+    """The (M, 2) points of an array or a :class:`_LazyPoints`."""
+    return p() if isinstance(p, _LazyPoints) else p
+
+
 @dataclass
 class _RegionOutcome:
     reason: Reason
@@ -532,12 +551,12 @@ class _RegionOutcome:
     #: candidate dot sets, each (8, 2) distorted px, best first
     centres_px: list[np.ndarray] = field(default_factory=list)
     #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
-    others_px: list[np.ndarray] = field(default_factory=list)
+    others_px: list[_LazyPoints] = field(default_factory=list)
     #: per set: (8, 4) blob info (:data:`DOT_INFO`)
     dot_info: list[np.ndarray] = field(default_factory=list)
     #: more dots than the marker's: (pool centres (k, 2), pool info (k, 4), pool index of each
     #: set (8,), (M, 2) the region's other yellow blobs) for :func:`_swap_groups`
-    pool: tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray] | None = None
+    pool: tuple[np.ndarray, np.ndarray, list[np.ndarray], _LazyPoints] | None = None
 
 
 def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -1060,8 +1079,9 @@ class MarkerPipeline:
         return res if res.ok else None
 
     def _candidate_sets(self, out: _RegionOutcome
-                        ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """(centres (8, 2), others (M, 2), info (8, 4)) of a region's candidate dot sets: the
+                        ) -> Iterator[tuple[np.ndarray, _LazyPoints, np.ndarray]]:
+        """(centres (8, 2), others (M, 2) made on use, info (8, 4)) of a region's candidate
+        dot sets: the
         groups found, then (more dots than the marker's, every group refused) their
         single-swap variants (:func:`_swap_groups`)."""
         yield from zip(out.centres_px, out.others_px, out.dot_info, strict=True)
@@ -1070,13 +1090,17 @@ class MarkerPipeline:
         c, info, tried, rest = out.pool
         r = 2.0 * np.sqrt(np.maximum(info[:, 0], 0.0))
         done = [np.sort(g) for g in tried]
+
+        def others(v: np.ndarray) -> _LazyPoints:
+            return _LazyPoints(lambda: np.vstack([rest(), np.delete(c, v, axis=0)]))
+
         if self.config.group_swaps:
             for v in _swap_groups(c, r, tried, self.marker.n_dots):
                 done.append(v)
-                yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
+                yield c[v], others(v), info[v]
         if self.config.layout_groups and not tried:
             for v in self._layout_groups(c, r, done):
-                yield c[v], np.vstack([rest, np.delete(c, v, axis=0)]), info[v]
+                yield c[v], others(v), info[v]
 
     def _layout_groups(self, c: np.ndarray, r: np.ndarray, tried: list[np.ndarray],
                        max_sets: int = 8) -> list[np.ndarray]:
@@ -1191,8 +1215,10 @@ class MarkerPipeline:
         """Yellow dots inside one magenta region (bbox in crop coordinates).
 
         Every blob test is computed for all blobs at once: second moments and yellowness from
-        the blobs' pixel lists (``np.bincount``), ring sums from integral images, the 2-px
-        border of each blob from a dilated label image."""
+        the blobs' pixel lists (``np.bincount``), ring sums window by window or from integral
+        images, the 2-px border of each blob from a dilated label image; the ring and
+        sub-pixel work only for the blobs the cheaper tests left (:meth:`_measure_blobs`), and
+        for the other large blobs when a pose first needs them (:class:`_LazyPoints`)."""
         cfg = self.config
         nd_model = self.marker.n_dots
         bx, by, bw, bh = bbox
@@ -1235,49 +1261,35 @@ class MarkerPipeline:
                              axis=1)
             if not self._any_layout_like(c_mom[ok], 2.0 * np.sqrt(l1[ok])):
                 return _RegionOutcome(Reason.ORDERING_AMBIGUOUS, int(np.count_nonzero(ok)))
-        # the ring windows (up to ceil(0.3 sqrt(area)) + 2 px beyond a blob's box) see the
-        # candidate crop around the region's box, not the box alone: a dot near the plate's
-        # rim has the same surroundings whatever else is magenta nearby (the lean tracked
-        # path measures it in its own crop: the same pixels)
-        pad = int(np.ceil(0.3 * np.sqrt(area.max()))) + 2
-        px0, py0 = max(0, bx - pad), max(0, by - pad)
-        px1 = min(crop.shape[1], bx + bw + pad)
-        py1 = min(crop.shape[0], by + bh + pad)
-        dx, dy = bx - px0, by - py0
-        yel_p = np.zeros((py1 - py0, px1 - px0), np.uint8)
-        yel_p[dy:dy + bh, dx:dx + bw] = yel
-        sub, sub_mag = crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1]
-        xs_p, ys_p, st_p = xs + dx, ys + dy, st + np.array([dx, dy, 0, 0])
-        clip = (0, 0, px1 - px0, py1 - py0)
-        prep = _ring_prep(sub, sub_mag, yel_p, xs_p, ys_p, ids)
-        # only the blobs still in the running are measured (a blob's figures do not depend on
-        # which others are: :meth:`_ring_subpixel`); the rest keep their moment centres until
-        # one is needed as an "other" blob below
         sel = np.arange(k) if self._measure_all else np.flatnonzero(ok)
-        cx, cy = mx + st[:, 0], my + st[:, 1]
-        contrast, soft, mix = np.zeros(k), np.zeros(k), np.zeros(k)
-        ring_ok, contrast[sel], cx[sel], cy[sel], soft[sel], mix[sel] = self._ring_subpixel(
-            sub, sub_mag, prep, xs_p, ys_p, ids, st_p, area, mx, my, clip, sel)
-        cx[sel], cy[sel] = cx[sel] - dx, cy[sel] - dy
+        contrast, cx, cy, soft, mix, ring_ok, measure = self._measure_blobs(
+            crop, mag_raw, yel, (bx, by, bw, bh), xs, ys, ids, st, area, mx, my, sel)
         ok[sel] &= ring_ok
         info = np.stack([l1, l2, failed, soft, mix], axis=1)
         idx = self._typical_dots(np.flatnonzero(ok), area, contrast)
         nd = len(idx)
-        # yellow blobs that are not dots: none may lie on the plate once the pose is known
-        big = area >= cfg.dot_min_area_frac_of_median * _median(area[idx]) \
-            if nd else np.zeros(k, bool)
-        if nd >= nd_model:
-            late = np.flatnonzero(big & ~np.isin(np.arange(k), sel))
-            if late.size:  # their sub-pixel centres, as every blob's were
-                _, _, lx, ly, _, _ = self._ring_subpixel(sub, sub_mag, prep, xs_p, ys_p, ids,
-                                                         st_p, area, mx, my, clip, late)
-                cx[late], cy[late] = lx - dx, ly - dy
-        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
         if nd < nd_model:
             return _RegionOutcome(Reason.DOT_COUNT, nd)
+        # yellow blobs that are not dots: none may lie on the plate once the pose is known.
+        # Their sub-pixel centres (those not measured yet) are measured when a pose first
+        # reaches that test (most candidate sets in clutter are refused before it)
+        big = np.flatnonzero(area >= cfg.dot_min_area_frac_of_median * _median(area[idx]))
+        centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
+        pending = [np.setdiff1d(big, sel)]  # big blobs whose centres are moment centres yet
+
+        def resolved() -> np.ndarray:
+            late, pending[0] = pending[0], pending[0][:0]
+            if late.size:
+                lx, ly = measure(late)
+                centres[late] = np.stack([lx + bx + origin[0], ly + by + origin[1]], axis=1)
+            return centres
+
+        def others_of(members: np.ndarray) -> _LazyPoints:
+            rows = np.setdiff1d(big, members)
+            return _LazyPoints(lambda: resolved()[rows])
+
         if nd == nd_model:
-            rest = np.setdiff1d(np.flatnonzero(big), idx)
-            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [centres[rest]],
+            return _RegionOutcome(Reason.DOT_COUNT, nd, [centres[idx]], [others_of(idx)],
                                   [info[idx]])
         # more dots than the marker has (marker-coloured clutter touching the plate): groups
         # of 8 alike dots (size, colour around them) close enough to be one marker
@@ -1290,13 +1302,58 @@ class MarkerPipeline:
                 if tuple(g) not in seen:
                     seen.add(tuple(g))
                     subsets.append(g)
-        sets, others, infos = [], [], []
-        for g in subsets:
-            sets.append(centres[idx[g]])
-            infos.append(info[idx[g]])
-            others.append(centres[np.setdiff1d(np.flatnonzero(big), idx[g])])
-        pool = (centres[idx], info[idx], subsets, centres[np.setdiff1d(np.flatnonzero(big), idx)])
+        sets = [centres[idx[g]] for g in subsets]
+        infos = [info[idx[g]] for g in subsets]
+        others = [others_of(idx[g]) for g in subsets]
+        pool = (centres[idx], info[idx], subsets, others_of(idx))
         return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
+
+    def _measure_blobs(self, crop: np.ndarray, mag_raw: np.ndarray, yel: np.ndarray,
+                       bbox: tuple[int, int, int, int], xs: np.ndarray, ys: np.ndarray,
+                       ids: np.ndarray, st: np.ndarray, area: np.ndarray, mx: np.ndarray,
+                       my: np.ndarray, sel: np.ndarray) -> tuple:
+        """Rings and sub-pixel centres of the blobs ``sel`` of a region (:meth:`_region`'s
+        k blobs, box-relative pixels ``xs, ys, ids`` (P,), boxes ``st`` (k, 4), ``area, mx,
+        my`` (k,); the region's box ``bbox`` in the crop, ``yel`` (bh, bw) its yellow).
+
+        Returns
+        -------
+        contrast, cx, cy, soft, mix : (k,) (box-relative centres; the blobs not in ``sel``:
+            zero, moment centres); ring_ok : (len(sel),); measure : ``f(rows) -> (cx, cy)``
+            the box-relative sub-pixel centres of more blobs (the same as if in ``sel``).
+
+        The ring windows (up to ceil(0.3 sqrt(area)) + 2 px beyond a blob's box) see the
+        candidate crop around the region's box, not the box alone: a dot near the plate's rim
+        has the same surroundings whatever else is magenta nearby (the lean tracked path
+        measures it in its own crop: the same pixels). Only the blobs still in the running
+        are measured at first: a blob's figures do not depend on which others are
+        (:meth:`_ring_subpixel`).
+        """
+        bx, by, bw, bh = bbox
+        k = len(area)
+        pad = int(np.ceil(0.3 * np.sqrt(area.max()))) + 2
+        px0, py0 = max(0, bx - pad), max(0, by - pad)
+        px1 = min(crop.shape[1], bx + bw + pad)
+        py1 = min(crop.shape[0], by + bh + pad)
+        dx, dy = bx - px0, by - py0
+        yel_p = np.zeros((py1 - py0, px1 - px0), np.uint8)
+        yel_p[dy:dy + bh, dx:dx + bw] = yel
+        sub, sub_mag = crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1]
+        xs_p, ys_p, st_p = xs + dx, ys + dy, st + np.array([dx, dy, 0, 0])
+        clip = (0, 0, px1 - px0, py1 - py0)
+        prep = _ring_prep(sub, sub_mag, yel_p, xs_p, ys_p, ids)
+        cx, cy = mx + st[:, 0], my + st[:, 1]
+        contrast, soft, mix = np.zeros(k), np.zeros(k), np.zeros(k)
+        ring_ok, contrast[sel], cx[sel], cy[sel], soft[sel], mix[sel] = self._ring_subpixel(
+            sub, sub_mag, prep, xs_p, ys_p, ids, st_p, area, mx, my, clip, sel)
+        cx[sel], cy[sel] = cx[sel] - dx, cy[sel] - dy
+
+        def measure(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            _, _, lx, ly, _, _ = self._ring_subpixel(sub, sub_mag, prep, xs_p, ys_p, ids, st_p,
+                                                     area, mx, my, clip, rows)
+            return lx - dx, ly - dy
+
+        return contrast, cx, cy, soft, mix, ring_ok, measure
 
     def _typical_dots(self, idx: np.ndarray, area: np.ndarray, contrast: np.ndarray
                       ) -> np.ndarray:
@@ -1495,7 +1552,8 @@ class MarkerPipeline:
 
     # ------------------------------------------------------------------ pose
     def _pose(self, centres_px: np.ndarray, roi: tuple[int, int, int, int] | None,
-              others_px: np.ndarray | None = None, info: np.ndarray | None = None
+              others_px: np.ndarray | _LazyPoints | None = None,
+              info: np.ndarray | None = None
               ) -> MarkerResult:
         cfg, m, K = self.config, self.marker, self._K
         uv = self.camera.undistort_px(centres_px)
@@ -1537,7 +1595,8 @@ class MarkerPipeline:
 
     def _finish(self, T0: np.ndarray, p_m: np.ndarray, uv_o: np.ndarray, pts: np.ndarray,
                 roi: tuple[int, int, int, int] | None, n: int,
-                others_px: np.ndarray | None = None, info: np.ndarray | None = None,
+                others_px: np.ndarray | _LazyPoints | None = None,
+                info: np.ndarray | None = None,
                 seeded: bool = False) -> MarkerResult:
         """Refine, attach the covariance, gate. ``info`` (N, 3) per dot in model order: blob
         second moments l1 >= l2 [px^2] and failed surround rays (None: tag corners, a fixed
@@ -1601,7 +1660,7 @@ class MarkerPipeline:
                 or math.sqrt(float(d[3:].sum())) > cfg.max_pos_std_m
                 or math.sqrt(float(d[:3].sum())) > cfg.max_rot_std_rad):
             return bad(Reason.COVARIANCE)
-        if others_px is not None and self._on_plate(T, others_px):
+        if others_px is not None and self._on_plate(T, _points(others_px)):
             return bad(Reason.PLATE_MISMATCH)
         return MarkerResult(True, Reason.OK.value, T, cov, pts, rms, n, roi, ex)
 

@@ -85,12 +85,15 @@ def _same_regions(got: list, expected: list) -> None:
     n_others = 0
     for a, b in zip(got, expected, strict=True):
         assert (a.reason, a.n_dots) == (b.reason, b.n_dots)
-        for f in ("centres_px", "others_px", "dot_info"):
+        for f in ("centres_px", "dot_info"):
             _same_arrays(getattr(a, f), getattr(b, f))
-        n_others += sum(len(o) for o in a.others_px)
+        # the other blobs (measured when first used): made here
+        _same_arrays([o() for o in a.others_px], [o() for o in b.others_px])
+        n_others += sum(len(o()) for o in a.others_px)
         assert (a.pool is None) == (b.pool is None)
         if a.pool is not None:
-            _same_arrays([a.pool[0], a.pool[1], a.pool[3]], [b.pool[0], b.pool[1], b.pool[3]])
+            _same_arrays([a.pool[0], a.pool[1], a.pool[3]()],
+                         [b.pool[0], b.pool[1], b.pool[3]()])
             _same_arrays(a.pool[2], b.pool[2])
     assert n_others > 0  # the other blobs' sub-pixel centres are compared, not only dots
 
