@@ -582,76 +582,107 @@ def _ring_colour(crop: np.ndarray, samples: tuple[np.ndarray, np.ndarray, np.nda
 
 #: up to this many blobs, the ring windows are summed one by one (else integral images)
 _FEW_BLOBS = 12
-#: ... and also when the crop has at least this many pixels per blob (the integral images'
-#: cost grows with the crop, the windows' with their count)
+#: a crop with at least this many pixels per measured blob is measured blob by blob in each
+#: blob's own window (:class:`_RingPrep`): the crop-wide images cost more there (a magenta
+#: region covering a cluttered frame: ~100 blobs measured in ~900 000 px)
 _WINDOW_COST_PX = 4000
 
-class _RingPrep(NamedTuple):
-    """What the ring and sub-pixel measurements of a crop's blobs share (:func:`_ring_prep`):
-    ``free01`` (h, w) 1 off every yellow blob, ``magfree`` (h, w) 1 on magenta off yellow,
-    ``sub_free`` (h, w, 3) the BGR off yellow (0 on it); ``bxs, bys, bids`` (Q,) the 2-px
-    border pixels of the blobs (outside every yellow blob) and the blob each belongs to;
-    ``cache`` the integral images, made when first needed."""
+class _RingPrep:
+    """What the ring and sub-pixel measurements of a crop's k blobs share.
 
-    free01: np.ndarray
-    magfree: np.ndarray
-    sub_free: np.ndarray
-    bxs: np.ndarray
-    bys: np.ndarray
-    bids: np.ndarray
-    cache: dict
+    Parameters
+    ----------
+    sub : (h, w, 3) BGR; mag : (h, w) 0/255 magenta (unopened); yel : (h, w) 0/255 yellow
+        (opened: every yellow blob).
+    xs, ys, ids : (P,) the blobs' pixels and blob index 0..k-1.
+    windowed : measure each blob in its own window (a large crop with few blobs measured:
+        the cost follows the blobs, not the crop), else crop-wide images.
 
+    A blob's border is its 5 x 5 dilation off every yellow blob; a pixel within 2 px of two
+    blobs goes to the higher index (the dilation's maximum) -- the same in both ways.
+    """
 
-def _ring_prep(sub: np.ndarray, mag: np.ndarray, yel: np.ndarray, xs: np.ndarray,
-               ys: np.ndarray, ids: np.ndarray) -> _RingPrep:
-    """The crop-wide part of the ring test for k blobs: ``sub`` (h, w, 3) BGR, ``mag`` (h, w)
-    0/255 magenta (unopened), ``yel`` (h, w) 0/255 yellow (opened: every yellow blob), the
-    blobs' pixels ``xs, ys`` (P,) and blob index ``ids`` (P,) 0..k-1.
+    def __init__(self, sub: np.ndarray, mag: np.ndarray, yel: np.ndarray, xs: np.ndarray,
+                 ys: np.ndarray, ids: np.ndarray, windowed: bool) -> None:
+        self.sub, self.mag, self.yel, self.windowed = sub, mag, yel, windowed
+        self.idimg = np.zeros(yel.shape, np.uint16)
+        self.idimg[ys, xs] = ids + 1
+        self.cache: dict[str, np.ndarray] = {}
+        if windowed:
+            return
+        dl = cv2.dilate(self.idimg, _K5)
+        free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
+        self.bxs, self.bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
+        self.bids = dl[self.bys, self.bxs].astype(np.int64) - 1
+        self.free01 = free & 1
+        self.magfree = cv2.bitwise_and(mag, self.free01)
+        self.sub_free = cv2.bitwise_and(sub, sub, mask=free)
 
-    Each blob's border is its 5 x 5 dilation off every yellow blob; a pixel within 2 px of
-    two blobs goes to the higher index (the dilation's maximum)."""
-    bh, bw = yel.shape
-    idimg = np.zeros((bh, bw), np.uint16)
-    idimg[ys, xs] = ids + 1
-    dl = cv2.dilate(idimg, _K5)
-    free = cv2.compare(yel, 0, cv2.CMP_EQ)  # 255 off every yellow blob
-    bxs, bys = _nonzero_xy(cv2.bitwise_and(dl, dl, mask=free))
-    bids = dl[bys, bxs].astype(np.int64) - 1
-    free01 = free & 1
-    return _RingPrep(free01, cv2.bitwise_and(mag, free01), cv2.bitwise_and(sub, sub, mask=free),
-                     bxs, bys, bids, {})
+    def border(self, sel: np.ndarray | None, st: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bxs, bys, bids) (Q,) the border pixels of the blobs ``sel`` (m,) (None: all k;
+        ``st`` (k, 4) every blob's box) and their index 0..m-1 in ``sel``; each blob's pixels
+        in row-major order."""
+        if not self.windowed:
+            if sel is None:
+                return self.bxs, self.bys, self.bids
+            lut = np.full(len(st), -1, np.int64)
+            lut[sel] = np.arange(len(sel))
+            bid = lut[self.bids]
+            keep = bid >= 0
+            return self.bxs[keep], self.bys[keep], bid[keep]
+        h, w = self.yel.shape
+        out: list[tuple[np.ndarray, np.ndarray]] = []
+        for j in (range(len(st)) if sel is None else sel.tolist()):
+            x, y, bw, bh = (int(v) for v in st[j])
+            x0, y0, x1, y1 = max(0, x - 2), max(0, y - 2), min(w, x + bw + 2), min(h, y + bh + 2)
+            u0, v0 = max(0, x0 - 2), max(0, y0 - 2)  # the dilation's input: 2 px more
+            dl = cv2.dilate(self.idimg[v0:min(h, y1 + 2), u0:min(w, x1 + 2)], _K5)
+            by_, bx_ = np.nonzero((dl[y0 - v0:y1 - v0, x0 - u0:x1 - u0] == j + 1)
+                                  & (self.yel[y0:y1, x0:x1] == 0))
+            out.append((bx_ + x0, by_ + y0))
+        if not out:
+            z = np.zeros(0, np.int64)
+            return z, z, z
+        n = [len(a) for a, _ in out]
+        return (np.concatenate([a for a, _ in out]), np.concatenate([b for _, b in out]),
+                np.repeat(np.arange(len(out)), n))
 
+    def sums(self, st: np.ndarray, area: np.ndarray, clip: tuple[int, int, int, int]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per blob (bbox ``st`` (m, 4), ``area`` (m,)), over its ring window (the bbox grown
+        by ``ceil(0.3 sqrt(area)) + 2`` px, clipped to ``clip``): the count of pixels off
+        yellow (m,), of magenta ones among them (m,) and their BGR sum (m, 3) -- exact
+        integer sums: window by window (few blobs, or windowed), else from integral images."""
+        e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
+        win = np.stack([np.maximum(clip[0], st[:, 0] - e), np.maximum(clip[1], st[:, 1] - e),
+                        np.minimum(clip[2], st[:, 0] + st[:, 2] + e),
+                        np.minimum(clip[3], st[:, 1] + st[:, 3] + e)], axis=1)
+        if self.windowed:
+            sums = np.zeros((len(area), 5))
+            for i, (x0, y0, x1, y1) in enumerate(win.tolist()):
+                free = self.yel[y0:y1, x0:x1] == 0
+                sums[i, 0] = np.count_nonzero(free)
+                sums[i, 1] = np.count_nonzero(free & (self.mag[y0:y1, x0:x1] > 0))
+                sums[i, 2:] = self.sub[y0:y1, x0:x1][free].sum(axis=0)
+            return sums[:, 0], sums[:, 1], sums[:, 2:5]
+        if len(area) <= _FEW_BLOBS:
+            if "fm" not in self.cache:
+                self.cache["fm"] = cv2.merge([self.free01, self.magfree])
+            fm, sf = self.cache["fm"], self.sub_free
+            sums = np.array([cv2.sumElems(fm[y0:y1, x0:x1])[:2]
+                             + cv2.sumElems(sf[y0:y1, x0:x1])[:3]
+                             for x0, y0, x1, y1 in win.tolist()]).reshape(-1, 5)
+            return sums[:, 0], sums[:, 1], sums[:, 2:5]
+        if "i_free" not in self.cache:
+            self.cache.update(i_free=cv2.integral(self.free01), i_mag=cv2.integral(self.magfree),
+                              i_bgr=cv2.integral(self.sub_free))
+        wx0, wy0, wx1, wy1 = win.T
 
-def _window_sums(prep: _RingPrep, st: np.ndarray, area: np.ndarray,
-                 clip: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per blob (bbox ``st`` (m, 4), ``area`` (m,)), over its ring window (the bbox grown by
-    ``ceil(0.3 sqrt(area)) + 2`` px, clipped to ``clip``): the count of pixels off yellow
-    (m,), of magenta ones among them (m,) and their BGR sum (m, 3) -- exact integer sums,
-    window by window for few blobs or a large crop (three integral images of a frame-sized
-    crop cost more than a hundred small windows), else from integral images."""
-    e = np.ceil(0.3 * np.sqrt(area)).astype(np.int64) + 2
-    wx0 = np.maximum(clip[0], st[:, 0] - e)
-    wy0 = np.maximum(clip[1], st[:, 1] - e)
-    wx1 = np.minimum(clip[2], st[:, 0] + st[:, 2] + e)
-    wy1 = np.minimum(clip[3], st[:, 1] + st[:, 3] + e)
-    h, w = prep.free01.shape
-    if len(area) <= _FEW_BLOBS or len(area) * _WINDOW_COST_PX <= h * w:
-        fm = prep.cache.get("fm")
-        if fm is None:
-            fm = prep.cache["fm"] = cv2.merge([prep.free01, prep.magfree])
-        sf = prep.sub_free
-        sums = np.array([cv2.sumElems(fm[y0:y1, x0:x1])[:2] + cv2.sumElems(sf[y0:y1, x0:x1])[:3]
-                         for x0, y0, x1, y1 in zip(wx0.tolist(), wy0.tolist(), wx1.tolist(),
-                                                   wy1.tolist(), strict=True)]).reshape(-1, 5)
-        return sums[:, 0], sums[:, 1], sums[:, 2:5]
-    if "i_free" not in prep.cache:
-        prep.cache.update(i_free=cv2.integral(prep.free01), i_mag=cv2.integral(prep.magfree),
-                          i_bgr=cv2.integral(prep.sub_free))
+        def box(ii: np.ndarray) -> np.ndarray:
+            return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
 
-    def box(ii: np.ndarray) -> np.ndarray:
-        return (ii[wy1, wx1] - ii[wy0, wx1] - ii[wy1, wx0] + ii[wy0, wx0]).astype(float)
-
-    return box(prep.cache["i_free"]), box(prep.cache["i_mag"]), box(prep.cache["i_bgr"])
+        return box(self.cache["i_free"]), box(self.cache["i_mag"]), box(self.cache["i_bgr"])
 
 
 def _coverage_centroid(aid: np.ndarray, axs: np.ndarray, ays: np.ndarray, sig: np.ndarray,
@@ -1057,7 +1088,9 @@ class MarkerPipeline:
         ry1 = min(y1 - y0, int((st[:, 1] + st[:, 3] + e).max()))
         sh = np.array([rx0, ry0, 0, 0])
         sub, sub_mag = crop[ry0:ry1, rx0:rx1], mag[ry0:ry1, rx0:rx1]
-        prep = _ring_prep(sub, sub_mag, yel[ry0:ry1, rx0:rx1], xs - rx0, ys - ry0, ids)
+        # crop-wide: for the 8 dots of a tracked plate that is faster than window by window
+        prep = _RingPrep(sub, sub_mag, yel[ry0:ry1, rx0:rx1], xs - rx0, ys - ry0, ids,
+                         windowed=False)
         ring_ok, _, cx, cy, soft, mix = self._ring_subpixel(
             sub, sub_mag, prep, xs - rx0, ys - ry0, ids, st - sh, area, mx, my,
             (0, 0, rx1 - rx0, ry1 - ry0))
@@ -1341,7 +1374,8 @@ class MarkerPipeline:
         sub, sub_mag = crop[py0:py1, px0:px1], mag_raw[py0:py1, px0:px1]
         xs_p, ys_p, st_p = xs + dx, ys + dy, st + np.array([dx, dy, 0, 0])
         clip = (0, 0, px1 - px0, py1 - py0)
-        prep = _ring_prep(sub, sub_mag, yel_p, xs_p, ys_p, ids)
+        prep = _RingPrep(sub, sub_mag, yel_p, xs_p, ys_p, ids,
+                         len(sel) * _WINDOW_COST_PX <= yel_p.size)
         cx, cy = mx + st[:, 0], my + st[:, 1]
         contrast, soft, mix = np.zeros(k), np.zeros(k), np.zeros(k)
         ring_ok, contrast[sel], cx[sel], cy[sel], soft[sel], mix[sel] = self._ring_subpixel(
@@ -1385,7 +1419,7 @@ class MarkerPipeline:
         Parameters
         ----------
         sub : (h, w, 3) BGR; mag : (h, w) 0/255 magenta mask (unopened).
-        prep : :func:`_ring_prep` of the same ``sub`` and all k blobs.
+        prep : the crop-wide or windowed share of the same ``sub`` and all k blobs.
         xs, ys, ids : (P,) pixels of the k blobs and their blob index 0..k-1.
         st : (k, 4) blob bbox (x, y, w, h); area : (k,) pixels; mx, my : (k,) moment centres
             relative to the bbox corner.
@@ -1398,19 +1432,17 @@ class MarkerPipeline:
         -------
         ring_ok, contrast, cx, cy, soft, mix : (m,) each (centres in ``sub``'s pixels).
         """
+        bxs, bys, bids = prep.border(sel, st)
         if sel is not None:
             lut = np.full(len(area), -1, np.int64)
             lut[sel] = np.arange(len(sel))
-            pid, bid = lut[ids], lut[prep.bids]
-            keep, bkeep = pid >= 0, bid >= 0
+            pid = lut[ids]
+            keep = pid >= 0
             xs, ys, ids = xs[keep], ys[keep], pid[keep]
-            bxs, bys, bids = prep.bxs[bkeep], prep.bys[bkeep], bid[bkeep]
             st, area, mx, my = st[sel], area[sel], mx[sel], my[sel]
-        else:
-            bxs, bys, bids = prep.bxs, prep.bys, prep.bids
         cfg = self.config
         k = len(area)
-        s_free, s_mag, bgr_box = _window_sums(prep, st, area, clip)
+        s_free, s_mag, bgr_box = prep.sums(st, area, clip)
         b_mag = mag[bys, bxs] & 1
         nring = s_free - np.bincount(bids, minlength=k)
         mring = s_mag - np.bincount(bids, b_mag, k)

@@ -6,9 +6,10 @@ dot):
 
 * a region's rings and sub-pixel centres measured only for the blobs still in the running
   (and late for the large "other" blobs) against every blob measured
-  (``MarkerPipeline._measure_all``), the ring windows summed one by one on large crops against
-  integral images (``_WINDOW_COST_PX``): the same ok/refused decision, reason, dot count,
-  search region, pose, covariance and per-dot info on every frame;
+  (``MarkerPipeline._measure_all``), a large crop's blobs measured each in its own window
+  against crop-wide images and integral images (``_WINDOW_COST_PX``, ``_RingPrep``): the same
+  ok/refused decision, reason, dot count, search region, pose, covariance and per-dot info
+  on every frame, and the same outcome (dot sets, other blobs, pool) of every region;
 * :func:`duav.vision.detector._dot_groups` (whole-array selection of the distinct groups)
   against the per-seed loop it replaced, on seeded random dot sets: the same groups in the
   same order.
@@ -103,7 +104,8 @@ def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypat
     ref = MarkerPipeline(VisionConfig(), cam, marker)
     ref._measure_all = True
     with monkeypatch.context() as mp:
-        mp.setattr(detector, "_WINDOW_COST_PX", 10 ** 12)  # integral images past 12 blobs
+        # crop-wide images, integral images past 12 blobs: the measurement before the change
+        mp.setattr(detector, "_WINDOW_COST_PX", 10 ** 12)
         expected, reg_expected = _run(ref, seqs)
     got, reg_got = _run(MarkerPipeline(VisionConfig(), cam, marker), seqs)
     _same_regions(reg_got, reg_expected)
