@@ -1326,20 +1326,28 @@ class MarkerPipeline:
                                   [info[idx]])
         # more dots than the marker has (marker-coloured clutter touching the plate): groups
         # of 8 alike dots (size, colour around them) close enough to be one marker
-        ring_bgr = _ring_colour(crop, ring_samples, idx)
-        subsets: list[np.ndarray] = []
-        seen: set[tuple[int, ...]] = set()
-        for tol in _CHROMA_TOLS:  # strict first (clutter of a close colour), then lenient
-            for g in _dot_groups(centres[idx], 2.0 * np.sqrt(l1[idx]), ring_bgr, nd_model,
-                                 cfg.max_dot_groups, tol):
-                if tuple(g) not in seen:
-                    seen.add(tuple(g))
-                    subsets.append(g)
+        subsets = self._colour_groups(centres[idx], 2.0 * np.sqrt(l1[idx]),
+                                      _ring_colour(crop, ring_samples, idx))
         sets = [centres[idx[g]] for g in subsets]
         infos = [info[idx[g]] for g in subsets]
         others = [others_of(idx[g]) for g in subsets]
         pool = (centres[idx], info[idx], subsets, others_of(idx))
         return _RegionOutcome(Reason.DOT_COUNT, nd, sets, others, infos, pool)
+
+    def _colour_groups(self, c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray
+                       ) -> list[np.ndarray]:
+        """The distinct groups (:func:`_dot_groups`) of dots ``c`` (m, 2) px, major semi-axes
+        ``r`` (m,), plate colour around ``ring_bgr`` (m, 3): the strict chromaticity tolerance's
+        first (clutter of a close colour), then the lenient one's."""
+        subsets: list[np.ndarray] = []
+        seen: set[tuple[int, ...]] = set()
+        for tol in _CHROMA_TOLS:
+            for g in _dot_groups(c, r, ring_bgr, self.marker.n_dots, self.config.max_dot_groups,
+                                 tol):
+                if tuple(g) not in seen:
+                    seen.add(tuple(g))
+                    subsets.append(g)
+        return subsets
 
     def _measure_blobs(self, crop: np.ndarray, mag_raw: np.ndarray, yel: np.ndarray,
                        bbox: tuple[int, int, int, int], xs: np.ndarray, ys: np.ndarray,
