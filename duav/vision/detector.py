@@ -639,7 +639,7 @@ class _RingPrep:
             u0, v0 = max(0, x0 - 2), max(0, y0 - 2)  # the dilation's input: 2 px more
             dl = cv2.dilate(self.idimg[v0:min(h, y1 + 2), u0:min(w, x1 + 2)], _K5)
             by_, bx_ = np.nonzero((dl[y0 - v0:y1 - v0, x0 - u0:x1 - u0] == j + 1)
-                                  & (self.yel[y0:y1, x0:x1] == 0))
+                                  & (self.yel[y0:y1, x0:x1] == 0))  # row-major, as crop-wide
             out.append((bx_ + x0, by_ + y0))
         if not out:
             z = np.zeros(0, np.int64)
@@ -659,12 +659,14 @@ class _RingPrep:
                         np.minimum(clip[2], st[:, 0] + st[:, 2] + e),
                         np.minimum(clip[3], st[:, 1] + st[:, 3] + e)], axis=1)
         if self.windowed:
+            yel, mag, sub = self.yel, self.mag, self.sub
             sums = np.zeros((len(area), 5))
             for i, (x0, y0, x1, y1) in enumerate(win.tolist()):
-                free = self.yel[y0:y1, x0:x1] == 0
-                sums[i, 0] = np.count_nonzero(free)
-                sums[i, 1] = np.count_nonzero(free & (self.mag[y0:y1, x0:x1] > 0))
-                sums[i, 2:] = self.sub[y0:y1, x0:x1][free].sum(axis=0)
+                free = cv2.compare(yel[y0:y1, x0:x1], 0, cv2.CMP_EQ)
+                sw = sub[y0:y1, x0:x1]
+                sums[i] = (cv2.countNonZero(free),
+                           cv2.countNonZero(cv2.bitwise_and(mag[y0:y1, x0:x1], free)),
+                           *cv2.sumElems(cv2.bitwise_and(sw, sw, mask=free))[:3])
             return sums[:, 0], sums[:, 1], sums[:, 2:5]
         if len(area) <= _FEW_BLOBS:
             if "fm" not in self.cache:
