@@ -550,12 +550,13 @@ class _RegionOutcome:
     n_dots: int
     #: candidate dot sets, each (8, 2) distorted px, best first
     centres_px: list[np.ndarray] = field(default_factory=list)
-    #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the plate)
+    #: per set: (M, 2) distorted px of the region's other yellow blobs (none may be on the
+    #: plate), made on first use
     others_px: list[_LazyPoints] = field(default_factory=list)
     #: per set: (8, 4) blob info (:data:`DOT_INFO`)
     dot_info: list[np.ndarray] = field(default_factory=list)
     #: more dots than the marker's: (pool centres (k, 2), pool info (k, 4), pool index of each
-    #: set (8,), (M, 2) the region's other yellow blobs) for :func:`_swap_groups`
+    #: set (8,), (M, 2) the region's other yellow blobs made on use) for :func:`_swap_groups`
     pool: tuple[np.ndarray, np.ndarray, list[np.ndarray], _LazyPoints] | None = None
 
 
@@ -586,6 +587,7 @@ _FEW_BLOBS = 12
 #: blob's own window (:class:`_RingPrep`): the crop-wide images cost more there (a magenta
 #: region covering a cluttered frame: ~100 blobs measured in ~900 000 px)
 _WINDOW_COST_PX = 4000
+
 
 class _RingPrep:
     """What the ring and sub-pixel measurements of a crop's k blobs share.
@@ -1116,9 +1118,8 @@ class MarkerPipeline:
     def _candidate_sets(self, out: _RegionOutcome
                         ) -> Iterator[tuple[np.ndarray, _LazyPoints, np.ndarray]]:
         """(centres (8, 2), others (M, 2) made on use, info (8, 4)) of a region's candidate
-        dot sets: the
-        groups found, then (more dots than the marker's, every group refused) their
-        single-swap variants (:func:`_swap_groups`)."""
+        dot sets: the groups found, then (more dots than the marker's, every group refused)
+        their single-swap variants (:func:`_swap_groups`)."""
         yield from zip(out.centres_px, out.others_px, out.dot_info, strict=True)
         if out.pool is None:
             return
@@ -1354,7 +1355,10 @@ class MarkerPipeline:
     def _measure_blobs(self, crop: np.ndarray, mag_raw: np.ndarray, yel: np.ndarray,
                        bbox: tuple[int, int, int, int], xs: np.ndarray, ys: np.ndarray,
                        ids: np.ndarray, st: np.ndarray, area: np.ndarray, mx: np.ndarray,
-                       my: np.ndarray, sel: np.ndarray) -> tuple:
+                       my: np.ndarray, sel: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                  np.ndarray, Callable[[np.ndarray],
+                                                       tuple[np.ndarray, np.ndarray]]]:
         """Rings and sub-pixel centres of the blobs ``sel`` of a region (:meth:`_region`'s
         k blobs, box-relative pixels ``xs, ys, ids`` (P,), boxes ``st`` (k, 4), ``area, mx,
         my`` (k,); the region's box ``bbox`` in the crop, ``yel`` (bh, bw) its yellow).
