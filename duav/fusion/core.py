@@ -386,11 +386,10 @@ class EstimatorBase:
             al, wl = a.tolist(), w.tolist()
             a2 = al[0] * al[0] + al[1] * al[1] + al[2] * al[2]
             w2 = wl[0] * wl[0] + wl[1] * wl[1] + wl[2] * wl[2]
-            if not (math.isfinite(a2) and math.isfinite(w2)):
-                self.counters["imu_nonfinite"] += 1
-                return None
-            if a2 > self._max_a2 or w2 > self._max_w2:
-                self.counters["imu_out_of_range"] += 1
+            # one comparison each on the common path (NaN fails it too), sorted out after
+            if not (a2 <= self._max_a2 and w2 <= self._max_w2):
+                finite = math.isfinite(a2) and math.isfinite(w2)
+                self.counters["imu_out_of_range" if finite else "imu_nonfinite"] += 1
                 return None
             q = q_w_i  # checked where used (valid_q), not on every sample
             if last is not None and stamp_ns - last > self._gap_ns:
@@ -403,7 +402,7 @@ class EstimatorBase:
             self._imu_w.append(w)
             self._imu_q.append(q)
             self._last_imu_ns = stamp_ns
-            est = self._predict_now(stamp_ns, a, w, q)
+            est = self._predict_now(stamp_ns, a, w, q, al, wl)
             if est is not None:
                 self.latest = est
             return est
@@ -428,7 +427,12 @@ class EstimatorBase:
         self._imu_start = len(self._imu_t)
 
     def _predict_now(self, stamp_ns: int, a: np.ndarray, w: np.ndarray,
-                     q: np.ndarray | None) -> Estimate | None:
+                     q: np.ndarray | None, al: list[float] | None = None,
+                     wl: list[float] | None = None) -> Estimate | None:
+        """Hook (under the lock): the checked sample -- accel ``a`` (3,), gyro ``w`` (3,),
+        AHRS ``q`` (4,) or None, and ``al``, ``wl`` the same accel and gyro as lists of
+        floats (:meth:`on_imu` made them for its checks; None from other callers) -- into
+        the estimate for ``stamp_ns``, or None."""
         raise NotImplementedError
 
     def _trim_imu(self) -> None:

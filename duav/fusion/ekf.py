@@ -119,7 +119,7 @@ class EkfFusion(_InitMixin, EstimatorBase):
         return _Rz(self._psi) @ R_from_quat(qa)
 
     # -- IMU-rate path ---------------------------------------------------------------------
-    def _predict_now(self, stamp_ns, a, w, q) -> Estimate | None:
+    def _predict_now(self, stamp_ns, a, w, q, al=None, wl=None) -> Estimate | None:
         b = self._base
         if b is None or stamp_ns <= b[0]:
             return None
@@ -310,7 +310,7 @@ class VisionOnly(_InitMixin, EstimatorBase):
     def _on_lost(self) -> None:
         self.counters["reinit_lost"] += 1
 
-    def _predict_now(self, stamp_ns, a, w, q) -> Estimate | None:
+    def _predict_now(self, stamp_ns, a, w, q, al=None, wl=None) -> Estimate | None:
         b = self._base
         if b is None:
             return None

@@ -144,6 +144,7 @@ class GtsamFusion(EstimatorBase):
         p.setBiasOmegaCovariance(np.eye(3) * n["Kg"] ** 2)
         self._pparams = p
         self._P_im = gtsam.Pose3(self.i_T_m)
+        self._X_im = gtsam.NavState(self._P_im, np.zeros(3))  # see _pose_velocity
         self._base: _Base | None = None
         self._reset_requested = False
         #: after a re-initialisation from gated poses: unreliable until vision is fused
@@ -246,14 +247,18 @@ class GtsamFusion(EstimatorBase):
         covariance, :func:`propagate_cov`)."""
         return gtsam.PreintegratedImuMeasurements(self._pparams, bias)
 
-    def _predict_now(self, stamp_ns, a, w, q) -> Estimate | None:
+    def _predict_now(self, stamp_ns: int, a: np.ndarray, w: np.ndarray,
+                     q: np.ndarray | None, al: list[float] | None = None,
+                     wl: list[float] | None = None) -> Estimate | None:
         """Integrate one sample into the base and return the estimate for ``stamp_ns``.
 
         The same figures as :class:`duav.fusion.reference.ReferenceGtsamFusion` (its
-        readable form, tested equal) for less: the midpoint sums in floats, the 9-state
-        preintegration (:meth:`_new_base_pim`), bound ``pim`` methods, and the
-        reliability terms that change only in ``update`` taken from its snapshot
-        (:meth:`_refresh_output`) instead of being recomputed per sample.
+        readable form, tested equal) for less: the midpoint sums in floats (``al``, ``wl``:
+        the sample as :meth:`on_imu` checked it), the 9-state preintegration
+        (:meth:`_new_base_pim`), bound ``pim`` methods, the pose and velocity read from one
+        ``NavState`` (:meth:`_pose_velocity`), and the reliability terms that change only
+        in ``update`` taken from its snapshot (:meth:`_refresh_output`) instead of being
+        recomputed per sample.
         """
         b = self._base
         if b is None or stamp_ns <= b.last_ns:
@@ -261,7 +266,8 @@ class GtsamFusion(EstimatorBase):
         # the trapezoid's midpoints in floats (the same IEEE sums as (b.last_a + a) * 0.5);
         # the binding converts the lists as it copies arrays
         la, lw = b.last_al, b.last_wl
-        al, wl = a.tolist(), w.tolist()
+        if al is None or wl is None:
+            al, wl = a.tolist(), w.tolist()
         b.integrate([(la[0] + al[0]) * 0.5, (la[1] + al[1]) * 0.5, (la[2] + al[2]) * 0.5],
                     [(lw[0] + wl[0]) * 0.5, (lw[1] + wl[1]) * 0.5, (lw[2] + wl[2]) * 0.5],
                     (stamp_ns - b.last_ns) * 1e-9)
@@ -285,10 +291,23 @@ class GtsamFusion(EstimatorBase):
             status, reliable = "coasting", self._out_ok and b.sigma_ok and b.honest_ok
         if not self._out_initialised and status != "lost":
             status = "init"
-        return make_estimate(stamp_ns, nav.pose().compose(self._P_im).matrix(),
-                             nav.velocity(), w - b.bias_g, b.bias_a, b.bias_g, b.pose_cov,
-                             b.vel_cov, reliable, status, age, self._out_rate, self.name,
-                             self.m_T_i)
+        g_T_m, v_g = self._pose_velocity(nav)
+        return make_estimate(stamp_ns, g_T_m, v_g, w - b.bias_g, b.bias_a, b.bias_g,
+                             b.pose_cov, b.vel_cov, reliable, status, age, self._out_rate,
+                             self.name, self.m_T_i)
+
+    def _pose_velocity(self, nav: gtsam.NavState) -> tuple[np.ndarray, np.ndarray]:
+        """The marker pose g_T_m (4, 4) and the IMU velocity v_g (3,) of an IMU state.
+
+        One composition with the constant ``NavState(i_T_m, 0)`` and one matrix: the
+        (5, 5) ``[[R, p, v], [0, 1, 0], [0, 0, 1]]`` of ``(g_R_m, g_p_m, v_g)`` holds both;
+        the same numbers as ``nav.pose().compose(i_T_m).matrix()`` and ``nav.velocity()``
+        (the group law composes the pose as Pose3 does and adds ``R 0`` to v), for two
+        binding calls instead of four.  Both are views of that fresh matrix (disjoint
+        parts of it, not C-contiguous).
+        """
+        M = nav.compose(self._X_im).matrix()
+        return M[:4, :4], M[:3, 4]
 
     def _refresh_output(self) -> None:
         """Snapshot the terms of the estimate's status and reliability that only ``update``

@@ -27,7 +27,7 @@ class ReferenceGtsamFusion(GtsamFusion):
     def _new_base_pim(self, bias: gtsam.imuBias.ConstantBias):
         return gtsam.PreintegratedCombinedMeasurements(self._pparams, bias)
 
-    def _predict_now(self, stamp_ns, a, w, q) -> Estimate | None:
+    def _predict_now(self, stamp_ns, a, w, q, al=None, wl=None) -> Estimate | None:
         b = self._base
         if b is None or stamp_ns <= b.last_ns:
             return None
