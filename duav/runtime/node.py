@@ -59,6 +59,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from duav.runtime.clock import ClockOffset
+from duav.runtime.shmpool import ShmPool
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
 from schemas import (
@@ -303,6 +304,10 @@ class Node:
     INLINE_BUDGET_S: ClassVar[float] = 0.0005
     INLINE_AFTER: ClassVar[int] = 4
     INLINE_MAX_BYTES: ClassVar[int] = 64 * 1024  # bigger payloads (frames) always queued
+    #: published payloads of at least SHM_MIN_BYTES (frames) go out from the node's own
+    #: shared-memory pool of SHM_POOL_BYTES: one copy fewer per frame (duav.runtime.shmpool)
+    SHM_MIN_BYTES: ClassVar[int] = 64 * 1024
+    SHM_POOL_BYTES: ClassVar[int] = 32 * 2**20
 
     def prestart(self) -> None:
         """Called every ``PRESTART_PERIOD_S`` while waiting for the graph to start (e.g. to
@@ -326,6 +331,7 @@ class Node:
         self._inputs: dict[str, _Input] = {}
         self._sampled: dict[str, Sampled] = {}
         self._outputs: dict[str, _Output] = {}
+        self._shm = ShmPool(self.SHM_POOL_BYTES, self.SHM_MIN_BYTES)
         self._timers: list[tuple[int, int, _Timer]] = []
         self._timer_ids = itertools.count()
         # A plain flag plus a queue wake-up: both are safe inside a signal handler (an
@@ -497,7 +503,7 @@ class Node:
         fields = msg.__dict__  # a model's field values (no validation on our own output)
         if "seq" in fields:
             fields["seq"] = out.seq
-        out.publisher.put(encode(msg))
+        out.publisher.put(self._shm.payload(encode(msg)))
         out.count += 1
         out.window_count += 1
 
@@ -788,6 +794,9 @@ class Node:
         counts.update({f"sampled.{s.name}": s.count for s in self._sampled.values()})
         counts.update({f"out.{o.name}": o.count for o in self._outputs.values()})
         counts.update(self.counters)
+        if self._shm.published or self._shm.fallbacks:
+            counts.update({"shm.published": self._shm.published,
+                           "shm.fallbacks": self._shm.fallbacks})
         # Overflow (bounded queue full) is part of drops; its share and the queue high-water
         # mark are in counts so a slow node can be told from superseded images.
         counts.update({f"overflow.{i.name}": i.overflow for i in self._inputs.values()
