@@ -23,6 +23,7 @@ than the pool, or where this Zenoh has no shared-memory provider.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import zenoh
@@ -54,6 +55,7 @@ class ShmPool:
         self._provider: Any = None
         self._usable = _zshm is not None
         self._policy: Any = None
+        self._made = threading.Lock()  # publish may run on the loop and on a Zenoh thread
 
     def payload(self, data: bytes) -> Any:
         """What to ``put`` for ``data``: a pool buffer holding a copy of it, or ``data``
@@ -74,9 +76,12 @@ class ShmPool:
             return None
         try:
             if self._provider is None:
-                self._provider = _zshm.ShmProvider.default_backend(self.pool_bytes)
-                # a full pool: collect the buffers every receiver has released, then retry
-                self._policy = _zshm.GarbageCollect()
+                with self._made:
+                    if self._provider is None:
+                        # a full pool: collect the buffers every receiver has released, then
+                        # retry once
+                        self._policy = _zshm.GarbageCollect()
+                        self._provider = _zshm.ShmProvider.default_backend(self.pool_bytes)
             return self._provider.alloc(n, self._policy)
         except zenoh.ZError:
             return None  # pool full of buffers still held (or it could not be mapped)
