@@ -61,7 +61,11 @@ def load_records(paths: list[Path]) -> list[dict[str, Any]]:
 
 def _judged(g: dict[str, Any]) -> bool | None:
     """Truth's verdict on a grab (None: no truth within TRUTH_MAX_DT_NS of it, not judged --
-    the rule of the bench since 2026-12-16; older records judged on any sample)."""
+    the rule of the bench since 2026-12-16; older records judged on any sample).  A grab
+    made while the arm's simulator was down is judged by the simulated grabber
+    (``truth_source`` "grabber": did it hold the drone)."""
+    if g.get("truth_source") == "grabber":
+        return None if g.get("truth_success") is None else bool(g["truth_success"])
     if g.get("truth_pos_mm") is None or (g.get("truth_dt_ms") or 0.0) * 1e6 > TRUTH_MAX_DT_NS:
         return None
     return bool(g["truth_pos_mm"] <= GRAB_TOL_MM and g["truth_ang_deg"] <= GRAB_TOL_DEG)
@@ -106,7 +110,8 @@ def pool(recs: list[dict[str, Any]], reacq_s: float = 3.0) -> dict[str, Any]:
                 "cell": r["cell"], "seed": r["seed"],
                 "strategy": "success" if g.get("strategy_success") else "fail",
                 "aborted": abort,
-                "truth_pos_mm": g["truth_pos_mm"], "truth_ang_deg": g["truth_ang_deg"],
+                "truth_pos_mm": g.get("truth_pos_mm"), "truth_ang_deg": g.get("truth_ang_deg"),
+                "truth_source": g.get("truth_source", "poses"),
                 "truth_dt_ms": g.get("truth_dt_ms"),
                 "predicted_mm": float(m.group(1)) if m else None,
                 "k": float(m.group(2)) if m else None,

@@ -67,6 +67,10 @@ PHASES = ("watch", "prey", "catch")
 DELAY_RANGE_S = {"watch": (0.2, 3.0), "prey": (0.1, 1.5), "catch": (0.05, 0.6)}
 GRAB_TOL_M, GRAB_TOL_DEG = 0.01, 5.0
 TRUTH_MAX_DT_NS = 50_000_000  # a truth sample this close to the grab's stamp, or no verdict
+# Without arm truth near a grab (the KRC simulator down: the arm held by its brakes, no truth
+# published) the grabber's own physics judges it: the simulated drone attached within this
+# long after the grab (SimDrone.attached, decided on the flange the drone simulator last saw)
+GRABBER_VERDICT_NS = 500_000_000
 FRI_CMD = 2  # FRI_STATE command mode
 QUALITY_NAMES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
 IMAGE_KEYS = ("camera/image",)
@@ -167,6 +171,8 @@ class Observer:
         self.catches: list[dict[str, Any]] = []
         self._catch_stamps: set[int] = set()
         self.drone: collections.deque[tuple[int, np.ndarray]] = collections.deque(maxlen=3000)
+        # (stamp, the simulated grabber holds the drone), where its physics is simulated
+        self.attached: collections.deque[tuple[int, bool]] = collections.deque(maxlen=3000)
         self.arm: collections.deque[tuple[int, np.ndarray]] = collections.deque(maxlen=3000)
         self.arm_counters: dict[str, int] = {}
         self.max_step_um = 0
@@ -206,6 +212,8 @@ class Observer:
             return
         with self.lock:
             self.drone.append((m.stamp_ns, np.array(m.g_T_m)))
+            if m.grabber:
+                self.attached.append((m.stamp_ns, bool(m.attached)))
 
     def on_arm(self, _key: str, payload: bytes, _recv_ns: int) -> None:
         from schemas import DecodeError, SimArm, decode
@@ -236,6 +244,13 @@ class Observer:
         best = min(hist, key=lambda x: abs(x[0] - stamp), default=None)
         return best if best is not None and abs(best[0] - stamp) <= TRUTH_MAX_DT_NS else None
 
+    def _held_after(self, stamp: int) -> bool | None:
+        """Whether the simulated grabber held the drone within GRABBER_VERDICT_NS after
+        ``stamp`` (None: no grabber truth in that time)."""
+        with self.lock:
+            seen = [att for t, att in self.attached if stamp <= t <= stamp + GRABBER_VERDICT_NS]
+        return any(seen) if seen else None
+
     def judge(self, c: dict[str, Any]) -> dict[str, Any]:
         """A catch outcome against truth at its stamp (the grab's time)."""
         with self.lock:
@@ -243,9 +258,16 @@ class Observer:
             a = self._at(self.arm, int(c["stamp_ns"]))
         out = {"strategy_success": bool(c.get("success")), "reason": c.get("reason"),
                "t_mono": c["t_mono"]}
+        if d is not None and a is None and c.get("success"):
+            # the arm's simulator was down at the grab: the grabber's physics is the verdict
+            held = self._held_after(int(c["stamp_ns"]))
+            if held is not None:
+                out.update(truth_source="grabber", truth_success=held)
+                return out
         if d is None or a is None:  # no truth near the grab: not judged
             out["truth_success"] = None
             return out
+        out["truth_source"] = "poses"
         pe, ae = catch_error(a[1], d[1])
         out.update(truth_pos_mm=round(pe * 1e3, 2), truth_ang_deg=round(float(np.degrees(ae)), 2),
                    truth_dt_ms=round(max(abs(d[0] - c["stamp_ns"]),
@@ -528,6 +550,16 @@ def link_summary(quality_counts: dict[int, int], cmd_samples: int,
     return out
 
 
+def truth_allows(g: dict[str, Any]) -> bool:
+    """Truth's verdict on a judged attempt: the grabber held the drone (``truth_source``
+    "grabber"), or the flange was within the tolerance of the marker at its time (an aborted
+    attempt: the grab truth would have allowed)."""
+    if g.get("truth_source") == "grabber":
+        return bool(g.get("truth_success"))
+    return bool(g.get("truth_pos_mm", 1e9) <= GRAB_TOL_M * 1e3
+                and g.get("truth_ang_deg", 1e9) <= GRAB_TOL_DEG)
+
+
 def _evaluate(cell: Cell, launch: Launch, obs: Observer, fault: dict[str, Any],
               t_launch: float) -> dict[str, Any]:
     t0 = launch.ready_t
@@ -540,9 +572,7 @@ def _evaluate(cell: Cell, launch: Launch, obs: Observer, fault: dict[str, Any],
     ok = [c for c in judged if c.get("truth_success")]
     r["caught"] = bool(ok)
     r["disagreements"] = sum(1 for c in judged if c.get("truth_success") is not None and
-                             bool(c["strategy_success"]) != bool(
-                                 c.get("truth_pos_mm", 1e9) <= GRAB_TOL_M * 1e3
-                                 and c.get("truth_ang_deg", 1e9) <= GRAB_TOL_DEG))
+                             bool(c["strategy_success"]) != truth_allows(c))
     r["t_catch_s"] = round(ok[0]["t_mono"] - t0, 2) if ok and t0 is not None else None
     if "t" in fault:
         r["fault_at_s"] = round(fault["t"] - t0, 2) if t0 is not None else None

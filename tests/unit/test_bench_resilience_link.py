@@ -175,3 +175,45 @@ def test_a_grab_is_judged_only_on_truth_near_its_stamp() -> None:
     obs.drone.append((t + 20_000_000, T_m))
     judged = obs.judge(grab)
     assert judged["truth_success"] is True and judged["truth_pos_mm"] < 1e-6
+
+
+def test_a_grab_while_the_arm_simulator_is_down_is_judged_by_the_grabber() -> None:
+    """kill-krc_sim-catch, seed 517: the strategy grabbed 1.8 s after the KRC simulator's
+    kill (the arm held where it was); no arm truth near the grab, so the bench had no verdict
+    and counted no catch, while the simulated grabber held the drone.  Without arm truth the
+    grabber's physics (SimDrone.attached after the grab) is the verdict; never for an abort."""
+    import numpy as np
+
+    from duav.bench.pool import _judged
+    from duav.bench.resilience import GRABBER_VERDICT_NS, Observer, truth_allows
+
+    obs = Observer()
+    T_m = np.eye(4)
+    T_m[:3, 3] = (0.7, 0.0, 0.5)
+    t = 10**12
+    obs.arm.append((t - 900_000_000, T_m))  # the KRC's last truth, 0.9 s before the grab
+    for k in range(-10, 40):  # the drone simulator runs on at 200 Hz
+        obs.drone.append((t + 5_000_000 * k, T_m))
+        obs.attached.append((t + 5_000_000 * k, k >= 2))  # held 10 ms after the grab
+    grab = {"stamp_ns": t, "success": True, "reason": "grabbed", "t_mono": 1.0}
+    j = obs.judge(grab)
+    assert j["truth_source"] == "grabber" and j["truth_success"] is True
+    assert truth_allows(j) and _judged(j) is True
+    # the grabber did not hold it: a false grab
+    obs.attached.clear()
+    obs.attached.extend((t + 5_000_000 * k, False) for k in range(40))
+    j = obs.judge(grab)
+    assert j["truth_success"] is False and not truth_allows(j) and _judged(j) is False
+    # no grabber truth after the grab (the drone simulator down too): no verdict
+    obs.attached.clear()
+    obs.attached.append((t + GRABBER_VERDICT_NS + 1, True))
+    assert obs.judge(grab)["truth_success"] is None
+    # an abort is never judged by the grabber (it did not close)
+    abort = {"stamp_ns": t, "success": False, "reason": "aborted before the grab",
+             "t_mono": 1.0}
+    assert obs.judge(abort)["truth_success"] is None
+    # arm truth near the grab: judged on the poses as before
+    T_h = T_m @ np.diag([1.0, -1.0, -1.0, 1.0])
+    obs.arm.append((t + 2_000_000, T_h))
+    j = obs.judge(grab)
+    assert j["truth_source"] == "poses" and j["truth_success"] is True
