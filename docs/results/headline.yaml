@@ -76,9 +76,10 @@
            r: total.reacq_fast_%, rf: total.reacq_fast, rn: total.losses, l0: total.load_before_range.0, l1: total.load_before_range.1}
   figure: "{p}/{n} runs passed; {c} of {cn} cells passed on all {s} seeds (goal ≥ 95 % in every cell — not met: the 8 failures are all in seeds 501–505, on code since fixed); strategy and truth agreed on {ga} of {gn} grabs ({g:.1f} %, goal ≥ 99 % — met; the 3 false grabs in seeds 502–503), {a:.1f} % counting aborted attempts; lost tracks re-acquired within 3 s: {rf} of {rn} ({r:.0f} %, goal ≥ 95 % — not met); load {l0:.1f}–{l1:.0f}"
   command: "python -m duav.bench resilience --seeds 1 --first-seed N --out docs/results (N = 501…510), then python -m duav.bench.pool RECORDS --out docs/results"
-- what: "the same matrix, the five seeds on the current code (506–510: the KRC simulator stops after the software, grab_sigma_k 2.5)"
-  record: resilience-pooled-20261216T221019Z.json
-  values: {p: total.pass, n: total.runs, ga: total.closed_agree, gn: total.closed_grabs_judged, a: total.agree_%,
-           r: total.reacq_fast_%, rf: total.reacq_fast, rn: total.losses, l: total.load_before_p50}
-  figure: "{p}/{n} runs passed (every cell 5/5); {ga} of {gn} grabs agreed with truth; {a:.1f} % counting the 2 attempts aborted on a dead estimator or KRC that truth would have allowed; re-acquired within 3 s: {rf} of {rn} ({r:.0f} %; since then a silent estimator is looked for instead of held: the kill-fusion cells lost no track in 6 of 6 runs, resilience-20261216T221005Z.json); load p50 {l:.0f}"
-  command: "python -m duav.bench.pool docs/results/resilience-20261216T2{05923,11432,12908,14335,15811}Z.json --out docs/results"
+- what: "the same matrix, ten seeds on one code version (511–520 at e3509ee: every fix above; none used for tuning)"
+  record: resilience-pooled-20261217T014145Z.json
+  values: {p: total.pass, n: total.runs, c: total.cells_all_passed, cn: total.cells, ga: total.closed_agree,
+           gn: total.closed_grabs_judged, a: total.agree_%, r: total.reacq_fast_%, rf: total.reacq_fast,
+           rn: total.losses, l: total.load_before_p50}
+  figure: "{p}/{n} runs passed; {c} of {cn} cells on all 10 seeds (goal ≥ 95 % in every cell — not met: krc-delay 9/10, a KRC safety trip after a ≥ 30 ms stall of core 1; kill-krc_sim-catch 9/10, a grab made while the KRC was down that the bench could not judge, its judge fixed since); {ga} of {gn} grabs agreed with truth (goal ≥ 99 % — met), {a:.2f} % counting aborts truth would have allowed; re-acquired within 3 s: {rf} of {rn} ({r:.0f} %, goal ≥ 95 % — met; 31 of 33, 94 %, without krc-delay-0.3, where the arm never moves); load p50 {l:.0f}"
+  command: "python -m duav.bench resilience --seeds 1 --first-seed N --run-timeout 90 --out docs/results (N = 511…520), then python -m duav.bench.pool RECORDS --out docs/results"
