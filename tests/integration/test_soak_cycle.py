@@ -70,9 +70,11 @@ def test_soak_one_cycle_reports_every_figure() -> None:
     assert gaps["duav/camera/image"] <= 0.15 * (n_img + gaps["duav/camera/image"]), gaps
     assert any(math.isfinite(w["vision_ms_p50"]) for w in rows)
     assert any(math.isfinite(w["fusion_ms_p50"]) for w in rows)
-    # the trends over the windows: FRI against its floor, every node's memory
+    # the trends over the windows: FRI against its floor, every node's memory after the
+    # first window (warm-up; one cycle may end within it)
     tr = r["trends"]
-    assert isinstance(tr["fri_growing"], bool) and nodes <= set(tr["memory"]), tr
+    after = set().union(*(w["_memory"] for w in rows[1:])) if len(rows) > 1 else set()
+    assert isinstance(tr["fri_growing"], bool) and set(tr["memory"]) == after, tr
     # last: the recorder, started first and stopped last, has every message each node
     # published up to its last health (the final one, sent at its stop).  Before the
     # recorder started first, the first 1-2 arm/state (250 Hz) of a run were published
