@@ -55,20 +55,42 @@
   record: transport-20261216T192148Z.json
   values: {ours: rows.1.p50_us, raw: rows.0.p50_us, x: rows.1.x_raw_p50, xq: rows.3.x_raw_p50, xi: rows.4.x_raw_p50,
            xc: rows.2.x_raw_p50, img: rows.10.p50_ms, imgraw: rows.9.p50_ms, drops: rows.10.drops, load: machine.loadavg.0}
-  figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.2f}× (goal ≤ 1.5× — met at the pooled p50, per round 1.07–2.07× (docs/benchmarks.md): inputs dispatched on the Zenoh thread while their callbacks are quick; every message handed to the event loop, the old default, {xq:.1f}× in the same run; the codec in raw callbacks alone {xc:.2f}×); 720p at 30 Hz {img:.2f} ms p50 vs {imgraw:.2f} ms raw, {drops} drops (goal < 3 ms — not met); load {load:.1f}"
+  figure: "Estimate round trip p50 {ours:.0f} µs vs {raw:.0f} µs raw = {x:.2f}× (goal ≤ 1.5× — met at the pooled p50, per round 1.07–2.07× (docs/benchmarks.md): inputs dispatched on the Zenoh thread while their callbacks are quick; every message handed to the event loop, the old default, {xq:.1f}× in the same run; the codec in raw callbacks alone {xc:.2f}×); 720p at 30 Hz then {img:.2f} ms p50 vs {imgraw:.2f} ms raw, {drops} drops (goal < 3 ms — not met then; the next row); load {load:.1f}"
   command: python -m duav.bench transport --stages --codec --rounds 5 --pings 5000 --out docs/results
+- what: 720p frames at 30 Hz, process to process on loopback, frames published from the node's shared-memory pool (2026-12-17), 30 s per configuration
+  record: transport-20261217T015750Z.json
+  values: {node: rows.1.p50_ms, raw: rows.0.p50_ms, x: rows.1.x_raw_p50, p99: rows.1.p99_ms, drops: rows.1.drops, n: rows.1.n,
+           noff: rows.3.p50_ms, roff: rows.2.p50_ms, load: machine.loadavg.0}
+  figure: "Node {node:.2f} ms p50 ({p99:.1f} ms p99) vs {raw:.2f} ms raw = {x:.2f}×, {drops} drops of {n} (goal < 3 ms, no drops — met in this run; one 30 s window per configuration, not interleaved rounds); with shared memory off {noff:.2f} vs {roff:.2f} ms; load {load:.1f}"
+  command: python -m duav.bench transport --skip a --image-seconds 30 --out docs/results
+- what: fusion cost per IMU sample and per keyframe, replay of a seeded 40 s stream, 5 interleaved rounds [min–max over rounds]
+  record: fusion-20261217T015832Z.json
+  values: {oi: rows.0.on_imu_us_p50, xb: rows.0.on_imu_p50_x_before, xe: rows.0.on_imu_p50_x_ekf, kf: rows.0.kf_ms_p99, load: machine.loadavg.0}
+  figure: "on_imu p50 {oi} µs (goal < 10 µs — met on a quiet machine), {xb}× the plain per-sample path (duav/fusion/reference.py), {xe}× the thesis EKF; keyframe p99 {kf} ms; load {load:.1f}"
+  command: python -m duav.bench fusion --sections cost --rounds 5 --cost-seconds 40 --out docs/results
+- what: the same with the default graph running beside it
+  record: fusion-20261217T020125Z.json
+  values: {oi: rows.0.on_imu_us_p50, kf: rows.0.kf_ms_p99, kfc: rows.0.kf_cpu_ms_p99, kfb: rows.1.kf_ms_p99, load: machine.loadavg.0}
+  figure: "on_imu p50 {oi} µs (goal < 10 µs — borderline: the interval reaches 10.1); keyframe p99 {kf} ms wall, {kfc} ms CPU (goal < 5 ms with the graph running — not met; the plain path {kfb} ms in the same rounds); load {load:.1f}"
+  command: python -m duav.bench fusion --sections cost --rounds 5 --cost-seconds 40 --graph --out docs/results
 - what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor in the same run
   record: fri-20261216T101946Z.json
   values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us,
            plain: rows.2.missed_per_min, r0: rows.1.missed_per_min_rounds.0, f0: rows.0.missed_per_min_rounds.0}
   figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (but {r0:.0f} vs {f0:.0f} in the quiet first round — not met), p99 {p99:.0f} µs vs the floor's {fp99:.0f} µs (goal < 120 µs or ≤ 1.1× the floor — not met); the same loop at the normal scheduler: {plain:.0f}/min"
   command: python -m duav.bench fri --load graph --out docs/results
-- what: vision on 720p frames vs the AprilTag 3 library, one thread, and on webcam-like images (absolute rule, NEES)
+- what: vision on webcam-like images (absolute rule, NEES)
   record: vision-20261216T193056Z.json
-  values: {full: rows.0.ratio_to_tag, roi: rows.4.p50_ms, clut: rows.5.ratio_to_tag, b16: rows.20.rate, w16: rows.20.wrong_abs,
+  values: {b16: rows.20.rate, w16: rows.20.wrong_abs,
            nmin: rows.22.nees_in_band, c: rows.17.rate, wc: rows.25.rate, wcw: rows.25.wrong_abs, load: machine.loadavg.0}
-  figure: "full frame {full:.2f}× AprilTag 3 (goal ≤ 0.5×, met); ROI tracking {roi:.1f} ms (goal < 1 ms — not met); marker-free clutter {clut:.1f}× (not met); clutter 0.3–0.5 m {c:.0%} detected; the webcam combination (clutter, Bayer, JPEG q75, auto-exposure, white-balance drift) {wc:.0%} detected, {wcw} wrong; 16 px blur {b16:.1%} detected but {w16} wrong poses (goal 0 — not met); NEES in band down to {nmin:.0%} (exposure 0.5; goal ≥ 90 % in every condition — not met); load {load:.0f}"
+  figure: "clutter 0.3–0.5 m {c:.0%} detected; the webcam combination (clutter, Bayer, JPEG q75, auto-exposure, white-balance drift) {wc:.0%} detected, {wcw} wrong; 16 px blur {b16:.1%} detected but {w16} wrong poses (goal 0 — not met); NEES in band down to {nmin:.0%} (exposure 0.5; goal ≥ 90 % in every condition — not met); load {load:.0f} (its speed figures: the next row)"
   command: python -m duav.bench vision --frames 600 --out docs/results
+- what: vision speed on 720p frames vs the AprilTag 3 library, one thread, interleaved on the same frames (after the measurement of only the blobs still in the running, 2026-12-17)
+  record: vision-20261217T015541Z.json
+  values: {full: rows.0.ratio_to_tag, fms: rows.0.p50_ms, roi: rows.4.p50_ms, roix: rows.4.ratio_to_tag, clut: rows.5.ratio_to_tag,
+           cms: rows.5.p50_ms, tms: rows.5.tag_p50_ms, load: loadavg_1min}
+  figure: "full frame {fms:.1f} ms, {full:.2f}× AprilTag 3 (goal ≤ 0.5×, met); ROI tracking {roi:.2f} ms p50, {roix:.2f}× (goal < 1 ms — not met; 3.0 ms before); marker-free clutter {cms:.1f} ms vs {tms:.1f} ms, {clut:.1f}× (goal ≤ 0.5× — not met; 3.8× before); load {load:.1f}"
+  command: python -m duav.bench vision --sections a --frames 600 --out docs/results
 - what: "resilience matrix on the real graph (every node killed in Watch/Prey/Catch, camera/IMU/FRI-link faults, load, the issue-11 conditions), 39 cells × 10 seeds, judged against truth"
   record: resilience-pooled-20261216T221016Z.json
   values: {p: total.pass, n: total.runs, c: total.cells_all_passed, cn: total.cells, s: total.seeds_per_cell_min,
