@@ -164,8 +164,10 @@ def soak_trends(record: dict[str, Any], alpha: float = ALPHA) -> dict[str, Any]:
                 "ratio_per_window": [round(float(r), 3) for r in ratio],
                 "miss_per_min": asdict(trend(mid, ours, math.inf, alpha)),
                 "floor_miss_per_min": asdict(trend(mid, floor, math.inf, alpha)),
-                "every_window_at_or_below_floor": bool(np.all(ours[np.isfinite(ratio)]
-                                                              <= floor[np.isfinite(ratio)]))},
+                # None: no window with both figures
+                "every_window_at_or_below_floor": (
+                    bool(np.all(ours[np.isfinite(ratio)] <= floor[np.isfinite(ratio)]))
+                    if np.isfinite(ratio).any() else None)},
         "memory": {},
     }
     nodes = sorted({n for w in wins[1:] for n in (w.get("_memory") or {})})

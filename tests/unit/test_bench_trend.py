@@ -95,6 +95,9 @@ def test_fri_ratio_rising_over_the_run_is_growing() -> None:
     out = tr.soak_trends(_record([160.0] * 6, ours, floor))
     assert out["fri_growing"]
     assert out["fri"]["every_window_at_or_below_floor"]  # below the floor, yet growing
+    # no floor measured: no verdict on "below the floor"
+    none = tr.soak_trends(_record([160.0] * 6, ours, [float("nan")] * 6))
+    assert none["fri"]["every_window_at_or_below_floor"] is None and not none["fri_growing"]
 
 
 def test_a_record_without_windows_is_refused_with_the_field(tmp_path: Path) -> None:
