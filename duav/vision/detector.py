@@ -712,19 +712,21 @@ def _coverage_centroid(aid: np.ndarray, axs: np.ndarray, ays: np.ndarray, sig: n
 _CHROMA_TOLS = (0.025, 0.035)
 
 
-def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
-                chroma_tol: float = 0.025) -> list[np.ndarray]:
-    """Candidate marker dot sets among ``k > n`` dots, most compact first.
-
-    Parameters
-    ----------
-    c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+def _grow_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int,
+                 chroma_tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Groups of ``n`` alike dots grown from every dot, two ways.
 
     Two dots are alike when their sizes differ by < 1.6x, the chromaticities of the plate colour
     around them by < ``chroma_tol``, and they are closer than 24 dot radii (the marker's
-    diagonal is 19).
-    From each dot, grown by the nearest alike dot (to the seed, or to the whole group) that is
-    alike to every one chosen, up to 8.
+    diagonal is 19).  From each dot, grown by the nearest alike dot (to the seed, or to the
+    whole group) that is alike to every one chosen, up to ``n``.
+
+    Returns
+    -------
+    d : (k, k) distances between the centres [px]
+    chosen : (2, k, n) members grown from each dot (``[0]`` nearest to the seed first, ``[1]``
+        nearest to the whole group chosen so far: the most compact cluster)
+    valid : (2, k) the growth found ``n`` members
     """
     k = len(c)
     chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
@@ -733,12 +735,10 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
     alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
              & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
              & (d < 24.0 * rmax))
-    # two ways to grow from each dot i (all seeds at once): nearest to i first; nearest to the
-    # whole group chosen so far (the most compact cluster)
     ar = np.arange(k)
     chosen = np.empty((2, k, n), np.int64)
     valid = np.ones((2, k), bool)
-    for m, grow in enumerate(("seed", "group")):
+    for m, grow in enumerate(("seed", "group")):  # all seeds at once
         free = alike.copy()
         free[ar, ar] = False
         cost = d.copy()
@@ -751,6 +751,19 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
             free[ar, j] = False
             if grow == "group":
                 cost += d[j]
+    return d, chosen, valid
+
+
+def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
+                chroma_tol: float = 0.025) -> list[np.ndarray]:
+    """Candidate marker dot sets among ``k > n`` dots, most compact first (the distinct
+    groups of :func:`_grow_groups`).
+
+    Parameters
+    ----------
+    c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+    """
+    d, chosen, valid = _grow_groups(c, r, ring_bgr, n, chroma_tol)
     # the distinct groups (sorted members) in the order seed 0 "seed", seed 0 "group", seed 1
     # ...; most compact first (a stable sort: ties keep that order)
     cand = np.sort(chosen.transpose(1, 0, 2)[valid.T], axis=1)  # (G, n)

@@ -127,30 +127,9 @@ def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypat
 
 
 def _dot_groups_loop(c, r, ring_bgr, n, max_groups, chroma_tol):
-    """The per-seed loop _dot_groups used before (the growth itself unchanged)."""
+    """The per-seed loop _dot_groups used to pick the distinct groups (the growth shared)."""
     k = len(c)
-    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
-    d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    rmax = np.maximum(r[:, None], r[None])
-    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
-             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
-             & (d < 24.0 * rmax))
-    ar = np.arange(k)
-    chosen = np.empty((2, k, n), np.int64)
-    valid = np.ones((2, k), bool)
-    for m, grow in enumerate(("seed", "group")):
-        free = alike.copy()
-        free[ar, ar] = False
-        cost = d.copy()
-        chosen[m, :, 0] = ar
-        for step in range(1, n):
-            valid[m] &= free.any(axis=1)
-            j = np.argmin(np.where(free, cost, np.inf), axis=1)
-            chosen[m, :, step] = j
-            free &= alike[j]
-            free[ar, j] = False
-            if grow == "group":
-                cost += d[j]
+    d, chosen, valid = detector._grow_groups(c, r, ring_bgr, n, chroma_tol)
     seen, groups = set(), []
     for i in range(k):
         for m in range(2):
