@@ -23,7 +23,6 @@ Memory is judged on each node's mean resident memory per window after the first 
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import functools
 import itertools
 import json
@@ -34,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from duav.bench.common import format_table, write_result
 
 ALPHA = 0.05
 MEM_MB_PER_MIN = 0.05  # a node growing slower than this (3 MB an hour) is not material
@@ -211,18 +212,13 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, json.JSONDecodeError, TrendError) as exc:
         print(f"error: {args.record}: {exc}", file=sys.stderr)
         return 2
-    from duav.bench.common import format_table
-
-    print(format_table(rows(result)))
+    table = rows(result)
+    print(format_table(table))
     print(f"growing: {result['growing'] or 'none'}; FRI ratio growing: {result['fri_growing']}")
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        path = args.out / f"soak-trend-{stamp}.json"
-        path.write_text(json.dumps({"benchmark": "soak-trend", "utc": stamp, "argv": sys.argv,
-                                    "source": {"path": str(args.record),
-                                               "utc": rec.get("utc"), "code": rec.get("code")},
-                                    "rows": rows(result), **result}, indent=1, default=float))
+        path = write_result("soak-trend", {
+            "source": {"path": str(args.record), "utc": rec.get("utc"), "code": rec.get("code")},
+            "rows": table, **result}, args.out)
         print(f"\nwritten: {path}")
     return 0
 
