@@ -218,7 +218,11 @@ class Health(Message):
     decode_errors: dict[str, int] = Field(default_factory=dict)
     drops: dict[str, int] = Field(default_factory=dict)
     latency_ms: dict[str, float] = Field(default_factory=dict)  # per input: p50 of stamp->receipt
-    rss_mb: float = 0.0
+    rss_mb: float = 0.0  # VmRSS: shared-memory pages the node has read included
+    # its own memory (RssAnon: what a leak grows) and its resident shared memory (RssShmem:
+    # e.g. a publisher's Zenoh frame pool, bounded by its size); 0: not reported
+    rss_anon_mb: float = 0.0
+    rss_shmem_mb: float = 0.0
     cpu_pct: float = 0.0
     extra: dict[str, Any] = Field(default_factory=dict)
 

@@ -13,13 +13,16 @@ window reports:
   :mod:`duav.bench.fri` (recvfrom -> sendto, CPU 1, FIFO 80) against its own KRC for
   ``--floor-s`` seconds, while the graph runs;
 * each node's resident memory (mean, max) and its slope in the window, and over the whole run
-  after the first window (warm-up);
+  after the first window (warm-up); the same of its own (anonymous) memory, the one a leak
+  grows, and the most shared memory it had resident (:mod:`duav.runtime.procmem`: a frame
+  subscriber's resident memory climbs while it first reads the publisher's fixed pool);
 * the recording's size and the messages lost (recorder drops and decode errors, sequence gaps
   seen by the observer; at the end: published vs recorded per key);
 * vision (image arrival -> detection) and fusion (vision arrival -> estimate) timing
   percentiles; the load average at the window's end;
 * at the end, ``trends`` (:mod:`duav.bench.trend`): whether the FRI misses (against the floor)
-  or any node's memory grow over the windows, by a Mann-Kendall test and a Theil-Sen slope.
+  or any node's own memory grow over the windows, by a Mann-Kendall test and a Theil-Sen
+  slope.
 """
 
 from __future__ import annotations
@@ -141,6 +144,25 @@ def _slope_mb_per_min(ts: list[float], mb: list[float]) -> float:
     return float(np.polyfit(np.asarray(ts) / 60.0, np.asarray(mb), 1)[0])
 
 
+def _window_memory(ms: list[tuple[float, float, float, float]]) -> dict[str, float]:
+    """One node's memory in a window from its (t, rss, anon, shmem) samples [MB]: resident
+    (mean, max, slope), its own anonymous memory (the same, what a leak grows) and its
+    resident shared memory (max); {} without samples.  anon/shmem only where every sample
+    has them (nodes of older code report 0)."""
+    pts = [x for x in ms if x[1] > 0]
+    if not pts:
+        return {}
+    ts, rss = [p[0] for p in pts], [p[1] for p in pts]
+    out = {"mean_mb": float(np.mean(rss)), "max_mb": float(np.max(rss)),
+           "slope_mb_per_min": _slope_mb_per_min(ts, rss)}
+    if all(p[2] > 0 for p in pts):
+        anon = [p[2] for p in pts]
+        out.update(anon_mean_mb=float(np.mean(anon)), anon_max_mb=float(np.max(anon)),
+                   anon_slope_mb_per_min=_slope_mb_per_min(ts, anon),
+                   shmem_max_mb=float(max(p[3] for p in pts)))
+    return out
+
+
 def _rec_bytes(path: str | None) -> int:
     """Bytes of the recording (its split parts too: every file beside it with its stem)."""
     if not path:
@@ -179,14 +201,11 @@ def _window_row(snap: dict[str, Any], lo: float, hi: float, floor: dict[str, Any
         row["floor_miss_per_min"] = floor["stats"]["missed"] / (floor["duration"] / 60.0)
     else:
         row["floor_miss_per_min"] = float("nan")
-    mem: dict[str, dict[str, float]] = {}
-    for node, hs in snap["health"].items():
-        pts = [(t, m) for t, m, _b, _e, _c in hs if lo <= t < hi and m > 0]
-        if pts:
-            ts, mb = [p[0] for p in pts], [p[1] for p in pts]
-            mem[node] = {"mean_mb": float(np.mean(mb)), "max_mb": float(np.max(mb)),
-                         "slope_mb_per_min": _slope_mb_per_min(ts, mb)}
+    mem = {node: m for node, ms in snap.get("memory", {}).items()
+           if (m := _window_memory([x for x in ms if lo <= x[0] < hi]))}
     row["rss_total_mb"] = float(sum(v["mean_mb"] for v in mem.values()))
+    anon = [v["anon_mean_mb"] for v in mem.values() if "anon_mean_mb" in v]
+    row["anon_total_mb"] = float(sum(anon)) if anon else float("nan")
     slopes = [v["slope_mb_per_min"] for v in mem.values() if np.isfinite(v["slope_mb_per_min"])]
     row["rss_slope_max_mb_min"] = float(max(slopes)) if slopes else float("nan")
     rec = [(t, b, e) for t, _m, b, e, _c in snap["health"].get("recorder", []) if lo <= t < hi]
@@ -349,12 +368,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rec_frames = _recorder_frames(rec)
     # memory over the whole run after the first window (warm-up)
     mem_run = {}
-    for node, hs in snap["health"].items():
-        pts = [(t, m) for t, m, _b, _e, _c in hs if t >= window_s and m > 0]
+    for node, ms in snap.get("memory", {}).items():
+        pts = [(t, m, a) for t, m, a, _s in ms if t >= window_s and m > 0]
         if pts:
-            mem_run[node] = {"slope_mb_per_min": _slope_mb_per_min([p[0] for p in pts],
-                                                                   [p[1] for p in pts]),
+            ts = [p[0] for p in pts]
+            mem_run[node] = {"slope_mb_per_min": _slope_mb_per_min(ts, [p[1] for p in pts]),
                              "first_mb": pts[0][1], "last_mb": pts[-1][1]}
+            if all(p[2] > 0 for p in pts):
+                mem_run[node].update(
+                    anon_slope_mb_per_min=_slope_mb_per_min(ts, [p[2] for p in pts]),
+                    anon_first_mb=pts[0][2], anon_last_mb=pts[-1][2])
     end_s = n_win * window_s if obs is not None else float("inf")
     att = [a for a in snap["attempts"] if a["t_s"] < end_s]
     caught = sum(bool(a.get("truth_success", a["success"])) for a in att)

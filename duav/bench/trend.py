@@ -17,7 +17,12 @@ Theil-Sen slope exceeds the series' own materiality threshold (memory: 0.05 MB/m
 hour; FRI: the ratio of our misses to the floor's rising by 0.01 per minute).  The FRI loop is
 judged on that ratio -- our misses divided by the floor's in the same window -- because the
 floor carries the machine's own variation; the raw misses per minute are reported beside it.
-Memory is judged on each node's mean resident memory per window after the first (warm-up).
+Memory is judged on each node's mean own (anonymous) memory per window after the first
+(warm-up): what a leak grows.  Its resident memory also counts the pages of shared memory it
+has read -- a frame subscriber maps the publisher's fixed Zenoh pool and its resident memory
+climbs until it has read all of it (:mod:`duav.runtime.procmem`) -- so that series is reported
+beside it, with the most shared memory resident, and not judged.  Records older than that
+split carry resident memory only and are judged on it (``basis``).
 """
 
 from __future__ import annotations
@@ -173,11 +178,22 @@ def soak_trends(record: dict[str, Any], alpha: float = ALPHA) -> dict[str, Any]:
     }
     nodes = sorted({n for w in wins[1:] for n in (w.get("_memory") or {})})
     for node in nodes:
-        means = np.array([float((w.get("_memory") or {}).get(node, {}).get("mean_mb", np.nan))
-                          for w in wins[1:]])
+        def series(field: str, node: str = node) -> np.ndarray:
+            return np.array([float((w.get("_memory") or {}).get(node, {}).get(field, np.nan))
+                             for w in wins[1:]])
+
+        rss, anon = series("mean_mb"), series("anon_mean_mb")
+        # judged on the node's own memory where the record has it (shared-memory pages a
+        # subscriber reads count in its resident memory, up to the publisher's fixed pool)
+        basis, means = ("anon", anon) if np.isfinite(anon).all() else ("resident", rss)
         tr = trend(mid[1:], means, MEM_MB_PER_MIN, alpha)
-        out["memory"][node] = {**asdict(tr), "mean_mb_per_window": [round(float(m), 2)
-                                                                     for m in means]}
+        out["memory"][node] = {**asdict(tr), "basis": basis,
+                               "mean_mb_per_window": [round(float(m), 2) for m in means]}
+        if basis == "anon":
+            out["memory"][node]["resident"] = {
+                **asdict(trend(mid[1:], rss, MEM_MB_PER_MIN, alpha)),
+                "mean_mb_per_window": [round(float(m), 2) for m in rss],
+                "shmem_max_mb": float(np.nanmax(series("shmem_max_mb")))}
     out["growing"] = sorted(n for n, v in out["memory"].items() if v["growing"])
     out["fri_growing"] = out["fri"]["ratio_to_floor"]["growing"]
     return out
@@ -192,7 +208,12 @@ def rows(trends: dict[str, Any]) -> list[dict[str, Any]]:
 
     out = [row("FRI misses / floor", trends["fri"]["ratio_to_floor"], "ratio"),
            row("FRI misses per min", trends["fri"]["miss_per_min"], "misses/min")]
-    out += [row(f"memory {n}", t, "MB") for n, t in trends["memory"].items()]
+    for n, t in trends["memory"].items():
+        own = t.get("basis") == "anon"
+        out.append(row(f"memory {n}" + (" (own)" if own else ""), t, "MB"))
+        if own:
+            out.append({**row(f"memory {n} (resident)", t["resident"], "MB"),
+                        "growing": None})  # not judged: see the module's docstring
     return out
 
 

@@ -59,6 +59,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from duav.runtime.clock import ClockOffset
+from duav.runtime.procmem import read_memory
 from duav.runtime.shmpool import ShmPool
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
@@ -807,6 +808,7 @@ class Node:
         counts.update({f"queue_max.{i.name}": i.queue_max for i in self._inputs.values()})
         clock_ms = {k: c.offset_ns / 1e6 for i in self._inputs.values()
                     for k, c in i.clocks.items() if c.offset_ns is not None}
+        mem = read_memory()
         h = Health(
             stamp_ns=time.time_ns(), node=self.id, pid=os.getpid(),
             uptime_s=time.monotonic() - self._t0, rates_hz=rates, counts=counts,
@@ -814,7 +816,8 @@ class Node:
             drops={**{i.name: i.drops for i in self._inputs.values()},
                    **{f"{i.name}.seq_gap": i.seq_gaps for i in self._inputs.values()
                       if i.seq_gaps}},
-            latency_ms=lat, rss_mb=self._proc.memory_info().rss / 2**20,
+            latency_ms=lat, rss_mb=mem.rss_mb, rss_anon_mb=_or0(mem.anon_mb),
+            rss_shmem_mb=_or0(mem.shmem_mb),
             cpu_pct=self._proc.cpu_percent(None),
             extra=_jsonable({**self.extra_health, "clock_offset_ms": clock_ms}),
         )
@@ -857,6 +860,11 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.generic):
         return o.item()
     return str(o)
+
+
+def _or0(x: float) -> float:
+    """``x``, or 0.0 (the schema's "not reported") where the OS gave no figure (nan)."""
+    return x if x == x else 0.0
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:

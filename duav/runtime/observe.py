@@ -5,6 +5,8 @@ on ``time.monotonic()``) that a caller slices into windows:
 
 * ``health[node]``: (t, rss_mb, drops + decode errors, the health ``extra``, ``counts``) once
   a second;
+* ``memory[node]``: (t, rss_mb, anon_mb, shmem_mb) from the same health messages: resident,
+  the node's own (what a leak grows) and shared-memory pages (:mod:`duav.runtime.procmem`);
 * ``cycles``: a :class:`~duav.sim.cycles.CycleLog` of the strategy states, every catch
   attempt judged against the simulation truth latest at its arrival (the drone held by the
   grabber, the true flange-marker distance);
@@ -38,6 +40,7 @@ class GraphObserver:
         self.t0 = time.monotonic()
         self._lock = threading.Lock()
         self.health: dict[str, list[tuple[float, float, int, dict[str, Any], dict[str, int]]]] = {}
+        self.memory: dict[str, list[tuple[float, float, float, float]]] = {}
         self.cycles = CycleLog()
         self.vision_ms: list[tuple[float, float, float]] = []
         self.fusion_ms: list[tuple[float, float]] = []
@@ -78,8 +81,11 @@ class GraphObserver:
             return
         bad = sum(h.drops.values()) + sum(h.decode_errors.values())
         with self._lock:
+            t = self.now()
             self.health.setdefault(h.node, []).append(
-                (self.now(), h.rss_mb, bad, dict(h.extra), dict(h.counts)))
+                (t, h.rss_mb, bad, dict(h.extra), dict(h.counts)))
+            self.memory.setdefault(h.node, []).append(
+                (t, h.rss_mb, h.rss_anon_mb, h.rss_shmem_mb))
 
     def _on_truth(self, sample: Any) -> None:
         self._truth_raw = raw = sample.payload.to_bytes()
@@ -145,6 +151,7 @@ class GraphObserver:
         """Copies of the samples so far (safe to read while the graph runs)."""
         with self._lock:
             return {"health": {k: list(v) for k, v in self.health.items()},
+                    "memory": {k: list(v) for k, v in self.memory.items()},
                     "attempts": list(self.cycles.attempts), "cycles": list(self.cycles.cycles),
                     "vision_ms": list(self.vision_ms), "fusion_ms": list(self.fusion_ms),
                     "seq_gaps": dict(self.seq_gaps)}

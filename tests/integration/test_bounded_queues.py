@@ -73,3 +73,6 @@ def test_slow_subscriber_memory_bounded_and_drops_counted(
     grown = max(x.extra["rss_max_mb"] for x in last) - h.extra["rss0_mb"]
     assert grown < 100, grown
     assert "drops=" in lp.output  # the launcher's summary shows them too
+    # its health splits resident memory: its own (anonymous) and shared-memory pages
+    assert 0.0 < h.rss_anon_mb < h.rss_mb and h.rss_shmem_mb >= 0.0, h
+    assert h.rss_anon_mb + h.rss_shmem_mb <= h.rss_mb + 1e-6, h

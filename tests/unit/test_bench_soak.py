@@ -19,8 +19,14 @@ def test_window_row_from_known_samples() -> None:
         "krc_sim": [(float(t), 50.0, 0, {"missed": 10 + t // 10}, {}) for t in range(0, 300)],
         "recorder": [(299.0, 60.0, 3, {"path": "", "messages": 1234}, {})],
     }
+    memory = {  # (t, rss, anon, shmem): vision's resident memory climbs 2 MB/min while it
+        # reads a publisher's shared-memory pool; its own memory is flat
+        "fusion": [(float(t), 100.0 + t / 60.0, 60.0 + t / 60.0, 0.0) for t in range(0, 300)],
+        "vision": [(float(t), 80.0 + t / 30.0, 50.0, 20.0 + t / 30.0) for t in range(0, 300)],
+        "krc_sim": [(float(t), 50.0, 0.0, 0.0) for t in range(0, 300)],  # old code: no split
+    }
     snap = {
-        "health": health,
+        "health": health, "memory": memory,
         "attempts": [{"t_s": 10.0, "success": True, "truth_success": True},
                      {"t_s": 40.0, "success": True, "truth_success": False},  # a false grab
                      {"t_s": 70.0, "success": False, "truth_success": False},
@@ -37,9 +43,15 @@ def test_window_row_from_known_samples() -> None:
     assert row["catch_%"] == 50.0 and row["cycles"] == 2 and row["cycle_s_p50"] == 55.0
     assert math.isclose(row["fri_miss_per_min"], 29 / (299 / 60.0), rel_tol=1e-9)
     assert row["floor_miss_per_min"] == 9.0
-    assert math.isclose(row["_memory"]["fusion"]["slope_mb_per_min"], 1.0, rel_tol=1e-6)
-    assert abs(row["_memory"]["vision"]["slope_mb_per_min"]) < 1e-9
-    assert row["rss_slope_max_mb_min"] == row["_memory"]["fusion"]["slope_mb_per_min"]
+    fus, vis = row["_memory"]["fusion"], row["_memory"]["vision"]
+    assert math.isclose(fus["slope_mb_per_min"], 1.0, rel_tol=1e-6)
+    assert math.isclose(fus["anon_slope_mb_per_min"], 1.0, rel_tol=1e-6)
+    assert math.isclose(vis["slope_mb_per_min"], 2.0, rel_tol=1e-6)
+    assert abs(vis["anon_slope_mb_per_min"]) < 1e-9 and vis["anon_max_mb"] == 50.0
+    assert math.isclose(vis["shmem_max_mb"], 20.0 + 299 / 30.0)
+    assert "anon_mean_mb" not in row["_memory"]["krc_sim"]  # 0: not reported
+    assert row["rss_slope_max_mb_min"] == vis["slope_mb_per_min"]
+    assert math.isclose(row["anon_total_mb"], fus["anon_mean_mb"] + 50.0)
     assert row["rec_lost"] == 3 and row["rec_msgs"] == 1234 and row["seq_gaps"] == 2
     assert row["vision_ms_p50"] == 4.5 and row["fusion_ms_p99"] == 2.0
 

@@ -89,6 +89,29 @@ def test_soak_trends_flag_the_growing_node_and_judge_fri_against_its_floor() -> 
                                   floor))["growing"] == []
 
 
+def test_memory_is_judged_on_the_nodes_own_memory_where_the_record_has_it() -> None:
+    """A subscriber's resident memory climbs while it reads a publisher's fixed shared-memory
+    pool; its own (anonymous) memory is what a leak grows, and the verdict follows that."""
+    floor = [400.0] * 6
+    rec = _record([150.0 + 2.0 * k for k in range(6)], [100.0] * 6, floor)
+    for k, w in enumerate(rec["windows"]):
+        w["_memory"]["vision"].update(anon_mean_mb=60.0 + 0.001 * (-1) ** k,
+                                      shmem_max_mb=20.0 + 2.0 * k)
+    out = tr.soak_trends(rec)
+    vis = out["memory"]["vision"]
+    assert vis["basis"] == "anon" and not vis["growing"] and out["growing"] == []
+    assert vis["resident"]["growing"] and vis["resident"]["shmem_max_mb"] == 30.0
+    assert out["memory"]["fusion"]["basis"] == "resident"  # no split in the record
+    names = [r["series"] for r in tr.rows(out)]
+    assert "memory vision (own)" in names and "memory vision (resident)" in names
+    assert next(r for r in tr.rows(out) if r["series"] == "memory vision (resident)"
+                )["growing"] is None
+    # and a leak in its own memory is growing, whatever the resident series does
+    for k, w in enumerate(rec["windows"]):
+        w["_memory"]["vision"]["anon_mean_mb"] = 60.0 + 1.5 * k
+    assert tr.soak_trends(rec)["growing"] == ["vision"]
+
+
 def test_fri_ratio_rising_over_the_run_is_growing() -> None:
     floor = [400.0] * 6
     ours = [100.0 + 50.0 * k for k in range(6)]  # ratio 0.25 -> 0.875, 0.025 per minute
