@@ -48,6 +48,8 @@ from duav.sim.mission import MissionConfig, run_mission
 from duav.strategy import StrategyConfig, catch_error
 
 REPO = Path(__file__).resolve().parents[2]
+#: node fields a ``--variant`` may change (the scheduling of the graph's processes)
+VARIANT_FIELDS = ("realtime.policy", "realtime.priority", "cpu", "nice")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,6 +61,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph-runs", type=int, default=2, help="runs of graph.yaml (0: none)")
     p.add_argument("--graph-duration", type=float, default=40.0, help="seconds per graph run")
     p.add_argument("--graph", default=str(REPO / "graph.yaml"))
+    p.add_argument("--variant", action="append", default=[], metavar="LABEL:NODE.FIELD=V,..",
+                   help="graph part: also run the graph with these node fields changed "
+                        f"(fields: {', '.join(VARIANT_FIELDS)}), e.g. 'rm:fusion.realtime."
+                        "priority=23'; the variants interleave, one run each per round in an "
+                        "order drawn per round (repeatable; the unchanged graph is 'graph')")
+    p.add_argument("--order-seed", type=int, default=0, help="graph part: seed of the orders")
     p.add_argument("--cond-runs", type=int, default=10, help="seeds per condition (0: none)")
     p.add_argument("--cond-baseline-runs", type=int, default=5,
                    help="seeds per condition for the baseline")
@@ -278,21 +286,31 @@ def analyse_graph_run(path: Path) -> dict[str, Any]:
     # Every consecutive stage pair on the setpoints' traces (exposure -> image -> image_rx ->
     # detection -> fusion_rx -> estimate -> estimate_rx -> setpoint).
     out["stages_ms"] = {k: percentiles(v, (50, 99)) for k, v in lat.items()}
+    samples: dict[str, list[float]] = {k: [float(x) for x in v] for k, v in lat.items()}
     # Image arrival -> the setpoint that uses it: sum along each setpoint's trace.
     sp_key = next((k for k in run.traces if k.endswith("arm/setpoint")), None)
     if sp_key:
-        d = [(tr["setpoint"] - tr["image_rx"]) / 1e6 for tr in run.traces[sp_key]
-             if "setpoint" in tr and "image_rx" in tr]
-        # A setpoint reuses the latest estimate; count each image once (its first setpoint).
+        # A setpoint reuses the latest estimate; count each image once (its first setpoint,
+        # the earliest: setpoints may arrive out of order in the recording).
         firsts: dict[int, float] = {}
         for tr in run.traces[sp_key]:
             if "image_rx" in tr and "setpoint" in tr:
-                firsts.setdefault(tr["image_rx"], (tr["setpoint"] - tr["image_rx"]) / 1e6)
-        out["image_rx -> setpoint"] = percentiles(list(firsts.values()) or d, (50, 99))
+                d_ms = (tr["setpoint"] - tr["image_rx"]) / 1e6
+                firsts[tr["image_rx"]] = min(d_ms, firsts.get(tr["image_rx"], d_ms))
+        samples["image_rx -> setpoint"] = list(firsts.values())
+        out["image_rx -> setpoint"] = percentiles(samples["image_rx -> setpoint"], (50, 99))
+    out["_samples"] = samples  # for pooling over a variant's runs (not kept in the record)
+    fus = run.health.get("fusion")
+    cost = fus.last_extra.get("cost", {}) if fus is not None else {}
+    # the graph's fusion node's own keyframe update p99 over its last minute (its health)
+    out["fusion_keyframe_ms_p99"] = float(cost.get("update_ms_p99", np.nan))
     mem = {}
     for node, h in run.health.items():
         m = memory_trend(node, np.asarray(h.t), np.asarray(h.rss_mb))
         mem[node] = {"max_mb": m.max_mb, "slope_mb_per_min": m.slope_mb_per_min}
+        if h.anon_mb and min(h.anon_mb) > 0:
+            a = memory_trend(node, np.asarray(h.t), np.asarray(h.anon_mb))
+            mem[node].update(anon_max_mb=a.max_mb, anon_slope_mb_per_min=a.slope_mb_per_min)
     out["memory"] = mem
     out["rss_total_max_mb"] = float(sum(v["max_mb"] for v in mem.values()
                                         if np.isfinite(v["max_mb"])))
@@ -322,32 +340,149 @@ def analyse_graph_run(path: Path) -> dict[str, Any]:
     return out
 
 
+class VariantError(ValueError):
+    """A ``--variant`` that names no node or field the bench may change, or a bad value."""
+
+
+def parse_variant(text: str, node_ids: list[str]) -> tuple[str, dict[str, dict[str, Any]]]:
+    """``LABEL:NODE.FIELD=VALUE,...`` -> (label, {node: {field: value}}); values are YAML.
+
+    Raises
+    ------
+    VariantError
+        naming the flag, the node or field, the bad value and what is allowed.
+    """
+    import yaml
+
+    label, sep, body = text.partition(":")
+    if not sep or not label.strip() or label.strip() == "graph":
+        raise VariantError(f"--variant {text!r}: expected LABEL:NODE.FIELD=VALUE,... with a "
+                           "label other than 'graph' (the unchanged graph)")
+    out: dict[str, dict[str, Any]] = {}
+    for item in filter(None, (x.strip() for x in body.split(","))):
+        key, eq, value = item.partition("=")
+        node, dot, fld = key.partition(".")
+        if not eq or not dot:
+            raise VariantError(f"--variant {text!r}: {item!r} is not NODE.FIELD=VALUE")
+        if node not in node_ids:
+            raise VariantError(f"--variant {text!r}: unknown node {node!r}; nodes are "
+                               f"{', '.join(node_ids)}")
+        if fld not in VARIANT_FIELDS:
+            raise VariantError(f"--variant {text!r}: field {fld!r} of {node!r} cannot be "
+                               f"changed; allowed: {', '.join(VARIANT_FIELDS)}")
+        out.setdefault(node, {})[fld] = yaml.safe_load(value)
+    return label.strip(), out
+
+
+def variant_graph(base: Path, changes: dict[str, dict[str, Any]], out: Path) -> None:
+    """Write ``base`` with the node fields of ``changes`` set to ``out`` (validated by the
+    launcher when it loads it: a bad priority fails there, naming the node)."""
+    import yaml
+
+    doc = yaml.safe_load(base.read_text())
+    for node in doc["nodes"]:
+        for fld, value in changes.get(node["id"], {}).items():
+            head, _, tail = fld.partition(".")
+            if tail:
+                node.setdefault(head, {})[tail] = value
+            else:
+                node[head] = value
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def _graph_run(args: argparse.Namespace, graph: Path, i: int, seed: int) -> dict[str, Any]:
+    """One run of ``graph`` through the launcher, recorded and analysed."""
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / f"docking-{i}.mcap"
+        dur = 25.0 if args.smoke else args.graph_duration
+        cmd = [sys.executable, str(REPO / "launcher.py"), str(graph), "--duration",
+               str(dur), "--record", str(rec), "--status-period", "5", "--quiet",
+               "--set", f"drone_sim.drone.seed={seed}",
+               "--set", f"drone_sim.imu.seed={seed}"]
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
+                           timeout=dur + 120)
+        r = analyse_graph_run(rec) if rec.exists() else {"error": "no recording"}
+        r["launcher_exit"] = p.returncode
+        r["launcher_tail"] = p.stderr.splitlines()[-15:]
+        r["wall_s"] = time.perf_counter() - t0
+        r["seed"] = seed
+        r["loadavg_1m"] = os.getloadavg()[0]
+    return r
+
+
+def _variant_summary(label: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pooled percentiles over a variant's runs and the spread of the per-run p99s."""
+    def pooled(key: str) -> dict[str, float]:
+        return percentiles([x for r in runs for x in r.get("_samples", {}).get(key, [])],
+                           (50, 99))
+
+    def per_run(key: str, q: str = "p99") -> list[float]:
+        return [float(r.get("stages_ms", {}).get(key, {}).get(q, np.nan))
+                if key != "image_rx -> setpoint" else
+                float(r.get(key, {}).get(q, np.nan)) for r in runs]
+
+    row: dict[str, Any] = {"part": "graph", "variant": f"{label} (all runs)", "runs": len(runs),
+                           "success_%": 100.0 * float(np.mean([bool(r.get("caught"))
+                                                               for r in runs]))}
+    for key, col in (("image_rx -> setpoint", "image_to_setpoint"),
+                     ("image_rx -> detection", "vision"), ("fusion_rx -> estimate", "fusion")):
+        pl, pr = pooled(key), [x for x in per_run(key) if np.isfinite(x)]
+        row[f"{col}_ms_p50"] = pl.get("p50", np.nan)
+        row[f"{col}_ms_p99"] = pl.get("p99", np.nan)
+        row[f"{col}_ms_p99_runs"] = f"{min(pr):.3g}-{max(pr):.3g}" if pr else ""
+    kf = [r.get("fusion_keyframe_ms_p99", np.nan) for r in runs]
+    row["fusion_keyframe_ms_p99_runs"] = ("/".join(f"{x:.2f}" for x in kf)
+                                          if any(np.isfinite(kf)) else "")
+    row["rss_total_mb"] = float(np.nanmax([r.get("rss_total_max_mb", np.nan) for r in runs]))
+    return row
+
+
 def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``--graph-runs`` rounds; with ``--variant``s, each round runs every variant once (the
+    same drone seed) in an order drawn per round."""
+    from duav.runtime.graph import load_graph
+
     n = min(1, args.graph_runs) if args.smoke else args.graph_runs
+    base = Path(args.graph)
+    ids = [nd.id for nd in load_graph(str(base)).nodes]
+    variants = [("graph", {})] + [parse_variant(v, ids) for v in args.variant]
+    if len({lb for lb, _ in variants}) != len(variants):
+        raise VariantError(f"--variant: labels repeat: {[lb for lb, _ in variants]}")
+    rng = np.random.default_rng(args.order_seed)
+    files: dict[str, Path] = {}
     rows, detail = [], []
-    for i in range(n):
-        with tempfile.TemporaryDirectory() as tmp:
-            rec = Path(tmp) / f"docking-{i}.mcap"
-            dur = 25.0 if args.smoke else args.graph_duration
-            cmd = [sys.executable, str(REPO / "launcher.py"), args.graph, "--duration",
-                   str(dur), "--record", str(rec), "--status-period", "5", "--quiet",
-                   "--set", f"drone_sim.drone.seed={args.seed0 + i}",
-                   "--set", f"drone_sim.imu.seed={args.seed0 + i}"]
-            t0 = time.perf_counter()
-            p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
-                               timeout=dur + 120)
-            r = analyse_graph_run(rec) if rec.exists() else {"error": "no recording"}
-            r["launcher_exit"] = p.returncode
-            r["launcher_tail"] = p.stderr.splitlines()[-15:]
-            r["wall_s"] = time.perf_counter() - t0
-        detail.append(r)
-        lat = r.get("image_rx -> setpoint", {})
-        rows.append({"part": "graph", "variant": f"run {i + 1}", "runs": 1,
-                     "success_%": 100.0 if r.get("caught") else 0.0,
-                     "image_to_setpoint_ms_p50": lat.get("p50", float("nan")),
-                     "image_to_setpoint_ms_p99": lat.get("p99", float("nan")),
-                     "rss_total_mb": r.get("rss_total_max_mb", float("nan")),
-                     "exit": r["launcher_exit"]})
+    by_variant: dict[str, list[dict[str, Any]]] = {lb: [] for lb, _ in variants}
+    try:
+        for label, changes in variants[1:]:
+            # beside the graph: paths in it resolve as they do for the graph itself
+            fd, name = tempfile.mkstemp(prefix=f".{base.stem}-{label}-", suffix=".yaml",
+                                        dir=base.parent)
+            os.close(fd)
+            files[label] = Path(name)
+            variant_graph(base, changes, files[label])
+        for i in range(n):
+            order = ([variants[k] for k in rng.permutation(len(variants))]
+                     if len(variants) > 1 else variants)
+            for pos, (label, changes) in enumerate(order):
+                r = _graph_run(args, files.get(label, base), i, args.seed0 + i)
+                r.update(round=i, position=pos, variant=label, changes=changes)
+                detail.append(r)
+                by_variant[label].append(r)
+                lat = r.get("image_rx -> setpoint", {})
+                rows.append({"part": "graph", "variant": f"{label} run {i + 1}", "runs": 1,
+                             "success_%": 100.0 if r.get("caught") else 0.0,
+                             "image_to_setpoint_ms_p50": lat.get("p50", float("nan")),
+                             "image_to_setpoint_ms_p99": lat.get("p99", float("nan")),
+                             "rss_total_mb": r.get("rss_total_max_mb", float("nan")),
+                             "exit": r["launcher_exit"]})
+    finally:
+        for f in files.values():
+            f.unlink(missing_ok=True)
+    if len(variants) > 1 or n > 1:
+        rows += [_variant_summary(lb, rs) for lb, rs in by_variant.items() if rs]
+    for r in detail:
+        r.pop("_samples", None)  # pooled above; the record keeps the per-run percentiles
     return rows, detail
 
 

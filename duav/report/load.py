@@ -83,7 +83,9 @@ class HealthSeries:
     node: str
     t: list[float] = field(default_factory=list)
     rss_mb: list[float] = field(default_factory=list)
+    anon_mb: list[float] = field(default_factory=list)  # the node's own memory; 0: not reported
     cpu_pct: list[float] = field(default_factory=list)
+    last_extra: dict[str, Any] = field(default_factory=dict)  # the last health's ``extra``
 
 
 @dataclass
@@ -199,7 +201,9 @@ def _add(run: Run, key: str, tname: str, m: Any) -> None:
         h = run.health.setdefault(m.node, HealthSeries(m.node))
         h.t.append(t)
         h.rss_mb.append(float(m.rss_mb))
+        h.anon_mb.append(float(m.rss_anon_mb))
         h.cpu_pct.append(float(m.cpu_pct))
+        h.last_extra = dict(m.extra)
     elif tname == "Setpoint":
         ts, ps = run.setpoints.setdefault(key, ([], []))
         ts.append(t)
