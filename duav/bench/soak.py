@@ -73,6 +73,9 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+#: seconds between samples of the processes' proportional set sizes (each read walks every
+#: mapping of a process: 10-30 ms on this loaded machine, in the bench's process, not a node's)
+PSS_PERIOD_S = 10.0
 STOP_MARGIN_S = 30.0  # the graph runs this long past the last window (see run())
 
 
@@ -204,6 +207,12 @@ def _window_row(snap: dict[str, Any], lo: float, hi: float, floor: dict[str, Any
     mem = {node: m for node, ms in snap.get("memory", {}).items()
            if (m := _window_memory([x for x in ms if lo <= x[0] < hi]))}
     row["rss_total_mb"] = float(sum(v["mean_mb"] for v in mem.values()))
+    # what the graph holds together: the nodes' proportional set sizes summed per sample
+    # (each shared page once), over the samples with every node of the window in them
+    pss = [sum(d.values()) for t, d in snap.get("pss", []) if lo <= t < hi
+           and set(mem) <= set(d)]  # the launcher (its router) included where sampled
+    row["pss_total_mb"] = float(np.mean(pss)) if pss else float("nan")
+    row["pss_total_max_mb"] = float(np.max(pss)) if pss else float("nan")
     anon = [v["anon_mean_mb"] for v in mem.values() if "anon_mean_mb" in v]
     row["anon_total_mb"] = float(sum(anon)) if anon else float("nan")
     slopes = [v["slope_mb_per_min"] for v in mem.values() if np.isfinite(v["slope_mb_per_min"])]
@@ -330,7 +339,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t_end = time.monotonic() + 120.0
         while obs is None and time.monotonic() < t_end and proc.poll() is None:
             try:
-                obs = GraphObserver(ep, graph.prefix, _monitor_credentials(graph))
+                obs = GraphObserver(ep, graph.prefix, _monitor_credentials(graph),
+                                    pss_period_s=PSS_PERIOD_S, pss_pids={"launcher": proc.pid})
             except (ZenohStartError, CredentialsPendingError) as exc:  # not up yet: retry
                 print(f"  observer: {exc}; retrying", file=sys.stderr)
                 time.sleep(1.0)

@@ -10,6 +10,9 @@ on ``time.monotonic()``) that a caller slices into windows:
 * ``cycles``: a :class:`~duav.sim.cycles.CycleLog` of the strategy states, every catch
   attempt judged against the simulation truth latest at its arrival (the drone held by the
   grabber, the true flange-marker distance);
+* ``pss``: (t, {node: proportional set size [MB]}) every ``pss_period_s`` (0: off), read from
+  ``/proc/<pid>/smaps_rollup`` of the pids the nodes' health names -- what the graph holds
+  together, each shared page counted once (the observer on the graph's machine only);
 * ``vision_ms``: (t, image arrival -> detection published [ms], detector's own process_ms);
 * ``fusion_ms``: (t, vision arrival at fusion -> first estimate that contains it [ms]);
 * ``seq_gaps[key]``: messages missing in the per-publisher ``seq`` of the keys observed.
@@ -23,6 +26,7 @@ import threading
 import time
 from typing import Any
 
+from duav.runtime.procmem import read_pss
 from duav.runtime.zsession import open_session
 from duav.sim.cycles import CycleLog
 from duav.strategy.catch import catch_error
@@ -34,13 +38,18 @@ class GraphObserver:
     """Subscribes to ``<prefix>/...`` through ``connect`` (e.g. ``tcp/127.0.0.1:7447``)."""
 
     def __init__(self, connect: str, prefix: str = "duav",
-                 extra: dict[str, Any] | None = None) -> None:
+                 extra: dict[str, Any] | None = None, pss_period_s: float = 0.0,
+                 pss_pids: dict[str, int] | None = None) -> None:
+        # ``pss_pids``: more processes to sample beside the nodes, e.g. {"launcher": pid}
         # ``extra``: the session's security config (the monitor role suffices: it only reads)
         self.session = open_session("client", (), [connect], extra=extra)
         self.t0 = time.monotonic()
         self._lock = threading.Lock()
         self.health: dict[str, list[tuple[float, float, int, dict[str, Any], dict[str, int]]]] = {}
         self.memory: dict[str, list[tuple[float, float, float, float]]] = {}
+        self.pss: list[tuple[float, dict[str, float]]] = []
+        self._pids: dict[str, int] = dict(pss_pids or {})
+        self._closed = threading.Event()
         self.cycles = CycleLog()
         self.vision_ms: list[tuple[float, float, float]] = []
         self.fusion_ms: list[tuple[float, float]] = []
@@ -59,11 +68,19 @@ class GraphObserver:
             s.declare_subscriber(f"{p}/vision/marker", self._on_marker),
             s.declare_subscriber(f"{p}/fusion/estimate", self._on_estimate),
         ]
+        self._pss_thread: threading.Thread | None = None
+        if pss_period_s > 0:
+            self._pss_thread = threading.Thread(target=self._sample_pss, args=(pss_period_s,),
+                                                name="observer-pss", daemon=True)
+            self._pss_thread.start()
 
     def now(self) -> float:
         return time.monotonic() - self.t0
 
     def close(self) -> None:
+        self._closed.set()
+        if self._pss_thread is not None:
+            self._pss_thread.join(timeout=5.0)
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
@@ -86,6 +103,21 @@ class GraphObserver:
                 (t, h.rss_mb, bad, dict(h.extra), dict(h.counts)))
             self.memory.setdefault(h.node, []).append(
                 (t, h.rss_mb, h.rss_anon_mb, h.rss_shmem_mb))
+            self._pids[h.node] = h.pid
+
+    def _sample_pss(self, period_s: float) -> None:
+        while not self._closed.wait(period_s):
+            with self._lock:
+                pids = dict(self._pids)
+            got: dict[str, float] = {}
+            for node, pid in pids.items():
+                try:
+                    got[node] = read_pss(pid).pss_mb
+                except OSError:  # gone (restarting), or not on this machine
+                    continue
+            if got:
+                with self._lock:
+                    self.pss.append((self.now(), got))
 
     def _on_truth(self, sample: Any) -> None:
         self._truth_raw = raw = sample.payload.to_bytes()
@@ -152,6 +184,7 @@ class GraphObserver:
         with self._lock:
             return {"health": {k: list(v) for k, v in self.health.items()},
                     "memory": {k: list(v) for k, v in self.memory.items()},
+                    "pss": list(self.pss),
                     "attempts": list(self.cycles.attempts), "cycles": list(self.cycles.cycles),
                     "vision_ms": list(self.vision_ms), "fusion_ms": list(self.fusion_ms),
                     "seq_gaps": dict(self.seq_gaps)}

@@ -12,7 +12,9 @@ node's health reports all three (Linux ``/proc/<pid>/status``, kB there):
 * ``anon_mb``: ``RssAnon``, the process's own memory, the one a growth test judges;
 * ``shmem_mb``: ``RssShmem``, its resident pages of shared memory (bounded by the pools).
 
-Reading the file costs ~20 us; a node reads it once a health period.
+Reading the file costs ~20 us; a node reads it once a health period.  What processes hold
+*together* is the sum of their proportional set sizes (:func:`read_pss`): the sum of their
+``VmRSS`` counts every shared page (libraries, frame pools) once per process that maps it.
 """
 
 from __future__ import annotations
@@ -69,3 +71,47 @@ def read_memory(pid: int | str = "self") -> ProcMemory:
     nan = float("nan")
     return ProcMemory(rss_mb=kb["rss"] / 1024.0, anon_mb=kb.get("anon", nan * 1024) / 1024.0,
                       shmem_mb=kb.get("shmem", nan * 1024) / 1024.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ProcPss:
+    """Proportional resident memory of one process [MB]: each shared page counted as
+    1/n of a page in each of the n processes that map it, so the sum over processes is the
+    memory they hold together (``/proc/<pid>/smaps_rollup``)."""
+
+    pss_mb: float
+    pss_anon_mb: float
+    pss_shmem_mb: float
+
+
+_PSS_FIELDS = {b"Pss:": "pss", b"Pss_Anon:": "anon", b"Pss_Shmem:": "shmem"}
+
+
+def read_pss(pid: int | str = "self") -> ProcPss:
+    """The proportional set size of ``pid`` from ``/proc/<pid>/smaps_rollup``.
+
+    The kernel walks every mapping for it: ~1 ms on an idle machine, 10-30 ms on a loaded
+    one, so a node does not read it for its own health; a benchmark beside the graph samples
+    it every few seconds.
+
+    Raises
+    ------
+    ProcessLookupError
+        ``pid`` does not exist.
+    OSError
+        no ``smaps_rollup`` (not Linux, or a kernel before 4.14).
+    """
+    kb: dict[str, float] = {}
+    try:
+        with open(f"/proc/{pid}/smaps_rollup", "rb") as f:
+            for line in f:
+                key = _PSS_FIELDS.get(line[:line.find(b":") + 1])
+                if key is not None:
+                    kb[key] = float(line.split()[1])
+    except FileNotFoundError:
+        if os.path.isdir(f"/proc/{pid}"):
+            raise
+        raise ProcessLookupError(pid) from None
+    nan = float("nan")
+    return ProcPss(pss_mb=kb.get("pss", nan) / 1024.0, pss_anon_mb=kb.get("anon", nan) / 1024.0,
+                   pss_shmem_mb=kb.get("shmem", nan) / 1024.0)

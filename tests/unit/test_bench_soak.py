@@ -27,6 +27,13 @@ def test_window_row_from_known_samples() -> None:
     }
     snap = {
         "health": health, "memory": memory,
+        # the processes' proportional sizes: one sample misses vision (restarting): not summed
+        "pss": [(10.0, {"fusion": 70.0, "vision": 90.0, "krc_sim": 30.0, "recorder": 40.0,
+                        "launcher": 20.0}),
+                (20.0, {"fusion": 72.0, "krc_sim": 30.0, "recorder": 40.0}),
+                (30.0, {"fusion": 74.0, "vision": 90.0, "krc_sim": 30.0, "recorder": 40.0,
+                        "launcher": 20.0}),
+                (400.0, {"fusion": 1e3, "vision": 1e3, "krc_sim": 1e3, "recorder": 1e3})],
         "attempts": [{"t_s": 10.0, "success": True, "truth_success": True},
                      {"t_s": 40.0, "success": True, "truth_success": False},  # a false grab
                      {"t_s": 70.0, "success": False, "truth_success": False},
@@ -52,6 +59,7 @@ def test_window_row_from_known_samples() -> None:
     assert "anon_mean_mb" not in row["_memory"]["krc_sim"]  # 0: not reported
     assert row["rss_slope_max_mb_min"] == vis["slope_mb_per_min"]
     assert math.isclose(row["anon_total_mb"], fus["anon_mean_mb"] + 50.0)
+    assert row["pss_total_mb"] == 252.0 and row["pss_total_max_mb"] == 254.0
     assert row["rec_lost"] == 3 and row["rec_msgs"] == 1234 and row["seq_gaps"] == 2
     assert row["vision_ms_p50"] == 4.5 and row["fusion_ms_p99"] == 2.0
 

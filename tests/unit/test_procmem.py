@@ -43,3 +43,44 @@ def test_another_process_and_a_missing_one() -> None:
     assert mine.rss_mb > 10.0 and mine.anon_mb > 0.0 and mine.shmem_mb >= 0.0
     with pytest.raises(ProcessLookupError):
         read_memory(2**22 + 12345)  # above pid_max's default ceiling
+
+
+@linux
+def test_proportional_size_splits_a_page_between_the_processes_that_map_it() -> None:
+    """A 32 MB segment touched by this process and by a child: each holds about half of it
+    in its PSS, while both count all of it in their resident memory."""
+    import subprocess
+
+    from duav.runtime.procmem import read_pss
+
+    shm = shared_memory.SharedMemory(create=True, size=32 * 2**20)
+    try:
+        view = np.ndarray((shm.size,), np.uint8, buffer=shm.buf)
+        view[:] = 3
+        alone = read_pss()
+        # the child maps the segment's file itself (an attached SharedMemory would be
+        # unlinked by the child's resource tracker at its exit, before Python 3.13)
+        code = ("import mmap, sys\nimport numpy as np\n"
+                f"f = open('/dev/shm/{shm.name.lstrip('/')}', 'r+b')\n"
+                "m = mmap.mmap(f.fileno(), 0)\n"
+                "assert int(np.frombuffer(m, np.uint8).sum()) > 0\n"
+                "print('mapped', flush=True)\nsys.stdin.readline()\n")
+        child = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True)
+        try:
+            assert child.stdout is not None and child.stdout.readline().strip() == "mapped"
+            shared = read_pss()
+            theirs = read_pss(child.pid)
+            assert alone.pss_shmem_mb > 30.0
+            assert 14.0 < shared.pss_shmem_mb < 18.0, shared
+            assert 14.0 < theirs.pss_shmem_mb < 18.0, theirs
+            assert read_memory(child.pid).shmem_mb > 30.0  # resident: all of it
+            assert shared.pss_mb <= read_memory().rss_mb
+        finally:
+            child.communicate("\n", timeout=30)
+        del view
+    finally:
+        shm.close()
+        shm.unlink()
+    with pytest.raises(ProcessLookupError):
+        read_pss(2**22 + 12345)
