@@ -58,7 +58,7 @@ from duav.runtime.graph import (
 )
 from duav.runtime.node import SPEC_ENV, NodeRuntimeSpec
 from duav.runtime.progress import Progress
-from duav.runtime.spec import set_nice
+from duav.runtime.spec import autogroup_nice, set_autogroup_nice, set_nice
 from duav.runtime.zsession import ZenohStartError, open_session
 from duav.security import SecurityError
 from duav.security.launch import SessionPlan
@@ -241,6 +241,7 @@ class Launcher:
         # Niceness: a node's 'nice' is relative to the launcher's as started (nice(1)); a graph
         # run under `nice -n 19` keeps all of it at the bottom.
         self.base_nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._autogroup_restore: int | None = None  # the session's autogroup nice before us
 
     # -- process management ----------------------------------------------------------------
 
@@ -271,8 +272,18 @@ class Launcher:
         """
         want = min([self.base_nice, *(self.node_nice(p.spec) for p in self.procs)])
         if want < self.base_nice:
-            for w in set_nice(want):
+            for w in set_nice(want, autogroup=False):
                 log(f"warning: router: {w}; a node ranked above it may delay its messages")
+            # Under autogroup scheduling the nodes' sessions are ranked by their autogroups'
+            # niceness (spec.set_nice): so is the router's session, for the run (restored at
+            # the exit: from a terminal it is the shell's session).
+            before = autogroup_nice()
+            if before is not None and before != want:
+                ws = set_autogroup_nice(want)
+                for w in ws:
+                    log(f"warning: router: {w}; a node ranked above it may delay its messages")
+                if not ws:
+                    self._autogroup_restore = before
 
     def start(self, proc: Proc) -> None:
         env = dict(os.environ)
@@ -380,6 +391,8 @@ class Launcher:
                 if self.progress is not None:
                     self.progress.close()
                 self.session.close()
+                if self._autogroup_restore is not None:
+                    set_autogroup_nice(self._autogroup_restore)
         return EXIT_FAILED if self.failed else EXIT_OK
 
     def _on_signal(self, signum: int, _frame: Any) -> None:

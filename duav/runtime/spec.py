@@ -85,25 +85,71 @@ def apply_scheduling(cpu: list[int] | None, policy: str, priority: int,
     return warnings
 
 
-def set_nice(nice: int) -> list[str]:
+def set_nice(nice: int, autogroup: bool | None = None) -> list[str]:
     """Set this thread's (and its future threads') niceness; returns warnings (never raises).
 
     Lowering the niceness (a higher rank) needs root, CAP_SYS_NICE or an ``RLIMIT_NICE``
     (``ulimit -e``) that allows it; refused, the process keeps its niceness and says so.
+
+    With the kernel's autogroup scheduling on (most desktop distributions, and this machine),
+    the normal scheduler first shares a core between *sessions* (each its own autogroup) and
+    only then, inside one, by niceness: a node at nice -10 in its own session got no more of
+    a core than any other session's nice-19 job (measured: the recorder fell behind and shed
+    frames beside two niced jobs).  So a session leader (every node: the launcher starts each
+    in a session of its own) also gives its autogroup the niceness (:func:`set_autogroup_nice`).
+    ``autogroup``: True/False forces it on/off; None: only for a session leader.
     """
+    warnings: list[str] = []
     try:
         now = os.getpriority(os.PRIO_PROCESS, 0)
     except OSError as exc:
         return [f"nice {nice}: cannot read the current niceness: {exc}"]
-    if now == nice:
+    if now != nice:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        except PermissionError:
+            warnings.append(f"nice {nice} refused by the OS (needs root, CAP_SYS_NICE or a "
+                            f"nice limit, ulimit -e); running at nice {now}")
+        except OSError as exc:
+            warnings.append(f"nice {nice} failed: {exc}; running at nice {now}")
+    if autogroup is None:
+        autogroup = os.getsid(0) == os.getpid()
+    if autogroup:
+        warnings += set_autogroup_nice(nice)
+    return warnings
+
+
+AUTOGROUP_SWITCH = "/proc/sys/kernel/sched_autogroup_enabled"
+
+
+def autogroup_nice() -> int | None:
+    """The niceness of this process's autogroup; None where there is none (autogroup
+    scheduling off, or not Linux)."""
+    try:
+        with open(AUTOGROUP_SWITCH) as f:
+            if f.read().strip() != "1":
+                return None
+        with open("/proc/self/autogroup") as f:
+            return int(f.read().split()[-1])  # "/autogroup-27 nice 0"
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def set_autogroup_nice(nice: int) -> list[str]:
+    """Give this process's autogroup (its session's) the niceness ``nice``; warnings, never
+    raises.  A no-op where autogroup scheduling is off.  A lower niceness needs what
+    :func:`set_nice` needs."""
+    now = autogroup_nice()
+    if now is None or now == nice:
         return []
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
     except PermissionError:
-        return [f"nice {nice} refused by the OS (needs root, CAP_SYS_NICE or a nice limit, "
-                f"ulimit -e); running at nice {now}"]
+        return [f"autogroup nice {nice} refused by the OS (needs root or CAP_SYS_NICE); the "
+                f"session shares a core with every other session at nice {now}"]
     except OSError as exc:
-        return [f"nice {nice} failed: {exc}; running at nice {now}"]
+        return [f"autogroup nice {nice} failed: {exc}; the session stays at nice {now}"]
     return []
 
 

@@ -40,10 +40,11 @@ def test_good_nice_and_default() -> None:
 
 
 def _child(code: str, start_nice: int = 0) -> dict:
-    """Run ``code`` in a fresh interpreter at ``start_nice`` above ours; it prints JSON."""
+    """Run ``code`` in a fresh interpreter at ``start_nice`` above ours, in a session of its
+    own (as the launcher starts a node: an autogroup change stays in it); it prints JSON."""
     r = subprocess.run([sys.executable, "-c", f"import os; os.nice({start_nice})\n{code}"],
                        capture_output=True, text=True, timeout=60, cwd=REPO,
-                       env={**os.environ, "PYTHONPATH": str(REPO)})
+                       env={**os.environ, "PYTHONPATH": str(REPO)}, start_new_session=True)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -107,13 +108,81 @@ args = build_parser().parse_args(["graph.yaml"])
 graph, procs, _ = prepare(args)
 base = os.getpriority(os.PRIO_PROCESS, 0)
 Launcher(graph, procs, args).rank_router()
+from duav.runtime.spec import autogroup_nice
 print(json.dumps({"base": base, "after": os.getpriority(os.PRIO_PROCESS, 0),
-                  "root": os.geteuid() == 0}))
+                  "root": os.geteuid() == 0, "autogroup": autogroup_nice()}))
 """, start_nice=14)
     if out["root"]:
         assert out["after"] == out["base"] - 10
+        if out["autogroup"] is not None:  # and its session's autogroup with it
+            assert out["autogroup"] == out["base"] - 10
     else:  # refused without privileges: the launcher keeps its niceness and goes on
         assert out["after"] == out["base"]
+
+
+AUTOGROUP = Path("/proc/sys/kernel/sched_autogroup_enabled")
+autogroup_on = pytest.mark.skipif(
+    not (AUTOGROUP.exists() and AUTOGROUP.read_text().strip() == "1"),
+    reason="the kernel's autogroup scheduling is off here")
+
+HOG = """
+import os, sys, time
+os.sched_setaffinity(0, {CPU})
+from duav.runtime.spec import set_nice
+w = set_nice(os.getpriority(os.PRIO_PROCESS, 0) + {UP})
+print("ready", w, flush=True)
+sys.stdin.readline()  # start together
+t0 = time.monotonic()
+while time.monotonic() - t0 < 1.5:
+    pass
+print(time.process_time(), flush=True)
+"""
+
+
+@autogroup_on
+def test_a_niced_session_yields_to_another_session_under_autogroup() -> None:
+    """Two busy processes on one core, each in a session of its own (as the launcher starts
+    nodes): the one that raised its niceness by 10 gets far less of the core -- which it
+    does not without its autogroup's niceness (the kernel ranks sessions first, then the
+    processes inside one, so both would get about half)."""
+    cpu = max(os.sched_getaffinity(0))
+
+    def hog(up: int) -> subprocess.Popen[str]:
+        return subprocess.Popen([sys.executable, "-c", HOG.format(CPU={cpu}, UP=up)],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                                start_new_session=True)
+
+    busy, niced = hog(0), hog(10)
+    try:
+        for p in (busy, niced):
+            assert p.stdout is not None and p.stdout.readline().startswith("ready []")
+        for p in (busy, niced):
+            assert p.stdin is not None
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        cpu_s = [float(p.communicate(timeout=30)[0].split()[-1]) for p in (busy, niced)]
+    finally:
+        for p in (busy, niced):
+            if p.poll() is None:
+                p.kill()
+    # Measured beside a running graph (its realtime nodes on the core too): 1.9-2.0 : 1 with
+    # the autogroups' niceness, 1.0 : 1 without it (a niceness alone is ignored between
+    # sessions).  The autogroup weights alone (1024 : 110) would predict ~9 : 1.
+    assert cpu_s[0] > 1.5 * cpu_s[1], cpu_s
+
+
+@autogroup_on
+def test_set_nice_gives_a_session_leader_its_autogroup() -> None:
+    out = _child("""
+import json, os
+from duav.runtime.spec import autogroup_nice, set_nice
+before = autogroup_nice()
+w = set_nice(os.getpriority(os.PRIO_PROCESS, 0) + 4)
+print(json.dumps({"before": before, "after": autogroup_nice(), "w": w,
+                  "nice": os.getpriority(os.PRIO_PROCESS, 0)}))
+""", start_nice=3)
+    assert out["w"] == [] and out["after"] == out["nice"] == out["before"] + 7
 
 
 def test_replaced_node_drops_its_nice() -> None:
