@@ -88,7 +88,9 @@ class Recorder(Node):
                  dropped_over_budget=self.rec.dropped,
                  degraded_frames=sum(self.mrec.degraded.values()), shed_frames=self.shed(),
                  backlog_mb_max=round(self.backlog.max_bytes / 2**20, 1),
-                 raw_refused=self.mrec.raw_refused, undecodable_recorded=self.mrec.undecodable)
+                 raw_refused=self.mrec.raw_refused, hurried_frames=self.mrec.images.hurried
+                 if self.mrec.images is not None else 0,
+                 undecodable_recorded=self.mrec.undecodable)
         if self.backlog.episodes != self._behind_episodes:  # once a second at most
             self._behind_episodes = self.backlog.episodes
             self.event(f"recorder behind (backlog >= {self.config.behind_mb:.0f} MB): camera "

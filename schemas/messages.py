@@ -100,13 +100,15 @@ class Image(Message):
         """(H, W, C) uint8 pixels, decoded if compressed (raises ``ImageCodecError``)."""
         return decode_pixels(self.data, self.encoding)
 
-    def compress(self, encoding: str = "jpeg", quality: int = 90) -> Image:
+    def compress(self, encoding: str = "jpeg", quality: int = 90,
+                 optimize: bool | None = None) -> Image:
         """This frame re-encoded (same stamp, seq, trace, frame_id); a frame already in
-        ``encoding`` is returned as is.  ``bgr8``/``mono8`` decodes."""
+        ``encoding`` is returned as is.  ``bgr8``/``mono8`` decodes.  ``optimize``: JPEG's
+        optimised Huffman tables (:func:`schemas.image.encode_pixels`; None: its default)."""
         if encoding == self.encoding:
             return self
         if encoding in COMPRESSED_ENCODINGS:
-            data = encode_pixels(self.pixels(), encoding, quality)
+            data = encode_pixels(self.pixels(), encoding, quality, optimize=optimize)
         else:
             data = self.pixels()
             want = 3 if encoding == "bgr8" else 1

@@ -389,7 +389,10 @@ class ImageCompressor:
     :meth:`store` with ``behind=True`` (the recorder's backlog is past its threshold) keeps a
     raw frame as it came -- lossless, no decode, no encode -- counted per key in
     ``degraded``, so that the backlog drains instead of frames being shed; the frame's
-    ``encoding`` (bgr8/mono8) says so to every reader.  :meth:`_encode` is the expensive
+    ``encoding`` (bgr8/mono8) says so to every reader.  With ``hurry=True`` (behind, the raw
+    allowance spent) a JPEG is encoded without its optimised Huffman tables: about half the
+    time of the two-pass encode below q75 for ~10 % more bytes, so the backlog drains at the
+    cost of disk, not of frames (counted in ``hurried``).  :meth:`_encode` is the expensive
     step (tests slow it down to make a recorder fall behind).
     """
 
@@ -405,6 +408,7 @@ class ImageCompressor:
         self.raw_bytes = self.stored_bytes = 0
         self.degraded: dict[str, int] = {}  # key -> raw frames kept raw because behind
         self.degraded_bytes = 0  # their bytes
+        self.hurried = 0  # frames encoded without the optimising pass (behind, raw spent)
 
     ENCODE_MS_KEPT = 1000
 
@@ -412,7 +416,7 @@ class ImageCompressor:
         return self.store(key, payload, pub_ns)[0]
 
     def store(self, key: str, payload: bytes, pub_ns: int,
-              behind: bool = False) -> tuple[bytes, bool]:
+              behind: bool = False, hurry: bool = False) -> tuple[bytes, bool]:
         """``(payload to write, True if it is a raw frame kept raw because behind)``."""
         known = self._is_image.get(key)
         if known is False:
@@ -434,7 +438,11 @@ class ImageCompressor:
         except DecodeError:
             return payload, False
         t0 = time.perf_counter()
-        out = self._encode(msg, pub_ns)
+        if hurry and self.encoding == "jpeg":
+            self.hurried += 1
+            out = self._encode(msg, pub_ns, optimize=False)
+        else:
+            out = self._encode(msg, pub_ns)
         self.encode_ms.append((time.perf_counter() - t0) * 1e3)
         if len(self.encode_ms) > 2 * self.ENCODE_MS_KEPT:
             del self.encode_ms[:-self.ENCODE_MS_KEPT]
@@ -442,9 +450,9 @@ class ImageCompressor:
         self.stored_bytes += len(out)
         return out, False
 
-    def _encode(self, msg: Image, pub_ns: int) -> bytes:
+    def _encode(self, msg: Image, pub_ns: int, optimize: bool | None = None) -> bytes:
         """A raw frame's payload, compressed (the expensive step)."""
-        return encode(msg.compress(self.encoding, self.quality), pub_ns=pub_ns)
+        return encode(msg.compress(self.encoding, self.quality, optimize), pub_ns=pub_ns)
 
 
 class MessageRecorder:
@@ -496,11 +504,12 @@ class MessageRecorder:
         raw = False
         if self.images is not None and not self.rec.full:
             behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
+            hurry = False
             if behind and self.raw_max_bytes is not None and \
                     self.images.degraded_bytes + len(payload) > self.raw_max_bytes:
-                behind = False
+                behind, hurry = False, True
                 self.raw_refused += 1
-            payload, raw = self.images.store(key, payload, pub, behind)
+            payload, raw = self.images.store(key, payload, pub, behind, hurry)
         return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
 
     @property

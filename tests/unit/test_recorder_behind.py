@@ -41,9 +41,9 @@ class SlowJpeg(ImageCompressor):
         super().__init__("jpeg", 90)
         self.extra_s = extra_s
 
-    def _encode(self, msg: Image, pub_ns: int) -> bytes:
+    def _encode(self, msg: Image, pub_ns: int, optimize: bool | None = None) -> bytes:
         time.sleep(self.extra_s)
-        return super()._encode(msg, pub_ns)
+        return super()._encode(msg, pub_ns, optimize)
 
 
 def _frame(i: int, rng: np.random.Generator) -> np.ndarray:
@@ -220,3 +220,29 @@ def test_raw_allowance_bounds_the_disk_then_frames_are_encoded(tmp_path: Path) -
     assert mrec.images is not None and mrec.images.degraded_bytes == 2 * len(payloads[0])
     encs = [decode(p).encoding for _k, _l, _p, p in iter_recording(rec.path)]
     assert encs == ["bgr8", "bgr8", "jpeg", "jpeg", "jpeg"]
+
+
+def test_behind_with_the_raw_allowance_spent_a_jpeg_skips_the_optimising_pass(
+        tmp_path: Path) -> None:
+    """At q40 (below JPEG_OPTIMIZE_BELOW) a frame normally gets optimised Huffman tables (a
+    second pass); behind with no raw allowance left it is encoded in one pass: the same
+    pixels, a few more bytes, about half the encode -- and counted."""
+    from schemas.image import JPEG_OPTIMIZE_BELOW, encode_pixels
+
+    assert JPEG_OPTIMIZE_BELOW > 40
+    rng = np.random.default_rng(5)
+    frames = [_frame(i, rng) for i in range(3)]
+    payloads = [encode(Image(stamp_ns=i + 1, seq=i + 1, data=f), pub_ns=i + 1)
+                for i, f in enumerate(frames)]
+    rec = SplitRecorder(tmp_path / "h.mcap", reserve_mb=0)
+    mrec = MessageRecorder(rec, ImageCompressor("jpeg", 40), Backlog(1 * MB), raw_max_bytes=0)
+    assert mrec.write(CAM, payloads[0], 1, backlog_bytes=0)  # not behind: optimised
+    assert mrec.write(CAM, payloads[1], 2, backlog_bytes=5 * MB)  # behind, nothing raw left
+    assert mrec.write(CAM, payloads[2], 3, backlog_bytes=5 * MB)
+    rec.close()
+    assert mrec.images is not None and mrec.images.hurried == 2 and mrec.raw_refused == 2
+    got = [decode(p, Image).data.tobytes() for _k, _l, _p, p in iter_recording(rec.path)]
+    assert got[0] == encode_pixels(frames[0], "jpeg", 40, optimize=True).tobytes()
+    for f, g in zip(frames[1:], got[1:], strict=True):
+        one_pass = encode_pixels(f, "jpeg", 40, optimize=False).tobytes()
+        assert g == one_pass != encode_pixels(f, "jpeg", 40, optimize=True).tobytes()
