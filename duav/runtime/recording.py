@@ -391,7 +391,8 @@ class ImageCompressor:
     ``degraded``, so that the backlog drains instead of frames being shed; the frame's
     ``encoding`` (bgr8/mono8) says so to every reader.  With ``hurry=True`` (behind, the raw
     allowance spent) a JPEG is encoded without its optimised Huffman tables: about half the
-    time of the two-pass encode below q75 for ~10 % more bytes, so the backlog drains at the
+    time of the two-pass encode below q75 (4.6 -> 2.6 ms of CPU for a 720p frame at q30) for
+    5-10 % more bytes, so the backlog drains at the
     cost of disk, not of frames (counted in ``hurried``).  :meth:`_encode` is the expensive
     step (tests slow it down to make a recorder fall behind).
     """
