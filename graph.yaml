@@ -86,6 +86,10 @@ nodes:
     # The thesis found vision unreliable below 20 cm: closer poses are refused (out_of_range),
     # so fusion coasts on the IMU for the last centimetres of a catch.
     params: {method: dots, min_range_m: 0.20}
+    # Two malloc arenas instead of one per thread: each 2.7 MB frame is copied on a Zenoh
+    # receive thread and freed on the loop's; in the 60-minute soak its own memory grew
+    # 53 -> 62 MB with Python's allocations flat (docs/reliability.md; measured by the next soak)
+    env: {MALLOC_ARENA_MAX: "2"}
 
   - id: fusion
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
@@ -150,6 +154,7 @@ nodes:
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
     nice: -10
+    env: {MALLOC_ARENA_MAX: "2"}  # as vision's: frames copied on Zenoh threads
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 30, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}
 

@@ -23,12 +23,17 @@
            l0: rows.1.loadavg_1m, l1: rows.2.loadavg_1m}
   figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
-- what: is anything growing over that soak? (one-sided Mann–Kendall test, exact, and a Theil–Sen slope over its windows; growing = p < 0.05 and a material slope)
-  record: soak-trend-20261216T234206Z.json
-  values: {rp: fri.ratio_to_floor.p_up, rs: fri.ratio_to_floor.s, vp: memory.vision.p_up, vs: memory.vision.slope_per_min,
-           fp: memory.fusion.slope_per_min}
-  figure: "FRI misses against the floor of the same window: no trend (S = {rs}, p = {rp:.2f}); memory: vision growing, {vs:.2f} MB/min (p = {vp:.3f}; goal: no node growing — not met, an hour-long soak would tell whether it levels off), every other node under 0.02 MB/min (fusion {fp:.3f})"
-  command: python -m duav.bench.trend docs/results/soak-20261216T224103Z.json --out docs/results
+- what: the same mission for 60 minutes beside two niced jobs, on a machine with autogroup scheduling (each node's own memory judged; one-sided Mann–Kendall test and Theil–Sen slope over its windows)
+  record: soak-20261217T034846Z.json
+  values: {caught: total.caught, n: total.attempts, pct: total.catch_%, cyc: total.cycle_s.p50,
+           shed: recorder_frames.shed, pub: published_vs_recorded.camera/image.published_last_health,
+           rs: trends.fri.ratio_to_floor.s, rp: trends.fri.ratio_to_floor.p_up,
+           vs: trends.memory.vision.slope_per_min, vp: trends.memory.vision.p_up,
+           v0: windows.1._memory.vision.anon_mean_mb, v1: windows.11._memory.vision.anon_mean_mb,
+           fs: trends.memory.fusion.slope_per_min, f0: windows.1._memory.fusion.anon_mean_mb,
+           f1: windows.11._memory.fusion.anon_mean_mb, l0: windows.1.loadavg_1m, l1: windows.9.loadavg_1m}
+  figure: "{caught}/{n} attempts caught against truth ({pct:.1f} %), cycle p50 {cyc:.1f} s; FRI misses against the floor of each window: no trend (S = {rs}, p = {rp:.2f}); **lost: {shed} of {pub} camera frames shed** (goal nothing lost: not met — the recorder's nice -10 did not count against other sessions under autogroup; fixed since, see docs/reliability.md); own memory: **vision growing**, {vs:.2f} MB/min (p = {vp:.3f}; {v0:.0f} → {v1:.0f} MB, slowing; goal not met), fusion {fs:.3f} MB/min ({f0:.1f} → {f1:.1f} MB: flat over the hour), the others ≤ 0.02 except the recorder (0.09, p = 0.08); load {l0:.0f}–{l1:.0f}"
+  command: python -m duav.bench soak --minutes 60 --out docs/results
 - what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth (measured before the grab margin went from 2σ to 2.5σ)
   record: docking-20261216T131410Z.json
   values: {ours: rows.0.success_%, thesis: rows.1.success_%, n: rows.0.runs, err: rows.0.grab_err_mm_p50,
