@@ -22,8 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 #: the pipeline stages of a message's ``trace``, in order (schemas/messages.py)
-STAGES: tuple[str, ...] = ("exposure", "image", "detection", "estimate", "setpoint",
-                           "fri_command")
+# Every stage a message's trace may carry, in pipeline order: the nodes stamp their receipts
+# too (image_rx: vision, fusion_rx: fusion, estimate_rx: strategy), so that each hop's
+# transport and each node's own work are apart.
+STAGES: tuple[str, ...] = ("exposure", "image", "image_rx", "detection", "fusion_rx",
+                           "estimate", "estimate_rx", "setpoint", "fri_command")
 
 
 # -- estimate against truth -----------------------------------------------------------------

@@ -164,6 +164,20 @@ def test_stage_latencies_ordered_and_end_to_end() -> None:
     assert list(odd) == ["exposure -> zz_custom"]
 
 
+def test_stage_latencies_place_the_nodes_receipts_in_the_pipeline() -> None:
+    """A setpoint's trace as the nodes stamp it (receipts included): every hop in order, no
+    negative pair (a receipt sorted after the setpoint gave "setpoint -> image_rx" < 0)."""
+    ms = 1_000_000
+    t = {"exposure": 0, "image": 150, "image_rx": 151, "detection": 156, "fusion_rx": 157,
+         "estimate": 160, "estimate_rx": 161, "setpoint": 163}
+    lat = an.stage_latencies([{k: v * ms for k, v in t.items()}])
+    keys = list(t)
+    assert set(lat) == {f"{a} -> {b}" for a, b in zip(keys, keys[1:])} | {
+        "exposure -> setpoint"}
+    for a, b in zip(keys, keys[1:]):
+        np.testing.assert_allclose(lat[f"{a} -> {b}"], [t[b] - t[a]])
+
+
 def test_stage_latencies_count_each_result_once() -> None:
     """Estimates coasting on one old frame count that frame once, at its first estimate."""
     ms = 1_000_000
