@@ -1,6 +1,13 @@
 """The realtime FRI loop: blocking ``recvfrom`` -> decode -> state machine/limiter -> encode ->
 ``sendto``, reading the setpoint block and appending the arm state to the shared-memory ring.
 
+Compute-ahead (``FriConfig.compute_ahead``, default on): in steady command mode the reply to
+the *next* MSR is prepared after each send (:meth:`FriRemote.prepare`), so that when the
+expected MSR arrives only a header check (:meth:`FriRemote.try_fast`) stands between
+``recvfrom`` and ``sendto``; its decode for the arm state follows the send.  Any other
+datagram takes the full path.  Such a cycle uses the setpoint read after the previous reply
+(at most one period older than the one at its MSR's arrival).
+
 No Zenoh, no threads, no busy-polling (``recvfrom`` with a timeout).  The node shell does::
 
     cfg = FriConfig(**params)
@@ -153,6 +160,9 @@ def run(
     mono = time.monotonic_ns
     wall = time.time_ns
     tx = remote.tx
+    try_fast = remote.try_fast
+    prepare = remote.prepare
+    ahead = cfg.compute_ahead
     cycles = 0
     shutdown_at = 0
     clean = False
@@ -178,19 +188,32 @@ def run(
                 continue
             recv_ns = mono()
             now_wall = wall()
-            if shm is not None:
-                shm.read_setpoint(sp)
-            k = remote.on_datagram(rbuf, n, addr, recv_ns, now_wall, sp)
-            if k:
+            if try_fast(rbuf, n, addr, now_wall):
+                # the expected MSR: its reply was prepared after the previous one
                 try:
                     sendto(tx, addr)
                     remote.on_sent(recv_ns, mono())
                 except OSError:
-                    remote.send_errors += 1  # peer gone: the KRC counts the miss
+                    remote.send_errors += 1
+                remote.commit_fast(rbuf)
+            else:
+                if shm is not None:
+                    shm.read_setpoint(sp)
+                k = remote.on_datagram(rbuf, n, addr, recv_ns, now_wall, sp)
+                if k:
+                    try:
+                        sendto(tx, addr)
+                        remote.on_sent(recv_ns, mono())
+                    except OSError:
+                        remote.send_errors += 1  # peer gone: the KRC counts the miss
             cycles += 1
             if shm is not None:
                 _fill_arm(arm, remote, now_wall)
                 shm.write_arm_state(arm)
+            if ahead:  # off the critical path: the reply to the next MSR
+                if shm is not None:
+                    shm.read_setpoint(sp)
+                prepare(sp, now_wall)
     finally:
         sock.close()
         if old_handler is not None:

@@ -29,6 +29,7 @@ pose ``cmdCartPos`` instead, so that re-synchronising never makes a commanded st
 from __future__ import annotations
 
 import math
+import struct
 from enum import IntEnum
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -96,11 +97,24 @@ class FriConfig(BaseModel):
     shm_name: str = "duav_fri"
     recv_buffer_bytes: int = Field(2048, ge=1024)
     sndrcv_sock_buf: int = Field(65536, ge=4096)
+    compute_ahead: bool = True
+    """After each reply in steady command mode, prepare the next CMD (:meth:`FriRemote.prepare`)
+    so that the expected next MSR is answered after a header check only (False: every reply
+    takes the full decode/step/encode path, as before)."""
 
 
 # Limits on parameters arriving through the setpoint block.
 _CART_STIFF_MAX = (5000.0, 5000.0, 5000.0, 300.0, 300.0, 300.0)
 _JNT_STIFF_MAX = 5000.0
+
+#: What a prepared reply assumes of the next MSR, unpacked in one call from its first 182 bytes:
+#: sendSeqCount, packetSize, datagramId, krl.intData[15] (KRL state), intf.state,
+#: intf.quality, intf.desiredMsrSampleTime, robot.power -- every MSR field that the state
+#: machine and the encoder read in steady command mode.
+FAST_KEY = struct.Struct("<H2xHH124xi8xHHf28xH")
+assert FAST_KEY.size == 182
+_REFL = struct.Struct("<H")  # cmd head.reflSeqCount at byte 2
+_P_NONE, _P_FRESH, _P_HOLD, _P_SETTLE = 0, 1, 2, 3
 
 
 class FriRemote:
@@ -161,12 +175,40 @@ class FriRemote:
         self.latency_max_us = 0.0
         self.transitions = 0
         self._init_writer()
+        # compute-ahead (prepare / try_fast / commit_fast): the prepared reply, what it
+        # assumes, and the state from before it was prepared (restored on a miss)
+        self._krc_host = cfg.krc_host
+        self._krc_port = cfg.krc_port
+        self._stale_ns = cfg.limiter.stale_ms * 1e6
+        self._hold_ns = cfg.limiter.hold_ms * 1e6
+        self._prepared = _P_NONE
+        self._p_key: tuple[float | int, ...] = ()
+        self._p_valid = False
+        self._p_stamp = 0
+        self.fast_hits = self.fast_misses = 0
+        self._s_values: list[float | int] = list(self.writer.values)
+        self._s_buf = bytearray(C.CMD_SIZE)
+        self._s_cart = [0.0] * 18  # cmd 12, lin_vel 3, ang_vel 3
+        self._s_jnt = [0.0] * 14  # cmd 7, vel 7
+        self._s_targets = [0.0] * 38  # target_cart, hold_cart, target_jnt, hold_jnt
+        self._s_clamped = 0
+        self._s_have_target = False
+        self._s_last_sp_seq = -1
+        self._s_stale_since_ns = 0
+        self._s_settling = False
+        self._s_status = SetpointStatus.NONE
+        self._s_stale_cycles = 0
+        self._s_rejected = 0
+        self._s_tx_seq = 0
+        self._s_request = C.KrlRequest.MONITOR
 
     # ------------------------------------------------------------------ control API
 
     def shutdown(self) -> None:
         """Leave command mode cleanly (ENDCMD) and then report :attr:`finished`."""
         self._shutdown = True
+        if self._prepared:
+            self._restore()
         if self.state in (RemoteState.IDLE, RemoteState.INIT, RemoteState.MON, RemoteState.KILL):
             self.finished = True
 
@@ -220,6 +262,8 @@ class FriRemote:
 
     def on_timeout(self, now_ns: int) -> None:
         """``recvfrom`` timed out: the KRC stopped sending (recv_timeout_s)."""
+        if self._prepared:
+            self._restore()
         was_ok = self.link_ok
         self._last_seq = -1
         if self.state == RemoteState.KILL:
@@ -257,6 +301,8 @@ class FriRemote:
         now_wall_ns : ``time.time_ns()`` now, compared with ``sp.stamp_ns`` for staleness
         sp : the setpoint read from shared memory this cycle (``sp.valid`` False if none)
         """
+        if self._prepared:
+            self._restore()  # a prepared reply that was not used: back to the state before it
         m = self._accept(buf, nbytes, addr)
         if m is None:
             return 0
@@ -407,6 +453,177 @@ class FriRemote:
         v[C.I_KRL_INT0 + C.KRL_INT_REMOTE_STATE] = int(st)
         C.CMD_STRUCT.pack_into(self.writer.buf, 0, *v)
         return C.CMD_SIZE
+
+
+    # ------------------------------------------------------------------ compute-ahead
+
+    def prepare(self, sp: Setpoint, now_wall_ns: int) -> bool:
+        """After a reply, compute the reply to the expected next MSR (steady command mode).
+
+        The expected next MSR is the last accepted one with ``sendSeqCount + 1`` and the same
+        KRL state, FRI state, quality, sample time and power (:data:`FAST_KEY`).  For it, the
+        state machine stays in CMD without side effects, and :meth:`_encode` -- run here, the
+        same function as on the full path -- depends on nothing else of the MSR.  The reply is
+        packed into :attr:`tx` and the state it advanced (limiter, targets, counters, sequence)
+        is kept; the state before it is saved and restored by the next :meth:`on_datagram` /
+        :meth:`on_timeout` / :meth:`shutdown` if the reply is not used.
+
+        Only steady cycles are prepared: state CMD, KRC commanding, no transition pending, no
+        new stiffness/damping, and a setpoint status of FRESH/REJECTED, HOLD after its first
+        stale cycle, or SETTLE after its first settling cycle (the first ones read the receive
+        time or the measured pose).  The setpoint ``sp`` is the one in shared memory *now*,
+        after the reply: a cycle answered by :meth:`try_fast` uses the setpoint of the end of
+        the previous cycle instead of the one at its MSR's arrival -- at most one period
+        older; a setpoint is never skipped that the full path would have used for longer.
+
+        Parameters
+        ----------
+        sp : the setpoint just read from shared memory
+        now_wall_ns : ``time.time_ns()`` of the last MSR's arrival; the next one is predicted
+            one sample time later (only the hit rate depends on the prediction: the receive
+            time is checked by :meth:`try_fast`)
+
+        Returns
+        -------
+        bool
+            True if a reply is prepared.
+        """
+        if self._prepared or self.state != RemoteState.CMD or self.msr is None:
+            return False
+        m = self.msr
+        if (m[C.MSR_I_STATE] != C.FriState.CMD or m[C.MSR_I_POWER] == 0
+                or m[C.I_KRL_INT0 + C.KRL_INT_STATE] != C.KrlState.COMMAND
+                or m[C.MSR_I_QUALITY] <= self.cfg.exit_quality or self._shutdown):
+            return False
+        request = sp.request if sp.valid else 0
+        if self.cfg.auto_command and request == 0:
+            request = C.KrlRequest.COMMAND
+        if request != C.KrlRequest.COMMAND:
+            return False
+        if sp.valid and (sp.params_version != self._params_version
+                         or (sp.mode in (10, 20, 30) and sp.mode != self.mode)):
+            return False
+        self._save()
+        dt = m[C.MSR_I_MSR_T]
+        if not (1e-4 <= dt <= 0.2):
+            dt = 1e-3
+        self._encode(m, sp, now_wall_ns + int(dt * 1e9), RemoteState.CMD)
+        status = self.setpoint_status
+        if status == SetpointStatus.FRESH or status == SetpointStatus.REJECTED:
+            kind = _P_FRESH
+        elif status == SetpointStatus.HOLD and self._s_stale_since_ns != 0:
+            kind = _P_HOLD
+        elif status == SetpointStatus.SETTLE and self._s_settling:
+            kind = _P_SETTLE
+        else:
+            self._restore()
+            return False
+        nxt = (m[C.I_SEND_SEQ] + 1) & 0xFFFF
+        self.writer.values[C.I_REFL_SEQ] = nxt
+        _REFL.pack_into(self.writer.buf, 2, nxt)
+        self._p_key = (nxt, C.MSR_SIZE, C.MSR_ID, m[C.I_KRL_INT0 + C.KRL_INT_STATE],
+                       m[C.MSR_I_STATE], m[C.MSR_I_QUALITY], m[C.MSR_I_MSR_T], m[C.MSR_I_POWER])
+        self._p_valid = sp.valid
+        self._p_stamp = sp.stamp_ns
+        self._prepared = kind
+        return True
+
+    def try_fast(self, buf: bytearray | memoryview, nbytes: int, addr: tuple[str, int],
+                 now_wall_ns: int) -> int:
+        """The prepared reply's size if this datagram is the MSR it was prepared for, else 0.
+
+        Checks the size, the sender, :data:`FAST_KEY` (exact next sequence number, header,
+        KRL/FRI state, quality, sample time, power) and that the setpoint status the reply
+        assumed holds at ``now_wall_ns``.  Changes nothing: after a non-zero return send
+        :attr:`tx` and call :meth:`commit_fast`; after 0 call :meth:`on_datagram` (the full
+        path, which first restores the state from before :meth:`prepare`).
+
+        Parameters
+        ----------
+        buf, nbytes : the receive buffer and the datagram length
+        addr : source address
+        now_wall_ns : ``time.time_ns()`` at the datagram's arrival (setpoint staleness)
+        """
+        kind = self._prepared
+        if not kind or nbytes != C.MSR_SIZE or addr[0] != self._krc_host or (
+                self._krc_port is not None and addr[1] != self._krc_port):
+            return 0
+        if FAST_KEY.unpack_from(buf) != self._p_key:
+            return 0
+        fresh = self._p_valid and now_wall_ns - self._p_stamp <= self._stale_ns
+        if kind == _P_FRESH:
+            return C.CMD_SIZE if fresh else 0
+        if fresh:
+            return 0
+        held = now_wall_ns - self._stale_since_ns <= self._hold_ns
+        if held == (kind == _P_HOLD):
+            return C.CMD_SIZE
+        return 0
+
+    def commit_fast(self, buf: bytearray | memoryview) -> None:
+        """Book the MSR answered by the prepared reply (after the send): what
+        :meth:`_accept` does for it (decode for the arm state, sequence, link alive)."""
+        m = C.MSR_STRUCT.unpack_from(buf)
+        self._prepared = _P_NONE
+        self._last_seq = m[C.I_SEND_SEQ]
+        self.rx += 1
+        self.msr = m
+        self.link_ok = True
+        self.fast_hits += 1
+
+    def _save(self) -> None:
+        v = self.writer.values
+        self._s_values[:] = v
+        self._s_buf[:] = self.writer.buf
+        cart, jnt, s = self.cart, self.jnt, self._s_cart
+        s[0:12] = cart.cmd
+        s[12:15] = cart.lin_vel
+        s[15:18] = cart.ang_vel
+        self._s_clamped = cart.clamped_count
+        self._s_jnt[0:7] = jnt.cmd
+        self._s_jnt[7:14] = jnt.vel
+        t = self._s_targets
+        t[0:12] = self._target_cart
+        t[12:24] = self._hold_cart
+        t[24:31] = self._target_jnt
+        t[31:38] = self._hold_jnt
+        self._s_have_target = self._have_target
+        self._s_last_sp_seq = self._last_sp_seq
+        self._s_stale_since_ns = self._stale_since_ns
+        self._s_settling = self._settling
+        self._s_status = self.setpoint_status
+        self._s_stale_cycles = self.stale_cycles
+        self._s_rejected = self.rejected_setpoints
+        self._s_tx_seq = self._tx_seq
+        self._s_request = self.request
+
+    def _restore(self) -> None:
+        """Undo :meth:`prepare` (its reply was not used)."""
+        self._prepared = _P_NONE
+        self.fast_misses += 1
+        self.writer.values[:] = self._s_values
+        self.writer.buf[:] = self._s_buf
+        cart, jnt, s = self.cart, self.jnt, self._s_cart
+        cart.cmd[:] = s[0:12]
+        cart.lin_vel[:] = s[12:15]
+        cart.ang_vel[:] = s[15:18]
+        cart.clamped_count = self._s_clamped
+        jnt.cmd[:] = self._s_jnt[0:7]
+        jnt.vel[:] = self._s_jnt[7:14]
+        t = self._s_targets
+        self._target_cart[:] = t[0:12]
+        self._hold_cart[:] = t[12:24]
+        self._target_jnt[:] = t[24:31]
+        self._hold_jnt[:] = t[31:38]
+        self._have_target = self._s_have_target
+        self._last_sp_seq = self._s_last_sp_seq
+        self._stale_since_ns = self._s_stale_since_ns
+        self._settling = self._s_settling
+        self.setpoint_status = self._s_status
+        self.stale_cycles = self._s_stale_cycles
+        self.rejected_setpoints = self._s_rejected
+        self._tx_seq = self._s_tx_seq
+        self.request = self._s_request
 
     # ------------------------------------------------------------------ helpers
 
