@@ -307,11 +307,17 @@ def test_a_setpoint_arriving_just_before_the_msr_is_used_one_period_later(seed: 
     assert t.max_step_m <= FriConfig().limiter.max_lin_vel_m_s * 1e-3 * (1 + 1e-6)
 
 
-def _prepared(seed: int = 7) -> tuple[Twin, bytes]:
+def _prepared(seed: int = 7, far: bool = False) -> tuple[Twin, bytes]:
+    """A twin in command mode with a reply prepared; ``far``: for a setpoint that the prepare
+    rejected (its count must be undone when the reply is not used)."""
     t = Twin(seed, late_setpoints=False)
-    t.cycle(write=lambda: t.write(pose=t.krc_pose(), request=C.KrlRequest.COMMAND))
     for _ in range(400):
         t.cycle(write=lambda: t.write(pose=t.krc_pose(), request=C.KrlRequest.COMMAND))
+    if far:
+        pose = t.krc_pose()
+        pose[3] += 0.9
+        t.cycle(write=lambda: t.write(pose=pose))
+        assert t.new.rejected_setpoints == t.ref.rejected_setpoints + 1
     assert t.new.state == S.CMD and t.new._prepared
     d = t.k.on_cycle(t.now)
     assert d is not None
@@ -328,10 +334,11 @@ def _patch(data: bytes, offset: int, fmt: str, value: float | int) -> bytes:
 _SEQ, _KRL, _STATE, _QUAL, _DT, _POWER = 0, 132, 144, 146, 148, 180
 
 
+@pytest.mark.parametrize("far", [False, True])
 @pytest.mark.parametrize("what", ["seq+1", "seq-1", "seq+0", "state", "quality", "power",
                                   "krl", "dt", "size", "id", "foreign", "stale", "shutdown"])
-def test_fast_path_refuses_any_msr_it_was_not_prepared_for(what: str) -> None:
-    t, d = _prepared()
+def test_fast_path_refuses_any_msr_it_was_not_prepared_for(what: str, far: bool) -> None:
+    t, d = _prepared(far=far)
     r = t.new
     seq = FAST_KEY.unpack_from(d)[0]
     wall = t.now + 5_000
