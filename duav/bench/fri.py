@@ -11,6 +11,8 @@ spread, and every slice records its load average and steal.  The configurations:
                     SCHED_FIFO 80, mlockall, GC off, cpu_dma_latency 0: what this machine allows;
 * ``fri_rt``     -- the FRI loop (``python -m duav.fri.loop``) with the same realtime set-up,
                     in command mode, tracking a moving setpoint written to its shared memory;
+* ``fri_rt_full`` -- ``fri_rt`` without compute-ahead (``--no-compute-ahead``): every reply
+                    computed between ``recvfrom`` and ``sendto``, the loop before it;
 * ``fri_plain``  -- the same FRI loop unpinned, SCHED_OTHER, no mlock;
 * ``fri_rt_500`` -- ``fri_rt`` at 500 Hz;
 * ``cyclictest`` -- rt-tests' cyclictest on CPU 1 at 1 kHz, FIFO 80 (if installed).
@@ -255,11 +257,12 @@ def run_config(name: str, kind: str, T: float, duration: float, tmp: Path) -> di
         cmd = [py, "-c", f"from duav.bench.fri import responder_main; "
                f"responder_main({port}, {duration + 3.0}, [1], 80)"]
     else:
-        rt = kind == "fri_rt"
+        rt = kind in ("fri_rt", "fri_rt_full")
         cmd = [py, "-m", "duav.fri.loop", "--port", str(port), "--shm", shm_name,
                "--result", str(responder_result), "--duration", str(duration + 3.0),
                "--recv-timeout", "0.5"]
         cmd += ["--cpu", "1", "--fifo", "80"] if rt else []
+        cmd += ["--no-compute-ahead"] if kind == "fri_rt_full" else []
     resp = subprocess.Popen(cmd, cwd=REPO, env=_ENV)
     stop = threading.Event()
     writer = None
@@ -385,6 +388,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 SPECS = {"floor": ("floor", 0.001), "fri_rt": ("fri_rt", 0.001),
+         "fri_rt_full": ("fri_rt_full", 0.001),
          "fri_plain": ("fri_plain", 0.001), "fri_rt_500": ("fri_rt", 0.002)}
 
 

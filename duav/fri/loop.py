@@ -242,9 +242,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--recv-timeout", type=float, default=0.1, help="KRC silence [s]")
     p.add_argument("--duration", type=float, default=None, help="seconds, then stop")
     p.add_argument("--result", default=None, help="write the LoopResult JSON here")
+    p.add_argument("--no-compute-ahead", action="store_true",
+                   help="compute every reply between recvfrom and sendto (the full path)")
     a = p.parse_args(argv)
     cfg = FriConfig(port=a.port, krc_host=a.krc_host, auto_command=a.auto_command,
-                    recv_timeout_s=a.recv_timeout)
+                    recv_timeout_s=a.recv_timeout, compute_ahead=not a.no_compute_ahead)
     shm = FriShm.create(a.shm) if a.shm else None
     rt = a.fifo > 0 or a.cpu is not None
     report = None

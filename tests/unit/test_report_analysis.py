@@ -172,9 +172,9 @@ def test_stage_latencies_place_the_nodes_receipts_in_the_pipeline() -> None:
          "estimate": 160, "estimate_rx": 161, "setpoint": 163}
     lat = an.stage_latencies([{k: v * ms for k, v in t.items()}])
     keys = list(t)
-    assert set(lat) == {f"{a} -> {b}" for a, b in zip(keys, keys[1:])} | {
+    assert set(lat) == {f"{a} -> {b}" for a, b in zip(keys[:-1], keys[1:], strict=True)} | {
         "exposure -> setpoint"}
-    for a, b in zip(keys, keys[1:]):
+    for a, b in zip(keys[:-1], keys[1:], strict=True):
         np.testing.assert_allclose(lat[f"{a} -> {b}"], [t[b] - t[a]])
 
 
