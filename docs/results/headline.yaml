@@ -78,12 +78,19 @@
   values: {oi: rows.0.on_imu_us_p50, kf: rows.0.kf_ms_p99, kfc: rows.0.kf_cpu_ms_p99, kfb: rows.1.kf_ms_p99, load: machine.loadavg.0}
   figure: "on_imu p50 {oi} µs (goal < 10 µs — borderline: the interval reaches 10.1); keyframe p99 {kf} ms wall, {kfc} ms CPU (goal < 5 ms with the graph running — not met; the plain path {kfb} ms in the same rounds); load {load:.1f}"
   command: python -m duav.bench fusion --sections cost --rounds 5 --cost-seconds 40 --graph --out docs/results
-- what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor in the same run
-  record: fri-20261216T101946Z.json
-  values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us,
-           plain: rows.2.missed_per_min, r0: rows.1.missed_per_min_rounds.0, f0: rows.0.missed_per_min_rounds.0}
-  figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (but {r0:.0f} vs {f0:.0f} in the quiet first round — not met), p99 {p99:.0f} µs vs the floor's {fp99:.0f} µs (goal < 120 µs or ≤ 1.1× the floor — not met); the same loop at the normal scheduler: {plain:.0f}/min"
-  command: python -m duav.bench fri --load graph --out docs/results
+- what: pipeline latency on the real graph, image arrival → the setpoint that uses it (each image once), 3 missions as shipped beside 3 with the stages ranked downstream first
+  record: docking-20261217T035147Z.json
+  values: {p50: rows.6.image_to_setpoint_ms_p50, p99: rows.6.image_to_setpoint_ms_p99, spread: rows.6.image_to_setpoint_ms_p99_runs,
+           dp50: rows.7.image_to_setpoint_ms_p50, dp99: rows.7.image_to_setpoint_ms_p99, kf: rows.6.fusion_keyframe_ms_p99_runs}
+  figure: "p50 {p50:.1f} ms, p99 {p99:.0f} ms (per run {spread}; goal < 15 ms p99 — not met); downstream first: p50 {dp50:.1f}, p99 {dp99:.0f} ms (not shown to be better: graph.yaml unchanged); the graph's fusion node's keyframe p99 {kf} ms (goal < 5 ms — not met)"
+  command: python -m duav.bench docking --skip-catch --cond-runs 0 --graph-runs 3 --variant "downstream:fusion.realtime.priority=21,strategy.realtime.priority=22,fri_bridge.realtime.priority=23" --out docs/results
+- what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor and the loop without compute-ahead in the same run
+  record: fri-20261217T040256Z.json
+  values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, full: rows.2.missed_per_min,
+           p50: rows.1.lat_p50_us, fp50: rows.0.lat_p50_us, fullp50: rows.2.lat_p50_us,
+           p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us, fullp99: rows.2.lat_p99_us, l0: loadavg_1min.min, l1: loadavg_1min.max}
+  figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (goal ≤ the floor's — not met) and {full:.0f} without compute-ahead; latency p50 {p50:.0f} µs (the floor's {fp50:.0f}, the full path {fullp50:.0f}); p99 {p99:.0f} µs vs the floor's {fp99:.0f} (1.11×; goal < 120 µs or ≤ 1.1× the floor — narrowly not met) and {fullp99:.0f} on the full path; load {l0:.0f}–{l1:.0f}"
+  command: python -m duav.bench fri --load graph --configs floor fri_rt fri_rt_full --rounds 4 --out docs/results
 - what: vision on webcam-like images (absolute rule, NEES)
   record: vision-20261216T193056Z.json
   values: {b16: rows.20.rate, w16: rows.20.wrong_abs,
