@@ -129,7 +129,7 @@ HOG = """
 import os, sys, time
 os.sched_setaffinity(0, {CPU})
 from duav.runtime.spec import set_nice
-w = set_nice(os.getpriority(os.PRIO_PROCESS, 0) + {UP})
+w = set_nice({NICE}, autogroup={AUTOGROUP})
 print("ready", w, flush=True)
 sys.stdin.readline()  # start together
 t0 = time.monotonic()
@@ -139,21 +139,18 @@ print(time.process_time(), flush=True)
 """
 
 
-@autogroup_on
-def test_a_niced_session_yields_to_another_session_under_autogroup() -> None:
-    """Two busy processes on one core, each in a session of its own (as the launcher starts
-    nodes): the one that raised its niceness by 10 gets far less of the core -- which it
-    does not without its autogroup's niceness (the kernel ranks sessions first, then the
-    processes inside one, so both would get about half)."""
+def _share(autogroup: bool, base: int) -> float:
+    """CPU seconds of a busy session over those of a busy session niced by 10 (one core)."""
     cpu = max(os.sched_getaffinity(0))
 
-    def hog(up: int) -> subprocess.Popen[str]:
-        return subprocess.Popen([sys.executable, "-c", HOG.format(CPU={cpu}, UP=up)],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+    def hog(nice: int) -> subprocess.Popen[str]:
+        code = HOG.format(CPU={cpu}, NICE=nice, AUTOGROUP=autogroup)
+        return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True, cwd=REPO,
+                                env={**os.environ, "PYTHONPATH": str(REPO)},
                                 start_new_session=True)
 
-    busy, niced = hog(0), hog(10)
+    busy, niced = hog(base), hog(base + 10)
     try:
         for p in (busy, niced):
             assert p.stdout is not None and p.stdout.readline().startswith("ready []")
@@ -166,14 +163,29 @@ def test_a_niced_session_yields_to_another_session_under_autogroup() -> None:
         for p in (busy, niced):
             if p.poll() is None:
                 p.kill()
-    # Measured beside a running graph (its realtime nodes on the core too): 1.9-2.0 : 1 with
-    # the autogroups' niceness, 1.0 : 1 without it (a niceness alone is ignored between
-    # sessions).  The autogroup weights alone (1024 : 110) would predict ~9 : 1.
-    assert cpu_s[0] > 1.5 * cpu_s[1], cpu_s
+    return cpu_s[0] / cpu_s[1]
+
+
+@autogroup_on
+def test_a_niced_session_yields_to_another_session_under_autogroup() -> None:
+    """Two busy processes on one core, each in a session of its own (as the launcher starts
+    nodes), one niced by 10: with their autogroups given their niceness the niced one gets
+    clearly less of the core; with the niceness alone both get about half (the kernel ranks
+    sessions first, then the processes inside one)."""
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    if base > 9:
+        pytest.skip(f"running at nice {base}: no room to nice a process by 10")
+    alone, grouped = _share(False, base), _share(True, base)
+    # Measured here: 1.0 : 1 without, 1.4-2.0 : 1 with (beside a running graph, whose
+    # realtime nodes and recorder share the core too).
+    assert alone < 1.25, (alone, grouped)
+    assert grouped > 1.3 and grouped > alone + 0.25, (alone, grouped)
 
 
 @autogroup_on
 def test_set_nice_gives_a_session_leader_its_autogroup() -> None:
+    if os.getpriority(os.PRIO_PROCESS, 0) > 12:
+        pytest.skip("running niced: no room to raise the niceness by 7")
     out = _child("""
 import json, os
 from duav.runtime.spec import autogroup_nice, set_nice
