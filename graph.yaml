@@ -88,7 +88,8 @@ nodes:
     params: {method: dots, min_range_m: 0.20}
     # Two malloc arenas instead of one per thread: each 2.7 MB frame is copied on a Zenoh
     # receive thread and freed on the loop's; in the 60-minute soak its own memory grew
-    # 53 -> 62 MB with Python's allocations flat (docs/reliability.md; measured by the next soak)
+    # 53 -> 62 MB with Python's allocations flat. With two arenas (the 30-minute soak after)
+    # it stayed at 51 MB for 20 minutes, then stepped to 60: not the cure (docs/reliability.md)
     env: {MALLOC_ARENA_MAX: "2"}
 
   - id: fusion

@@ -23,6 +23,14 @@
            l0: rows.1.loadavg_1m, l1: rows.2.loadavg_1m}
   figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
+- what: the same mission for 30 minutes on the final code (the autogroup niceness, two malloc arenas, the FRI loop's compute-ahead)
+  record: soak-20261217T043411Z.json
+  values: {caught: total.caught, n: total.attempts, shed: recorder_frames.shed,
+           f0: windows.1.fri_miss_per_min, fl0: windows.1.floor_miss_per_min, f4: windows.4.fri_miss_per_min, fl4: windows.4.floor_miss_per_min,
+           v2: windows.2._memory.vision.anon_mean_mb, v5: windows.5._memory.vision.anon_mean_mb,
+           p0: windows.1.pss_total_mb, p1: windows.5.pss_total_mb}
+  figure: "{caught}/{n} caught against truth; FRI at or below the floor in every window (e.g. {f0:.1f} vs {fl0:.0f} and {f4:.1f} vs {fl4:.0f} a minute); lost: {shed} camera frames shed (goal nothing lost — not met; 4323 in the hour before the fix); own memory: no node growing by the test, but vision {v2:.1f} MB (10–15 min) → {v5:.1f} MB (25–30 min), in steps (goal not shown); the whole graph {p0:.0f}–{p1:.0f} MB proportional, router included (goal < 1 GB — met)"
+  command: python -m duav.bench soak --minutes 30 --out docs/results
 - what: the same mission for 60 minutes beside two niced jobs, on a machine with autogroup scheduling (each node's own memory judged; one-sided Mann–Kendall test and Theil–Sen slope over its windows)
   record: soak-20261217T034846Z.json
   values: {caught: total.caught, n: total.attempts, pct: total.catch_%, cyc: total.cycle_s.p50,
