@@ -53,6 +53,8 @@ def test_proportional_size_splits_a_page_between_the_processes_that_map_it() -> 
 
     from duav.runtime.procmem import read_pss
 
+    other = shared_memory.SharedMemory(create=True, size=8 * 2**20)  # shared memory of ours
+    np.ndarray((other.size,), np.uint8, buffer=other.buf)[:] = 1  # that no child maps
     shm = shared_memory.SharedMemory(create=True, size=32 * 2**20)
     try:
         view = np.ndarray((shm.size,), np.uint8, buffer=shm.buf)
@@ -71,8 +73,10 @@ def test_proportional_size_splits_a_page_between_the_processes_that_map_it() -> 
             assert child.stdout is not None and child.stdout.readline().strip() == "mapped"
             shared = read_pss()
             theirs = read_pss(child.pid)
+            # this process may hold other shared memory (earlier tests' Zenoh pools): judge
+            # the change, half of the 32 MB moved to the child
             assert alone.pss_shmem_mb > 30.0
-            assert 14.0 < shared.pss_shmem_mb < 18.0, shared
+            assert 14.0 < alone.pss_shmem_mb - shared.pss_shmem_mb < 18.0, (alone, shared)
             assert 14.0 < theirs.pss_shmem_mb < 18.0, theirs
             assert read_memory(child.pid).shmem_mb > 30.0  # resident: all of it
             assert shared.pss_mb <= read_memory().rss_mb
@@ -82,5 +86,7 @@ def test_proportional_size_splits_a_page_between_the_processes_that_map_it() -> 
     finally:
         shm.close()
         shm.unlink()
+        other.close()
+        other.unlink()
     with pytest.raises(ProcessLookupError):
         read_pss(2**22 + 12345)
