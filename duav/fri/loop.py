@@ -188,24 +188,21 @@ def run(
                 continue
             recv_ns = mono()
             now_wall = wall()
-            if try_fast(rbuf, n, addr, now_wall):
-                # the expected MSR: its reply was prepared after the previous one
+            # the expected MSR: its reply was prepared after the previous one; else the full path
+            fast = try_fast(rbuf, n, addr, now_wall)
+            k = fast
+            if not fast:
+                if shm is not None:
+                    shm.read_setpoint(sp)
+                k = remote.on_datagram(rbuf, n, addr, recv_ns, now_wall, sp)
+            if k:
                 try:
                     sendto(tx, addr)
                     remote.on_sent(recv_ns, mono())
                 except OSError:
-                    remote.send_errors += 1
-                remote.commit_fast(rbuf)
-            else:
-                if shm is not None:
-                    shm.read_setpoint(sp)
-                k = remote.on_datagram(rbuf, n, addr, recv_ns, now_wall, sp)
-                if k:
-                    try:
-                        sendto(tx, addr)
-                        remote.on_sent(recv_ns, mono())
-                    except OSError:
-                        remote.send_errors += 1  # peer gone: the KRC counts the miss
+                    remote.send_errors += 1  # peer gone: the KRC counts the miss
+            if fast:
+                remote.commit_fast(rbuf)  # its decode and bookkeeping, after the send
             cycles += 1
             if shm is not None:
                 _fill_arm(arm, remote, now_wall)

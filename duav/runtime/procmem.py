@@ -69,8 +69,8 @@ def read_memory(pid: int | str = "self") -> ProcMemory:
         proc = psutil.Process() if pid == "self" else psutil.Process(int(pid))
         kb["rss"] = proc.memory_info().rss / 1024.0
     nan = float("nan")
-    return ProcMemory(rss_mb=kb["rss"] / 1024.0, anon_mb=kb.get("anon", nan * 1024) / 1024.0,
-                      shmem_mb=kb.get("shmem", nan * 1024) / 1024.0)
+    return ProcMemory(rss_mb=kb["rss"] / 1024.0, anon_mb=kb.get("anon", nan) / 1024.0,
+                      shmem_mb=kb.get("shmem", nan) / 1024.0)
 
 
 @dataclass(frozen=True, slots=True)
