@@ -90,13 +90,22 @@ def test_hardware_run_records_and_replays_like_a_simulated_one(
     where = {p: i for i, p in enumerate(orig)}
     idx = [where.get(p, -1) for p in replayed]
     assert -1 not in idx and idx == sorted(set(idx)) and len(idx) >= 0.8 * len(orig)
-    # vision downstream cannot tell: the same frames give the same poses
+    # vision downstream cannot tell: the same frames give the same measured dots (to 1e-9 px:
+    # the search region's offset rounds differently) and the same poses to the tracker's seed
+    # tolerance. A tracked fit starts from the previous frame's pose and refits only when the
+    # dots' disc-centroid offsets moved by more than 0.005 px, so a different predecessor (the
+    # replay starts at another frame; frames are dropped under load) moves the pose a little
+    # (measured with 3 frames skipped: 2.2e-5 in the rotation matrix, 2.5e-6 m in
+    # translation; the pose's own std here is 2e-4 to 2e-3 rad and 2e-5 to 1.3e-4 m)
     again_ok = {m.stamp_ns: m for m in _decoded(again, "duav/vision/marker", MarkerDetection)
                 if m.ok}
     both = set(live_ok) & set(again_ok)
     assert len(both) >= max(5, 0.8 * min(len(live_ok), len(again_ok)))
     for t in both:
-        assert np.allclose(live_ok[t].c_T_m, again_ok[t].c_T_m, atol=1e-9)
+        a, b = live_ok[t].c_T_m, again_ok[t].c_T_m
+        assert np.allclose(live_ok[t].image_points, again_ok[t].image_points, atol=1e-9), t
+        assert np.allclose(a[:3, :3], b[:3, :3], atol=1e-4, rtol=0), (t, a, b)
+        assert np.allclose(a[:3, 3], b[:3, 3], atol=1e-5, rtol=0), (t, a, b)
     assert _decoded(again, "duav/imu", ImuSample)  # the live device kept publishing
 
 
