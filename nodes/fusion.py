@@ -1,5 +1,6 @@
 """Fusion operator: GTSAM IMU preintegration with delayed vision keyframes (or the thesis EKF,
-or vision only), publishing the estimate for *now* at IMU rate.
+or vision only), publishing the estimate for *now* at IMU rate, and at once after each fused
+vision result (the corrected estimate of the newest IMU sample: ``estimate_on_keyframe``).
 
 The smoother update runs on the event loop right after each vision result (30 Hz,
 ~2 ms); the IMU-rate prediction is a few microseconds.  ``docs/fusion.md`` has the
@@ -20,6 +21,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from duav.fusion import Estimate as FusedEstimate
 from duav.fusion import FusionConfig, make_estimator
 from duav.runtime.clock import ClockMapping
 from duav.runtime.node import Node, Rx, run_node
@@ -34,6 +36,10 @@ class FusionNodeConfig(FusionConfig):
     #: offsets differ (hosts with skewed clocks); "stamps": used as they are (a replay: one
     #: recording, one clock -- its pauses would read as a skew and shift them)
     arm_clock: Literal["measured", "stamps"] = "measured"
+    #: publish the corrected estimate of the newest IMU sample as soon as a vision result
+    #: is fused, not with the next IMU sample (up to one IMU period later): the strategy
+    #: acts on a new frame one hop sooner (issue 15's image -> setpoint latency)
+    estimate_on_keyframe: bool = True
 
 
 class FusionNode(Node):
@@ -86,10 +92,13 @@ class FusionNode(Node):
         added = self.f.update()
         dt_ns = time.perf_counter_ns() - t0
         self.count("update_us_total", dt_ns // 1000)
-        if added:
-            self.update_ms.append(dt_ns * 1e-6)
         if m.ok:
             self.vision_trace = {**m.trace, "fusion_rx": rx.recv_ns}
+        if added:
+            self.update_ms.append(dt_ns * 1e-6)
+            if self.config.estimate_on_keyframe and (est := self.f.estimate_now()) is not None:
+                self.count("estimates_on_keyframe")
+                self._publish_estimate(est)
 
     def on_imu(self, m: ImuSample, rx: Rx) -> None:
         self.sensor_offset_ns["imu"] = rx.offset_ns
@@ -111,6 +120,9 @@ class FusionNode(Node):
                 self.count("estimates_skipped_backlog")
                 return
         self.last_pub_ns = now
+        self._publish_estimate(est)
+
+    def _publish_estimate(self, est: FusedEstimate) -> None:
         self.publish("estimate", Estimate(
             stamp_ns=est.stamp_ns, trace={**self.vision_trace, "estimate": time.time_ns()},
             estimator=est.estimator, g_T_m=est.g_T_m, v_g=est.v_m_g(),

@@ -48,8 +48,9 @@ from duav.sim.mission import MissionConfig, run_mission
 from duav.strategy import StrategyConfig, catch_error
 
 REPO = Path(__file__).resolve().parents[2]
-#: node fields a ``--variant`` may change (the scheduling of the graph's processes)
-VARIANT_FIELDS = ("realtime.policy", "realtime.priority", "cpu", "nice")
+#: node fields a ``--variant`` may change: the scheduling of the graph's processes, and any
+#: of a node's ``params.`` (validated against the node's config when the launcher loads it)
+VARIANT_FIELDS = ("realtime.policy", "realtime.priority", "cpu", "nice", "params.*")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,7 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", action="append", default=[], metavar="LABEL:NODE.FIELD=V,..",
                    help="graph part: also run the graph with these node fields changed "
                         f"(fields: {', '.join(VARIANT_FIELDS)}), e.g. 'rm:fusion.realtime."
-                        "priority=23'; the variants interleave, one run each per round in an "
+                        "priority=23' or 'late:fusion.params.estimate_on_keyframe=false'; "
+                        "the variants interleave, one run each per round in an "
                         "order drawn per round (repeatable; the unchanged graph is 'graph')")
     p.add_argument("--order-seed", type=int, default=0, help="graph part: seed of the orders")
     p.add_argument("--cond-runs", type=int, default=10, help="seeds per condition (0: none)")
@@ -367,7 +369,7 @@ def parse_variant(text: str, node_ids: list[str]) -> tuple[str, dict[str, dict[s
         if node not in node_ids:
             raise VariantError(f"--variant {text!r}: unknown node {node!r}; nodes are "
                                f"{', '.join(node_ids)}")
-        if fld not in VARIANT_FIELDS:
+        if fld not in VARIANT_FIELDS and not (fld.startswith("params.") and len(fld) > 7):
             raise VariantError(f"--variant {text!r}: field {fld!r} of {node!r} cannot be "
                                f"changed; allowed: {', '.join(VARIANT_FIELDS)}")
         out.setdefault(node, {})[fld] = yaml.safe_load(value)
@@ -382,11 +384,11 @@ def variant_graph(base: Path, changes: dict[str, dict[str, Any]], out: Path) -> 
     doc = yaml.safe_load(base.read_text())
     for node in doc["nodes"]:
         for fld, value in changes.get(node["id"], {}).items():
-            head, _, tail = fld.partition(".")
-            if tail:
-                node.setdefault(head, {})[tail] = value
-            else:
-                node[head] = value
+            *heads, last = fld.split(".")
+            where = node
+            for head in heads:
+                where = where.setdefault(head, {})
+            where[last] = value
     out.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 

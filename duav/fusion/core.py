@@ -407,7 +407,23 @@ class EstimatorBase:
                 self.latest = est
             return est
 
+    def estimate_now(self) -> Estimate | None:
+        """The estimate for the newest IMU sample as it stands now: after :meth:`update`
+        fused a vision result, the corrected state at that sample's stamp (the one
+        :meth:`on_imu` returned for it predates the correction), without waiting for the
+        next sample.  None before the estimator is initialised."""
+        with self._lock:
+            est = self._estimate_latest()
+            if est is not None:
+                self.latest = est
+            return est
+
     # -- helpers for subclasses ----------------------------------------------------------
+    def _estimate_latest(self) -> Estimate | None:
+        """Hook (under the lock): the estimate at the newest integrated IMU sample from the
+        current state, changing nothing; None if there is none."""
+        raise NotImplementedError
+
     def valid_q(self, q: np.ndarray | None) -> np.ndarray | None:
         """The AHRS quaternion as a unit (4,) array, or None (counted) if unusable."""
         if q is None:

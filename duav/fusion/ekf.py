@@ -133,6 +133,22 @@ class EkfFusion(_InitMixin, EstimatorBase):
         p = p + v * dt + 0.5 * dt * dt * am
         v = v + am * dt
         self._base = (stamp_ns, p, v, ag, ba, R, pc, vc, sig)
+        return self._estimate_of(stamp_ns, p, v, R, ba, pc, vc, sig, w)
+
+    def _estimate_latest(self) -> Estimate | None:
+        b = self._base
+        if b is None or b[0] != self._last_imu_ns or self._imu_start >= len(self._imu_w):
+            return None
+        stamp_ns, p, v, _ag, ba, R, pc, vc, sig = b
+        return self._estimate_of(stamp_ns, p, v, R, ba, pc, vc, sig, self._imu_w[-1])
+
+    def _estimate_of(self, stamp_ns: int, p: np.ndarray, v: np.ndarray, R: np.ndarray,
+                     ba: np.ndarray, pc: np.ndarray, vc: np.ndarray, sig: float,
+                     w: np.ndarray) -> Estimate:
+        """The estimate at ``stamp_ns`` of IMU position ``p`` (3,), velocity ``v`` (3,) and
+        attitude ``R`` (3, 3) in g, accel bias ``ba`` (3,), marker pose and velocity
+        covariances ``pc`` (6, 6), ``vc`` (3, 3), their largest position std ``sig`` [m],
+        gyro sample ``w`` (3,)."""
         age, status = self._status(stamp_ns)
         reliable = (self._initialised and status != "lost" and self._honest(status, pc)
                     and sig <= self.config.max_position_sigma_m)
@@ -327,6 +343,11 @@ class VisionOnly(_InitMixin, EstimatorBase):
         return make_estimate(stamp_ns, T, v, self._zero3, self._zero3, self._zero3, pc_now,
                              vc, reliable, status, age, self._success.rate, self.name,
                              self.m_T_i)
+
+    def _estimate_latest(self) -> Estimate | None:
+        if self._base is None or self._last_imu_ns is None:
+            return None
+        return self._predict_now(self._last_imu_ns, self._zero3, self._zero3, None)
 
     def update(self) -> int:
         lifted = sorted(self._drain_vision(), key=lambda m: m.exposure_ns)

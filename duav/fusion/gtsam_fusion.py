@@ -281,6 +281,18 @@ class GtsamFusion(EstimatorBase):
             b.P = propagate_cov(b.P, R, a - b.bias_a, (stamp_ns - b.cov_ns) * 1e-9, self.noise)
             b.cov_ns = stamp_ns
             self._publish_cov(b, R)
+        return self._estimate_of(b, nav, stamp_ns, w)
+
+    def _estimate_latest(self) -> Estimate | None:
+        b = self._base
+        if b is None or self._imu_start >= len(self._imu_t) or b.last_ns != self._last_imu_ns:
+            return None
+        return self._estimate_of(b, b.nav_now, b.last_ns, b.last_w)
+
+    def _estimate_of(self, b: _Base, nav: gtsam.NavState, stamp_ns: int,
+                     w: np.ndarray) -> Estimate:
+        """The estimate of IMU state ``nav`` at ``stamp_ns`` (gyro sample ``w`` (3,)): the
+        status and reliability from :meth:`_refresh_output`'s snapshot."""
         lv = self._out_last_vision_ns
         age = (stamp_ns - lv) * 1e-9 if lv else math.inf
         if self._out_lost:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from duav.bench.docking import VariantError, _variant_summary, parse_variant, variant_graph
-from duav.runtime.graph import load_graph
+from duav.runtime.graph import load_graph, node_class, validate_params
 
 REPO = Path(__file__).resolve().parents[2]
 IDS = [n.id for n in load_graph(str(REPO / "graph.yaml")).nodes]
@@ -41,7 +41,8 @@ def test_a_variant_changes_only_the_fields_it_names(tmp_path: Path) -> None:
     ("rm", "expected LABEL"),
     ("graph:fusion.nice=1", "other than 'graph'"),
     ("rm:fuson.nice=1", "unknown node 'fuson'"),
-    ("rm:fusion.params.x=1", "field 'params.x' of 'fusion' cannot be changed; allowed"),
+    ("rm:fusion.inputs=1", "field 'inputs' of 'fusion' cannot be changed; allowed"),
+    ("rm:fusion.params.=1", "field 'params.' of 'fusion' cannot be changed; allowed"),
     ("rm:fusion.nice", "not NODE.FIELD=VALUE"),
 ])
 def test_bad_variants_are_refused_with_what_is_allowed(text: str, match: str) -> None:
@@ -55,6 +56,28 @@ def test_a_priority_the_graph_refuses_fails_in_its_loader(tmp_path: Path) -> Non
                                                      IDS)[1], out)
     with pytest.raises(Exception, match="fusion"):
         load_graph(str(out))
+
+
+def test_a_params_variant_sets_nested_node_params_and_the_loader_checks_them(
+        tmp_path: Path) -> None:
+    label, ch = parse_variant("late:fusion.params.estimate_on_keyframe=false,"
+                              "drone_sim.params.drone.seed=7", IDS)
+    assert label == "late"
+    out = tmp_path / "g.yaml"
+    variant_graph(REPO / "graph.yaml", ch, out)
+    a, b = load_graph(str(REPO / "graph.yaml")), load_graph(str(out))
+    assert b.node("fusion").params == {**a.node("fusion").params, "estimate_on_keyframe": False}
+    assert b.node("drone_sim").params["drone"] == {**a.node("drone_sim").params.get("drone", {}),
+                                                   "seed": 7}
+    g = load_graph(str(out))
+    fusion = g.node("fusion")
+    assert validate_params(fusion, node_class(fusion, g.source), g.source)  # as the launcher
+    variant_graph(REPO / "graph.yaml", parse_variant("x:fusion.params.estimate_on_keyfram=1",
+                                                     IDS)[1], out)
+    g = load_graph(str(out))
+    fusion = g.node("fusion")
+    with pytest.raises(Exception, match="fusion.*estimate_on_keyfram"):
+        validate_params(fusion, node_class(fusion, g.source), g.source)
 
 
 def test_variant_summary_pools_the_samples_of_its_runs() -> None:
