@@ -59,7 +59,8 @@ class Recorder(Node):
         self.backlog = Backlog(int(cfg.behind_mb * 2**20))
         self.mrec = MessageRecorder(
             self.rec, self.images, self.backlog, [f"{self.prefix}/{k}" for k in cfg.exclude],
-            decim, None if cfg.raw_max_mb is None else int(cfg.raw_max_mb * 1e6))
+            decim, None if cfg.raw_max_mb is None else int(cfg.raw_max_mb * 1e6),
+            cfg.raw_rate_mb_per_min * 1e6 / 60.0)
         self.qc = QualityControl(cfg.jpeg_quality, min(cfg.jpeg_quality_min, cfg.jpeg_quality),
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()

@@ -470,17 +470,23 @@ class MessageRecorder:
         queue reaching the hard bound, where frames are shed.  None: always encoded.
     exclude : full-key patterns not recorded.
     decimate : full key -> keep every Nth message.
-    raw_max_bytes : frames stored raw, at most this many bytes in all (a raw 720p frame takes
-        the disk of ~28 JPEG ones); beyond, frames are encoded even when behind (and shed
-        at the queue's bound).  None: no limit.
+    raw_max_bytes : frames stored raw, at most this many bytes at once (a raw 720p frame takes
+        the disk of ~28 JPEG ones): a token bucket of this size, full at the start; beyond,
+        frames are encoded even when behind (and shed at the queue's bound).  None: no limit.
+    raw_rate_bytes_per_s : what the bucket regains per second of the messages' receipt time
+        (up to ``raw_max_bytes``), so that a long run's later catch-ups are lossless too:
+        at most ``raw_max_bytes + raw_rate_bytes_per_s * t`` raw bytes in ``t`` seconds.
     """
 
     def __init__(self, rec: SplitRecorder, images: ImageCompressor | None = None,
                  backlog: Backlog | None = None, exclude: Iterable[str] = (),
                  decimate: dict[str, int] | None = None,
-                 raw_max_bytes: int | None = None) -> None:
+                 raw_max_bytes: int | None = None, raw_rate_bytes_per_s: float = 0.0) -> None:
         self.rec, self.images, self.backlog = rec, images, backlog
         self.raw_max_bytes = raw_max_bytes
+        self.raw_rate_bytes_per_s = raw_rate_bytes_per_s
+        self.raw_tokens = float(raw_max_bytes or 0)  # bytes that may be stored raw now
+        self._raw_ns: int | None = None  # receipt time the tokens were counted at
         self.raw_refused = 0  # frames encoded while behind: the raw allowance was spent
         self._excl = list(exclude)
         self._decim = {k: n for k, n in (decimate or {}).items() if n > 1}
@@ -507,11 +513,24 @@ class MessageRecorder:
             behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
             hurry = False
             if behind and self.raw_max_bytes is not None and \
-                    self.images.degraded_bytes + len(payload) > self.raw_max_bytes:
+                    not self._raw_allowed(len(payload), recv_ns):
                 behind, hurry = False, True
                 self.raw_refused += 1
             payload, raw = self.images.store(key, payload, pub, behind, hurry)
+            if raw and self.raw_max_bytes is not None:
+                self.raw_tokens -= len(payload)
         return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
+
+    def _raw_allowed(self, n: int, recv_ns: int) -> bool:
+        """Whether ``n`` more bytes may be stored raw at receipt time ``recv_ns`` (the
+        bucket refilled for the time since it was last counted)."""
+        cap = float(self.raw_max_bytes or 0)
+        if self._raw_ns is not None and recv_ns > self._raw_ns:
+            self.raw_tokens = min(cap, self.raw_tokens
+                                  + self.raw_rate_bytes_per_s * (recv_ns - self._raw_ns) * 1e-9)
+        if self._raw_ns is None or recv_ns > self._raw_ns:
+            self._raw_ns = recv_ns
+        return n <= self.raw_tokens
 
     @property
     def decimate(self) -> dict[str, int]:
@@ -552,8 +571,11 @@ class RecorderConfig(BaseModel):
                              "beyond which raw frames are stored raw, unencoded (lossless, "
                              "~2.7 MB a 720p frame) until it is back under half of it")
     raw_max_mb: float | None = Field(default=300.0, ge=0, description="frames stored raw "
-                                     "(behind), at most this much disk in all; beyond, "
+                                     "(behind), at most this much disk at once; beyond, "
                                      "encoded even when behind (None: no limit)")
+    raw_rate_mb_per_min: float = Field(default=10.0, ge=0, description="the raw allowance "
+                                       "regained per minute, up to raw_max_mb: a long run's "
+                                       "later catch-ups stay lossless (0: once per run)")
     queue_max_mb: float = Field(default=128.0, gt=0, description="per key pattern, the hard "
                                 "bound: beyond it frames are shed (counted), the last resort")
 

@@ -222,6 +222,30 @@ def test_raw_allowance_bounds_the_disk_then_frames_are_encoded(tmp_path: Path) -
     assert encs == ["bgr8", "bgr8", "jpeg", "jpeg", "jpeg"]
 
 
+def test_the_raw_allowance_is_regained_at_its_rate_up_to_its_size(tmp_path: Path) -> None:
+    """A token bucket of 2 frames (and 10 bytes) regaining one frame a second of receipt
+    time, behind all along: raw, raw, then JPEG until a frame's worth is back; after a long
+    quiet spell two raw frames again, not more (the bucket is full, not overfull)."""
+    rec = SplitRecorder(tmp_path / "b.mcap", reserve_mb=0)
+    rng = np.random.default_rng(4)
+    t_s = [0.0, 0.1, 0.2, 1.25, 1.3, 100.0, 100.001, 100.002]
+    payloads = [encode(Image(stamp_ns=i + 1, seq=i + 1, data=_frame(i, rng)), pub_ns=i + 1)
+                for i in range(len(t_s))]
+    n = len(payloads[0])
+    assert all(len(p) == n for p in payloads)
+    mrec = MessageRecorder(rec, ImageCompressor("jpeg", 90), Backlog(1 * MB),
+                           raw_max_bytes=2 * n + 10, raw_rate_bytes_per_s=float(n))
+    t0_ns = 10**18
+    for i, (p, t) in enumerate(zip(payloads, t_s, strict=True)):
+        assert mrec.write(CAM, p, t0_ns + int(t * 1e9), backlog_bytes=5 * MB)
+        raw_bytes = mrec.images.degraded_bytes if mrec.images is not None else 0
+        assert raw_bytes <= 2 * n + 10 + n * t, (i, raw_bytes)  # the bucket's bound
+    rec.close()
+    encs = [decode(p).encoding for _k, _l, _p, p in iter_recording(rec.path)]
+    assert encs == ["bgr8", "bgr8", "jpeg", "bgr8", "jpeg", "bgr8", "bgr8", "jpeg"]
+    assert mrec.degraded == {CAM: 5} and mrec.raw_refused == 3
+
+
 def test_behind_with_the_raw_allowance_spent_a_jpeg_skips_the_optimising_pass(
         tmp_path: Path) -> None:
     """At q40 (below JPEG_OPTIMIZE_BELOW) a frame normally gets optimised Huffman tables (a
