@@ -89,8 +89,10 @@ nodes:
     # Two malloc arenas instead of one per thread: each 2.7 MB frame is copied on a Zenoh
     # receive thread and freed on the loop's; in the 60-minute soak its own memory grew
     # 53 -> 62 MB with Python's allocations flat. With two arenas (the 30-minute soak after)
-    # it stayed at 51 MB for 20 minutes, then stepped to 60: not the cure (docs/reliability.md)
-    env: {MALLOC_ARENA_MAX: "2"}
+    # it stayed at 51 MB for 20 minutes, then stepped to 60: not the cure (docs/reliability.md).
+    # A heap trim every 30 s returns the free pages fragmentation leaves inside the heap (the
+    # search region's images change size with the marker's); health says how much it freed.
+    env: {MALLOC_ARENA_MAX: "2", DUAV_MALLOC_TRIM_S: "30"}
 
   - id: fusion
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}

@@ -59,7 +59,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from duav.runtime.clock import ClockOffset
-from duav.runtime.procmem import read_memory
+from duav.runtime.procmem import MallocTrimmer, read_memory
 from duav.runtime.shmpool import ShmPool
 from duav.runtime.spec import SPEC_ENV, NodeRuntimeSpec, apply_scheduling, die_with_parent
 from duav.runtime.zsession import open_session
@@ -342,6 +342,10 @@ class Node:
         self._token: Any = None
         self._t0 = time.monotonic()
         self._proc = psutil.Process()
+        try:
+            self._trimmer = MallocTrimmer.from_env()  # DUAV_MALLOC_TRIM_S (graph env:)
+        except ValueError as exc:
+            raise ValueError(f"node {self.id!r}: {exc}") from None
         self._proc.cpu_percent(None)
         self.counters: dict[str, int] = {}
         self.extra_health: dict[str, Any] = {}
@@ -808,6 +812,10 @@ class Node:
         counts.update({f"queue_max.{i.name}": i.queue_max for i in self._inputs.values()})
         clock_ms = {k: c.offset_ns / 1e6 for i in self._inputs.values()
                     for k, c in i.clocks.items() if c.offset_ns is not None}
+        extra = {**self.extra_health, "clock_offset_ms": clock_ms}
+        if self._trimmer is not None:
+            self._trimmer.maybe_trim(time.monotonic())  # before the reading below
+            extra["malloc_trim"] = self._trimmer.stats()
         mem = read_memory()
         h = Health(
             stamp_ns=time.time_ns(), node=self.id, pid=os.getpid(),
@@ -819,7 +827,7 @@ class Node:
             latency_ms=lat, rss_mb=mem.rss_mb, rss_anon_mb=_or0(mem.anon_mb),
             rss_shmem_mb=_or0(mem.shmem_mb),
             cpu_pct=self._proc.cpu_percent(None),
-            extra=_jsonable({**self.extra_health, "clock_offset_ms": clock_ms}),
+            extra=_jsonable(extra),
         )
         self.session.put(self.key(f"health/{self.id}"), encode(h))
 

@@ -115,3 +115,85 @@ def read_pss(pid: int | str = "self") -> ProcPss:
     nan = float("nan")
     return ProcPss(pss_mb=kb.get("pss", nan) / 1024.0, pss_anon_mb=kb.get("anon", nan) / 1024.0,
                    pss_shmem_mb=kb.get("shmem", nan) / 1024.0)
+
+
+#: environment variable: a node returns its heap's free pages to the OS every this many
+#: seconds (glibc ``malloc_trim``); unset or 0: never
+TRIM_ENV = "DUAV_MALLOC_TRIM_S"
+
+
+class MallocTrimmer:
+    """Periodic ``malloc_trim(0)``: glibc gives the free pages *inside* its heaps and arenas
+    back to the OS (``madvise(MADV_DONTNEED)``), not only the top of the heap.
+
+    A process that allocates and frees buffers of many sizes (camera frames, OpenCV images of
+    a search region that changes with the marker's size) fragments its heap: the freed chunks
+    are reused for smaller requests and the heap cannot shrink from its top, so the resident
+    size climbs in steps with no object alive.  Trimming returns those pages; what it frees
+    is counted (``released_mb``: the fall of ``RssAnon`` across the calls), so a soak can tell
+    fragmentation (released, flat after trims) from a leak (not released, still growing).
+
+    Parameters
+    ----------
+    period_s : seconds between trims (> 0).
+    """
+
+    def __init__(self, period_s: float) -> None:
+        import ctypes
+        import ctypes.util
+
+        if not period_s > 0:
+            raise ValueError(f"{TRIM_ENV}={period_s!r}: allowed a number of seconds > 0")
+        name = ctypes.util.find_library("c")
+        libc = ctypes.CDLL(name) if name else None
+        self._trim = getattr(libc, "malloc_trim", None) if libc is not None else None
+        self.available = self._trim is not None  # glibc: yes; musl, macOS: no
+        self.period_s = period_s
+        self._next = 0.0
+        self.trims = 0
+        self.released_mb = 0.0
+        self.last_ms = 0.0
+
+    @classmethod
+    def from_env(cls, environ: dict[str, str] | None = None) -> MallocTrimmer | None:
+        """The trimmer ``DUAV_MALLOC_TRIM_S`` asks for, or None (unset, empty or 0).
+
+        Raises
+        ------
+        ValueError
+            naming the variable, its value and what is allowed.
+        """
+        raw = (os.environ if environ is None else environ).get(TRIM_ENV, "").strip()
+        if not raw:
+            return None
+        try:
+            period = float(raw)
+        except ValueError:
+            raise ValueError(f"{TRIM_ENV}={raw!r}: allowed a number of seconds > 0 "
+                             "(0 or unset: never)") from None
+        if period == 0:
+            return None
+        return cls(period)
+
+    def maybe_trim(self, now_s: float) -> bool:
+        """Trim if a period has passed since the last trim (``now_s``: a monotonic clock);
+        True if it trimmed."""
+        import time
+
+        if not self.available or now_s < self._next:
+            return False
+        self._next = now_s + self.period_s
+        before = read_memory().anon_mb
+        t0 = time.perf_counter()
+        self._trim(0)
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+        after = read_memory().anon_mb
+        self.trims += 1
+        if before > after:  # nan (no RssAnon) compares False
+            self.released_mb += before - after
+        return True
+
+    def stats(self) -> dict[str, float | int]:
+        """For health: trims so far, MB they released, the last one's duration [ms]."""
+        return {"trims": self.trims, "released_mb": round(self.released_mb, 2),
+                "last_ms": round(self.last_ms, 3)}

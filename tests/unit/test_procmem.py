@@ -90,3 +90,54 @@ def test_proportional_size_splits_a_page_between_the_processes_that_map_it() -> 
         other.unlink()
     with pytest.raises(ProcessLookupError):
         read_pss(2**22 + 12345)
+
+
+def test_trim_env_is_validated_naming_the_variable_and_value() -> None:
+    from duav.runtime.procmem import TRIM_ENV, MallocTrimmer
+
+    assert MallocTrimmer.from_env({}) is None
+    assert MallocTrimmer.from_env({TRIM_ENV: " "}) is None
+    assert MallocTrimmer.from_env({TRIM_ENV: "0"}) is None
+    t = MallocTrimmer.from_env({TRIM_ENV: "30"})
+    assert t is not None and t.period_s == 30.0
+    for bad in ("abc", "-1", "nan"):
+        with pytest.raises(ValueError, match=rf"{TRIM_ENV}=.*{bad}.*allowed"):
+            MallocTrimmer.from_env({TRIM_ENV: bad})
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc_trim")
+def test_trim_returns_a_fragmented_heaps_free_pages_and_counts_them() -> None:
+    """40 MB of 64 kB heap chunks (below glibc's mmap threshold), every one but each 16th
+    freed: the kept ones pin the heap, so its top cannot shrink and RssAnon stays up; a
+    trim gives the free pages between them back -- and counts them."""
+    import ctypes
+    import ctypes.util
+
+    from duav.runtime.procmem import MallocTrimmer
+
+    trimmer = MallocTrimmer(60.0)
+    if not trimmer.available:
+        pytest.skip("no malloc_trim in this libc")
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    size, n = 64 * 1024, 640
+    ptrs = [libc.malloc(size) for _ in range(n)]
+    try:
+        for p in ptrs:
+            ctypes.memset(p, 1, size)  # resident
+        kept = ptrs[::16]
+        for i, p in enumerate(ptrs):
+            if i % 16:
+                libc.free(p)
+        before = read_memory().anon_mb
+        assert trimmer.maybe_trim(1000.0)
+        after = read_memory().anon_mb
+        assert before - after > 25, (before, after)  # ~37 MB of free chunks between
+        assert trimmer.stats()["trims"] == 1 and trimmer.released_mb > 25
+        assert not trimmer.maybe_trim(1030.0)  # within its period: no second trim
+        assert trimmer.maybe_trim(1060.0)
+    finally:
+        for p in kept:
+            libc.free(p)
