@@ -414,6 +414,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
               "recording_bytes": rec_size, "floors": floors,
               "attempts": att, "cycles": snap["cycles"], "launcher_exit": proc.returncode,
               "launcher_tail": tail, "command": cmd, "minutes": minutes,
-              "window_s": window_s, "floor_s": floor_s}
+              "window_s": window_s, "floor_s": floor_s,
+              # nodes that trim their heap (DUAV_MALLOC_TRIM_S): trims and MB released
+              "malloc_trim": {node: hs[-1][3]["malloc_trim"]
+                              for node, hs in snap["health"].items()
+                              if hs and isinstance(hs[-1][3].get("malloc_trim"), dict)}}
     result["trends"] = soak_trends(result) if rows else {}  # is anything growing?
     return result
