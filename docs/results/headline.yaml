@@ -86,12 +86,18 @@
   values: {oi: rows.0.on_imu_us_p50, kf: rows.0.kf_ms_p99, kfc: rows.0.kf_cpu_ms_p99, kfb: rows.1.kf_ms_p99, load: machine.loadavg.0}
   figure: "on_imu p50 {oi} µs (goal < 10 µs — borderline: the interval reaches 10.1); keyframe p99 {kf} ms wall, {kfc} ms CPU (goal < 5 ms with the graph running — not met; the plain path {kfb} ms in the same rounds); load {load:.1f}"
   command: python -m duav.bench fusion --sections cost --rounds 5 --cost-seconds 40 --graph --out docs/results
-- what: pipeline latency on the real graph, image arrival → the setpoint that uses it (each image once), 3 missions as shipped beside 3 with the stages ranked downstream first
-  record: docking-20261217T035147Z.json
-  values: {p50: rows.6.image_to_setpoint_ms_p50, p99: rows.6.image_to_setpoint_ms_p99, spread: rows.6.image_to_setpoint_ms_p99_runs,
-           dp50: rows.7.image_to_setpoint_ms_p50, dp99: rows.7.image_to_setpoint_ms_p99, kf: rows.6.fusion_keyframe_ms_p99_runs}
-  figure: "p50 {p50:.1f} ms, p99 {p99:.0f} ms (per run {spread}; goal < 15 ms p99 — not met); downstream first: p50 {dp50:.1f}, p99 {dp99:.0f} ms (not shown to be better: graph.yaml unchanged); the graph's fusion node's keyframe p99 {kf} ms (goal < 5 ms — not met)"
-  command: python -m duav.bench docking --skip-catch --cond-runs 0 --graph-runs 3 --variant "downstream:fusion.realtime.priority=21,strategy.realtime.priority=22,fri_bridge.realtime.priority=23" --out docs/results
+- what: pipeline latency on the real graph, image arrival → the setpoint that uses it (each image once), 5 missions as shipped (fusion publishes the estimate on the keyframe) interleaved with 5 publishing it with the next IMU sample (the behaviour before), nothing else running
+  record: docking-20261217T055043Z.json
+  values: {p50: rows.10.image_to_setpoint_ms_p50, p99: rows.10.image_to_setpoint_ms_p99, spread: rows.10.image_to_setpoint_ms_p99_runs,
+           lp50: rows.11.image_to_setpoint_ms_p50, lp99: rows.11.image_to_setpoint_ms_p99, lspread: rows.11.image_to_setpoint_ms_p99_runs,
+           kf: rows.10.fusion_keyframe_ms_p99_runs, l0: graph.0.loadavg_1m, l1: graph.9.loadavg_1m}
+  figure: "p50 {p50:.1f} ms, p99 {p99:.1f} ms (per run {spread}; goal < 15 ms p99 — not met) vs p50 {lp50:.1f}, p99 {lp99:.1f} ms (per run {lspread}) with the next IMU sample: lower in all 5 rounds; the graph's fusion node's keyframe p99 {kf} ms (goal < 5 ms with the graph running — met in its own health); load {l0:.1f} in the first run, {l1:.1f} in the last"
+  command: python -m duav.bench docking --skip-catch --cond-runs 0 --graph-runs 5 --variant "late:fusion.params.estimate_on_keyframe=false" --out docs/results
+- what: pipeline latency with the stages ranked downstream first (fusion, strategy, bridge above vision), 5 missions interleaved with 5 as shipped
+  record: docking-20261217T055443Z.json
+  values: {p99: rows.10.image_to_setpoint_ms_p99, dp99: rows.11.image_to_setpoint_ms_p99, v99: rows.10.vision_ms_p99, dv99: rows.11.vision_ms_p99}
+  figure: "p99 {dp99:.1f} ms vs {p99:.1f} ms as shipped — worse: vision, preempted, p99 {dv99:.1f} vs {v99:.1f} ms; graph.yaml keeps equal priorities"
+  command: python -m duav.bench docking --skip-catch --cond-runs 0 --graph-runs 5 --variant "downstream:fusion.realtime.priority=21,strategy.realtime.priority=22,fri_bridge.realtime.priority=23" --order-seed 1 --out docs/results
 - what: FRI loop at 1 kHz with the whole default graph running, beside the machine floor and the loop without compute-ahead in the same run
   record: fri-20261217T040256Z.json
   values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, full: rows.2.missed_per_min,
