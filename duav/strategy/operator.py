@@ -98,6 +98,7 @@ class StrategyOperator:
         self._vis_exp_ns: int | None = None  # exposure of the newest vision seen in estimates
         self._vis_delays: collections.deque[float] = collections.deque(
             maxlen=self.cfg.vision_delay_window)
+        self._vis_delay_p90: float | None = None  # their p90, until the next delay is added
         self._v_h = np.zeros(3)  # measured flange velocity in g
         self._last_usable: Estimate | None = None
         self._spot_since_ns: int | None = None  # in Spot without a usable estimate since
@@ -306,9 +307,11 @@ class StrategyOperator:
             return self._invalid_estimate("non-finite values")
         if not is_transform(T, tol=1e-5):
             return self._invalid_estimate("g_T_m is not a rigid transform")
-        if not np.allclose(P, P.T, atol=1e-9 + 1e-6 * float(np.max(np.abs(P)))):
+        # np.allclose(P, P.T, atol) for a finite P (rtol 1e-5), without its generic machinery
+        aP, PT = np.abs(P), P.T
+        if not bool(np.all(np.abs(P - PT) <= (1e-9 + 1e-6 * float(aP.max())) + 1e-5 * aP.T)):
             return self._invalid_estimate("covariance not symmetric")
-        ev = np.linalg.eigvalsh(0.5 * (P + P.T))
+        ev = np.linalg.eigvalsh(0.5 * (P + PT))
         if ev[0] < -1e-12:
             return self._invalid_estimate("covariance not positive semi-definite")
         if age < 0.0:
@@ -316,8 +319,9 @@ class StrategyOperator:
         if self._est is not None and stamp < self._est.stamp_ns:
             self._n["estimates_out_of_order"] += 1
             return False, "out of order (older than the latest estimate)"
-        sig_p = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[3:, 3:]))), 0.0))
-        sig_a = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[:3, :3]))), 0.0))
+        ev3 = np.linalg.eigvalsh(np.stack((P[3:, 3:], P[:3, :3])))  # one call, per block
+        sig_p = math.sqrt(max(float(ev3[0].max()), 0.0))
+        sig_a = math.sqrt(max(float(ev3[1].max()), 0.0))
         est = Estimate(stamp, frozen_array(T), frozen_array(v), frozen_array(P),
                        bool(reliable), age, sig_p, sig_a)
         self._update_accel(est)
@@ -344,6 +348,7 @@ class StrategyOperator:
         if self._vis_exp_ns is None or exp_ns > self._vis_exp_ns + 1_000_000:
             self._vis_exp_ns = exp_ns
             self._vis_delays.append(vision_age_s)
+            self._vis_delay_p90 = None
 
     @property
     def vision_delay_s(self) -> float | None:
@@ -351,7 +356,9 @@ class StrategyOperator:
         d = self._vis_delays
         if not self.cfg.vision_delay_adaptive or len(d) < self.cfg.vision_delay_min_frames:
             return None
-        return float(np.percentile(np.fromiter(d, float), 90))
+        if self._vis_delay_p90 is None:  # read several times a step, changed ~30 times a second
+            self._vis_delay_p90 = float(np.percentile(np.fromiter(d, float), 90))
+        return self._vis_delay_p90
 
     def _vision_limits(self) -> tuple[float, float]:
         """(max vision age to move at all, max vision age to enter Catch) [s]."""

@@ -7,6 +7,7 @@ As in the thesis it bounds the flange *position* only, not its orientation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -37,6 +38,17 @@ class ReachableSpace:
     ex_radii_m: np.ndarray
     floor_z_m: float
 
+    def __post_init__(self) -> None:
+        # the spheres as floats, for the one-point path of signed_margin (a step asks for a
+        # few single points: the broadcasting below costs ~10x the arithmetic there)
+        def rows(c: np.ndarray, r: np.ndarray) -> tuple[tuple[float, float, float, float], ...]:
+            return tuple((*map(float, ci), float(ri)) for ci, ri in
+                         zip(np.asarray(c, float).reshape(-1, 3), np.asarray(r, float).ravel(),
+                             strict=True))
+
+        object.__setattr__(self, "_in", rows(self.centers_m, self.radii_m))
+        object.__setattr__(self, "_ex", rows(self.ex_centers_m, self.ex_radii_m))
+
     @staticmethod
     def from_config(cfg: StrategyConfig) -> ReachableSpace:
         c = np.array([s.center_m for s in cfg.reach_spheres], dtype=float).reshape(-1, 3)
@@ -59,6 +71,8 @@ class ReachableSpace:
         """
         p = np.asarray(p_m, dtype=float)
         single = p.ndim == 1
+        if single and p.shape == (3,) and self._in:
+            return np.float64(self._margin_one(*p.tolist()))
         P = p.reshape(-1, 3)
         d_in = np.linalg.norm(P[:, None, :] - self.centers_m[None], axis=2)
         m = np.max(self.radii_m[None] - d_in, axis=1)
@@ -68,6 +82,21 @@ class ReachableSpace:
         m = np.minimum(m, P[:, 2] - self.floor_z_m)
         m = np.where(np.all(np.isfinite(P), axis=1), m, -np.inf)
         return m[0] if single else m
+
+    def _margin_one(self, x: float, y: float, z: float) -> float:
+        """:meth:`signed_margin` of one point in floats: the same operations in the same
+        order as the array path (squares summed x, y, z; one square root), so the same
+        result to the bit."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return -math.inf
+        m = -math.inf
+        for cx, cy, cz, r in self._in:
+            dx, dy, dz = x - cx, y - cy, z - cz
+            m = max(m, r - math.sqrt(dx * dx + dy * dy + dz * dz))
+        for cx, cy, cz, r in self._ex:
+            dx, dy, dz = x - cx, y - cy, z - cz
+            m = min(m, math.sqrt(dx * dx + dy * dy + dz * dz) - r)
+        return min(m, z - self.floor_z_m)
 
     def contains(self, p_m: np.ndarray, margin_m: float = 0.0) -> bool | np.ndarray:
         """True where the point(s) are inside with at least ``margin_m`` to spare."""

@@ -60,3 +60,21 @@ def test_vision_limit_still_catches_a_real_outage() -> None:
           until=lambda o: o.strategy is Strategy.SPOT)
     assert d.outs[-1].strategy is Strategy.SPOT  # re-acquisition failed: back to Spot
     assert "no vision for" in d.reasons()[-1]
+
+
+def test_the_measured_delay_is_cached_until_a_new_frame_and_follows_the_config() -> None:
+    """vision_delay_s (p90 of the recent frames' delays) is read several times a step and
+    cached; a new frame's delay must replace the cached figure, and switching adaptation off
+    must turn it off at once."""
+    d = Driver()
+    d.start()
+    d.run(3.0, _sawtooth(0.10, 0.0))
+    op = d.op
+    first = op.vision_delay_s
+    assert first is not None and first == pytest.approx(0.10, abs=1e-6)
+    assert op.vision_delay_s is first  # cached: no new frame since
+    d.run(3.0, _sawtooth(0.30, 0.0))
+    assert op.vision_delay_s == pytest.approx(0.30, abs=1e-6)  # the new frames' delays count
+    ok, why = op.update_config({"vision_delay_adaptive": False})
+    assert ok, why
+    assert op.vision_delay_s is None

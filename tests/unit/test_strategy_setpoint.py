@@ -165,3 +165,21 @@ def test_no_setpoint_ever_outside_the_reachable_space_random_marker_poses() -> N
             g_T_h = np.array(out.g_T_s)
     assert n_set > 1700
     assert len(strategies) >= 3  # the property covered several strategies
+
+
+def test_one_point_margin_is_the_array_paths_to_the_bit() -> None:
+    """signed_margin of one point takes a float path (a step asks for single points); it
+    must give the array path's value exactly, inside, outside, at the floor, in an excluded
+    sphere and for non-finite points (seeded)."""
+    rng = np.random.default_rng(12)
+    for space in (ReachableSpace.from_config(CFG), ReachableSpace.from_config(StrategyConfig(
+            reach_spheres=(Sphere(center_m=(0, 0, 0.31), radius_m=0.78),
+                           Sphere(center_m=(0.8, 0, 0.5), radius_m=0.3))))):
+        P = np.concatenate([rng.uniform(-1.2, 1.2, (2000, 3)),
+                            [[np.nan, 0, 0.5], [0.5, np.inf, 0.5], [0.3, 0.0, 0.1]]])
+        batch = space.signed_margin(P)
+        one = np.array([space.signed_margin(p) for p in P])
+        assert np.array_equal(batch, one)  # -inf for the non-finite ones in both
+        assert np.isneginf(one[-3]) and np.isneginf(one[-2])
+        assert isinstance(space.signed_margin(P[0]), np.floating)
+        assert (batch > 0).any() and (batch < 0).any()
