@@ -66,8 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="graph part: also run the graph with these node fields changed "
                         f"(fields: {', '.join(VARIANT_FIELDS)}), e.g. 'rm:fusion.realtime."
                         "priority=23' or 'late:fusion.params.estimate_on_keyframe=false'; "
-                        "the variants interleave, one run each per round in an "
-                        "order drawn per round (repeatable; the unchanged graph is 'graph')")
+                        "the variants interleave, one run each per round in a "
+                        "balanced order (each variant in each position once per block of rounds; "
+                        "repeatable; the unchanged graph is 'graph')")
     p.add_argument("--order-seed", type=int, default=0, help="graph part: seed of the orders")
     p.add_argument("--cond-runs", type=int, default=10, help="seeds per condition (0: none)")
     p.add_argument("--cond-baseline-runs", type=int, default=5,
@@ -440,9 +441,24 @@ def _variant_summary(label: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     return row
 
 
+def round_orders(k: int, n: int, rng: np.random.Generator) -> list[list[int]]:
+    """The run order of ``k`` variants in each of ``n`` rounds, balanced: every variant takes
+    every position once in each block of ``k`` rounds (the rotations of one drawn order, in
+    an order drawn per block), so no variant always runs first (a warm machine, a cache, the
+    load of the previous run favour a position) -- a draw per round can repeat one order."""
+    if k <= 1:
+        return [list(range(k)) for _ in range(n)]
+    base = [int(x) for x in rng.permutation(k)]
+    out: list[list[int]] = []
+    while len(out) < n:
+        for r in rng.permutation(k):
+            out.append(base[int(r):] + base[:int(r)])
+    return out[:n]
+
+
 def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """``--graph-runs`` rounds; with ``--variant``s, each round runs every variant once (the
-    same drone seed) in an order drawn per round."""
+    same drone seed) in a balanced order (:func:`round_orders`)."""
     from duav.runtime.graph import load_graph
 
     n = min(1, args.graph_runs) if args.smoke else args.graph_runs
@@ -463,9 +479,8 @@ def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dic
             os.close(fd)
             files[label] = Path(name)
             variant_graph(base, changes, files[label])
-        for i in range(n):
-            order = ([variants[k] for k in rng.permutation(len(variants))]
-                     if len(variants) > 1 else variants)
+        for i, idx in enumerate(round_orders(len(variants), n, rng)):
+            order = [variants[k] for k in idx]
             for pos, (label, changes) in enumerate(order):
                 r = _graph_run(args, files.get(label, base), i, args.seed0 + i)
                 r.update(round=i, position=pos, variant=label, changes=changes)

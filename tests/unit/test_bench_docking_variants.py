@@ -7,9 +7,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from duav.bench.docking import VariantError, _variant_summary, parse_variant, variant_graph
+from duav.bench.docking import (
+    VariantError,
+    _variant_summary,
+    parse_variant,
+    round_orders,
+    variant_graph,
+)
 from duav.runtime.graph import load_graph, node_class, validate_params
 
 REPO = Path(__file__).resolve().parents[2]
@@ -95,3 +102,19 @@ def test_variant_summary_pools_the_samples_of_its_runs() -> None:
     assert row["image_to_setpoint_ms_p99_runs"] == "99-1e+03"
     assert math.isnan(row["vision_ms_p99"]) and row["rss_total_mb"] == 900.0
     assert row["fusion_keyframe_ms_p99_runs"] == "4.00/6.00"
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+def test_round_orders_are_balanced_permutations_and_repeatable(k: int) -> None:
+    for n in range(1, 10):
+        orders = round_orders(k, n, np.random.default_rng(5))
+        assert len(orders) == n and all(sorted(o) == list(range(k)) for o in orders)
+        assert orders == round_orders(k, n, np.random.default_rng(5))
+        counts = np.zeros((k, k), int)  # variant x position
+        for o in orders:
+            for pos, v in enumerate(o):
+                counts[v, pos] += 1
+        assert counts.max() - counts.min() <= (0 if n % k == 0 else 1), (n, counts)
+    if k == 2:  # two variants: each round swaps the order of the one before within a block
+        o = round_orders(2, 4, np.random.default_rng(0))
+        assert o[0] != o[1] and o[2] != o[3]
