@@ -55,6 +55,8 @@ class LoopResult:
     timeouts: int
     rejected_setpoints: int
     stale_cycles: int
+    fast_hits: int
+    fast_misses: int
     krc_aborts: int
     command_refused: int
     final_state: int

@@ -99,6 +99,9 @@ LINK_COUNTERS: tuple[tuple[str, str], ...] = (
     ("out_of_order", "out_of_order"), ("seq_gaps", "seq_gaps"), ("late", "late"),
     ("timeouts", "timeouts"), ("rejected_setpoints", "rejected_setpoints"),
     ("stale_cycles", "stale_cycles"),
+    # compute-ahead (FriConfig.compute_ahead): replies sent from the command prepared before
+    # the datagram came, and datagrams that needed the full path instead
+    ("fast_hits", "fast_hits"), ("fast_misses", "fast_misses"),
 )
 
 ARM_FIELDS: list[tuple[str, str, int]] = [
@@ -179,6 +182,8 @@ class ArmState:
     timeouts: int
     rejected_setpoints: int
     stale_cycles: int
+    fast_hits: int
+    fast_misses: int
     krc_miss_counter: int
     answer_rate: float
     krc_latency_s: float

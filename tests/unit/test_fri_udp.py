@@ -154,6 +154,10 @@ def test_loop_process_tracks_shm_setpoint_and_exits_on_sigterm(tmp_path) -> None
                                                                  RemoteState.MON)
             assert k.sim.fri_state == C.FriState.MON and k.sim.trips == 0, (k.sim.stats(), res)
             assert k.sim.power == 0x7F
+            # steady command mode is answered from prepared replies (compute-ahead), counted
+            # in the ring and the result; a prepared reply that cannot be used is a miss
+            assert st.fast_hits > 0 and res["fast_hits"] >= st.fast_hits, (st, res)
+            assert res["fast_hits"] + res["fast_misses"] <= res["tx"], res
         shm.close()
     finally:
         if proc.poll() is None:
