@@ -152,7 +152,8 @@ def select_cells(spec: str) -> list[Cell]:
         return list(m.values())
     out: list[Cell] = []
     for part in (x.strip() for x in spec.split(",") if x.strip()):
-        hit = [c for n, c in m.items() if n == part or n.startswith(part)]
+        # an exact name is that cell only (krc-delay, not krc-delay-0.3 too); else a prefix
+        hit = [m[part]] if part in m else [c for n, c in m.items() if n.startswith(part)]
         if not hit:
             raise SystemExit(f"unknown cell {part!r}; cells: {', '.join(m)}")
         out += [c for c in hit if c not in out]

@@ -217,3 +217,16 @@ def test_a_grab_while_the_arm_simulator_is_down_is_judged_by_the_grabber() -> No
     obs.arm.append((t + 2_000_000, T_h))
     j = obs.judge(grab)
     assert j["truth_source"] == "poses" and j["truth_success"] is True
+
+
+def test_cells_are_chosen_by_exact_name_or_by_prefix() -> None:
+    from duav.bench.resilience import select_cells
+
+    names = [c.name for c in select_cells("krc-delay")]
+    assert names == ["krc-delay"]  # exact: not krc-delay-0.3 too
+    assert {c.name for c in select_cells("krc-d")} == {"krc-delay", "krc-delay-0.3", "krc-dup"}
+    assert [c.name for c in select_cells("krc-delay,kill-krc_sim-catch,krc-delay")] == [
+        "krc-delay", "kill-krc_sim-catch"]
+    assert len(select_cells("")) == len(matrix())
+    with pytest.raises(SystemExit, match="unknown cell 'nope'"):
+        select_cells("nope")
