@@ -25,6 +25,23 @@ def _rx(t_ns: int) -> Rx:
     return Rx(t_ns, t_ns, "k", 0)
 
 
+def feed(n: FusionNode, kind: str, pl: tuple) -> None:
+    """One :class:`duav.fusion.simdata.Scenario` event as the message the graph would send;
+    vision results go to ``on_marker`` with no trace (callers with one build their own)."""
+    if kind == "arm":
+        t, T = pl
+        n.on_arm(ArmState(stamp_ns=t, g_T_h=T, g_T_h_cmd=T, joints=np.zeros(7),
+                          fri_state=2, quality=3, remote_state="CMD"), _rx(t))
+    elif kind == "imu":
+        s, _truth = pl
+        n.on_imu(ImuSample(stamp_ns=s.stamp_ns, accel_i=s.accel_i, gyro_i=s.gyro_i,
+                           q_w_i=s.q_w_i), _rx(s.stamp_ns))
+    else:
+        exp, ok, c_T_m, cov, reason = pl
+        n.on_marker(MarkerDetection(stamp_ns=exp, ok=ok, reason=reason, c_T_m=c_T_m, cov=cov),
+                    _rx(exp))
+
+
 def test_fusion_node_health_reports_keyframe_and_on_imu_cost() -> None:
     spec = NodeRuntimeSpec(
         id="fusion", prefix=f"tfcost{time.monotonic_ns()}", connect=[],
@@ -39,20 +56,9 @@ def test_fusion_node_health_reports_keyframe_and_on_imu_cost() -> None:
                       seed=2, duration_s=4.0)
         fused_updates = 0
         for _arr, kind, pl in sc.events():
-            if kind == "arm":
-                t, T = pl
-                n.on_arm(ArmState(stamp_ns=t, g_T_h=T, g_T_h_cmd=T, joints=np.zeros(7),
-                                  fri_state=2, quality=3, remote_state="CMD"), _rx(t))
-            elif kind == "imu":
-                s, _truth = pl
-                n.on_imu(ImuSample(stamp_ns=s.stamp_ns, accel_i=s.accel_i, gyro_i=s.gyro_i,
-                                   q_w_i=s.q_w_i), _rx(s.stamp_ns))
-            else:
-                exp, ok, c_T_m, cov, reason = pl
-                before = n.f.counters["keyframes"]
-                n.on_marker(MarkerDetection(stamp_ns=exp, ok=ok, reason=reason, c_T_m=c_T_m,
-                                            cov=cov), _rx(exp))
-                fused_updates += n.f.counters["keyframes"] > before
+            before = n.f.counters["keyframes"]
+            feed(n, kind, pl)
+            fused_updates += kind == "vision" and n.f.counters["keyframes"] > before
         n.report()
         cost = n.extra_health["cost"]
         assert fused_updates > 90, n.f.counters

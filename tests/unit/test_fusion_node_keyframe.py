@@ -9,20 +9,15 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 
 from duav.fusion.simdata import Scenario
-from duav.runtime.node import Rx
 from duav.runtime.spec import NodeRuntimeSpec
 from duav.sim.drone import DroneConfig
 from duav.sim.imu import ImuConfig
 from nodes.fusion import FusionNode
-from schemas import ArmState, Estimate, ImuSample, MarkerDetection
-
-
-def _rx(t_ns: int) -> Rx:
-    return Rx(t_ns, t_ns, "k", 0)
+from schemas import Estimate, MarkerDetection
+from tests.unit.test_fusion_node_cost import _rx, feed
 
 
 @pytest.mark.parametrize("on_keyframe", [True, False])
@@ -48,15 +43,10 @@ def test_the_estimate_goes_out_on_the_keyframe(on_keyframe: bool) -> None:
                       seed=4, duration_s=4.0)
         last_imu_ns, on_marker_pubs, fused = None, [], 0
         for _arr, kind, pl in sc.events():
-            if kind == "arm":
-                t, T = pl
-                n.on_arm(ArmState(stamp_ns=t, g_T_h=T, g_T_h_cmd=T, joints=np.zeros(7),
-                                  fri_state=2, quality=3, remote_state="CMD"), _rx(t))
-            elif kind == "imu":
-                s, _truth = pl
-                n.on_imu(ImuSample(stamp_ns=s.stamp_ns, accel_i=s.accel_i, gyro_i=s.gyro_i,
-                                   q_w_i=s.q_w_i), _rx(s.stamp_ns))
-                last_imu_ns = s.stamp_ns
+            if kind != "vision":
+                feed(n, kind, pl)
+                if kind == "imu":
+                    last_imu_ns = pl[0].stamp_ns
             else:
                 exp, ok, c_T_m, cov, reason = pl
                 before, k0 = len(sent), n.f.counters["keyframes"]
