@@ -103,8 +103,8 @@ class Recorder(Node):
             h["image_encode_ms_p50"] = round(float(np.median(self.images.encode_ms[-300:])), 2)
             h["image_ratio"] = round(self.images.raw_bytes / max(1, self.images.stored_bytes), 1)
         if self.images is not None and self.images.encoding == "jpeg":
-            # raw frames (behind) have their own allowance (raw_max_mb): not the rate's
-            q = self.qc.update(time.monotonic() - self._t0, st.bytes - self.images.degraded_bytes)
+            # raw frames (behind): the first raw_max_mb are an allowance of their own
+            q = self.qc.update(time.monotonic() - self._t0, self.mrec.rate_counted_bytes(st.bytes))
             if q != self.images.quality:
                 self.event(f"JPEG quality {self.images.quality} -> {q} to hold "
                            f"{self.config.rate_mb_per_min} MB/min", quality=q)

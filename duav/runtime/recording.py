@@ -521,6 +521,16 @@ class MessageRecorder:
                 self.raw_tokens -= len(payload)
         return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
 
+    def rate_counted_bytes(self, written_bytes: int) -> int:
+        """The bytes of ``written_bytes`` the JPEG rate control holds to its rate: all but the
+        raw frames of the bucket's first fill (``raw_max_bytes``, an allowance of its own);
+        what the bucket regains counts, so a long run that is often behind keeps its
+        long-term disk rate (the JPEG quality pays for the later raw frames)."""
+        raw = self.images.degraded_bytes if self.images is not None else 0
+        if self.raw_max_bytes is not None:
+            raw = min(raw, self.raw_max_bytes)
+        return written_bytes - raw
+
     def _raw_allowed(self, n: int, recv_ns: int) -> bool:
         """Whether ``n`` more bytes may be stored raw at receipt time ``recv_ns`` (the
         bucket refilled for the time since it was last counted)."""

@@ -270,3 +270,29 @@ def test_behind_with_the_raw_allowance_spent_a_jpeg_skips_the_optimising_pass(
     for f, g in zip(frames[1:], got[1:], strict=True):
         one_pass = encode_pixels(f, "jpeg", 40, optimize=False).tobytes()
         assert g == one_pass != encode_pixels(f, "jpeg", 40, optimize=True).tobytes()
+
+
+def test_the_rate_control_counts_raw_frames_beyond_the_buckets_first_fill(
+        tmp_path: Path) -> None:
+    """The raw allowance's first fill is outside the JPEG rate; what the bucket regains is
+    inside it, so a run that is often behind keeps its long-term disk rate."""
+    rec = SplitRecorder(tmp_path / "r.mcap", reserve_mb=0)
+    rng = np.random.default_rng(6)
+    payloads = [encode(Image(stamp_ns=i + 1, seq=i + 1, data=_frame(i, rng)), pub_ns=i + 1)
+                for i in range(4)]
+    n = len(payloads[0])
+    mrec = MessageRecorder(rec, ImageCompressor("jpeg", 90), Backlog(1 * MB),
+                           raw_max_bytes=2 * n, raw_rate_bytes_per_s=float(n))
+    assert mrec.rate_counted_bytes(10_000) == 10_000  # nothing raw yet
+    t0_ns = 10**18
+    for i, p in enumerate(payloads):  # one a second, behind: all four raw (2 + 1/s regained)
+        assert mrec.write(CAM, p, t0_ns + i * 10**9, backlog_bytes=5 * MB)
+    assert mrec.degraded == {CAM: 4}
+    written = rec.bytes
+    assert mrec.rate_counted_bytes(written) == written - 2 * n  # the first fill only
+    rec.close()
+    unlimited = MessageRecorder(SplitRecorder(tmp_path / "u.mcap", reserve_mb=0),
+                                ImageCompressor("jpeg", 90), Backlog(1 * MB))
+    assert unlimited.write(CAM, payloads[0], t0_ns, backlog_bytes=5 * MB)
+    assert unlimited.rate_counted_bytes(5 * n) == 4 * n  # no limit: every raw byte outside
+    unlimited.rec.close()
