@@ -23,6 +23,16 @@
            l0: rows.1.loadavg_1m, l1: rows.2.loadavg_1m}
   figure: "{caught}/{n} attempts caught against truth ({pct:.0f} %, goal ≥ 95 %), no false grab, cycle p50 {cyc:.1f} s; FRI misses below the floor measured in the same window in 6 of 6 windows (e.g. {f0:.0f} vs {fl0:.0f} and {f1:.0f} vs {fl1:.0f} a minute); nothing lost: {lost} of {pub} camera frames and {arm} of {armn} arm/state missing (published vs recorded), {shed} frames shed, {raw} frames stored raw at the start (input backlog high-water {bk:.0f} MB); memory: the recorder {rec:+.2f} MB/min ({r0:.0f} → {r1:.0f} MB), vision {vis:+.2f} MB/min by its slope ({v0:.0f} → {v1:.0f} MB), the others ≤ 0.02; the recorder at nice -10; quiet machine, load {l0:.0f}–{l1:.0f} (the graph's own)"
   command: python -m duav.bench soak --minutes 30 --out docs/results
+- what: the same mission for 60 minutes on a quiet machine (the estimate on the keyframe, the recorder's raw allowance regained at 10 MB/min, vision trimming its heap every 30 s)
+  record: soak-20261217T065826Z.json
+  values: {caught: total.caught, n: total.attempts, shed: recorder_frames.shed, pub: published_vs_recorded.camera/image.published_last_health,
+           arm: published_vs_recorded.arm/state.recorded,
+           v0: windows.0._memory.vision.anon_mean_mb, v11: windows.11._memory.vision.anon_mean_mb, vs: trends.memory.vision.slope_per_min, vp: trends.memory.vision.p_up,
+           fs: trends.memory.fusion.slope_per_min, rec: recording_bytes, p0: windows.0.pss_total_mb, p1: windows.11.pss_total_mb,
+           l0: windows.5.loadavg_1m, l1: windows.9.loadavg_1m, f2: windows.2.fri_miss_per_min, fl2: windows.2.floor_miss_per_min,
+           f0: windows.0.fri_miss_per_min, fl0: windows.0.floor_miss_per_min, f7: windows.7.fri_miss_per_min, fl7: windows.7.floor_miss_per_min}
+  figure: "{caught}/{n} caught against truth; FRI at or below the floor in 10 of 12 windows (e.g. {f7:.1f} vs {fl7:.0f} a minute), above it in 10–15 min ({f2:.1f} vs {fl2:.0f}) and where the floor missed none ({f0:.1f} vs {fl0:.0f}); lost: {shed} of {pub} camera frames shed (goal nothing lost — not met; the recorder behind under the graph's own load), 0 of {arm} arm states; own memory: vision {v0:.1f} → {v11:.1f} MB, {vs:.3f} MB/min (p = {vp:.2f}: flat; it grew in steps before), fusion {fs:.3f} MB/min; the only node growing by the test, the recorder, is its input queue filling to its bound; the recording {rec:,} bytes, 99 % of its 3 GB budget (raw frames outside the rate: fixed since); the whole graph {p0:.0f}–{p1:.0f} MB proportional (goal < 1 GB — met); load {l0:.1f}–{l1:.1f}, the graph's own"
+  command: python -m duav.bench soak --minutes 60 --out docs/results
 - what: the same mission for 30 minutes on the final code (the autogroup niceness, two malloc arenas, the FRI loop's compute-ahead)
   record: soak-20261217T043411Z.json
   values: {caught: total.caught, n: total.attempts, shed: recorder_frames.shed,
