@@ -90,8 +90,9 @@ nodes:
     # receive thread and freed on the loop's; in the 60-minute soak its own memory grew
     # 53 -> 62 MB with Python's allocations flat. With two arenas (the 30-minute soak after)
     # it stayed at 51 MB for 20 minutes, then stepped to 60: not the cure (docs/reliability.md).
-    # A heap trim every 30 s returns the free pages fragmentation leaves inside the heap (the
-    # search region's images change size with the marker's); health says how much it freed.
+    # A heap trim every 30 s returns the free pages glibc keeps inside the heap; health says
+    # how much (~23 MB a trim, paged back by the next frames). In the 60-minute soak with it,
+    # vision's own memory was flat (60-64 MB); the trims are not shown to be why.
     env: {MALLOC_ARENA_MAX: "2", DUAV_MALLOC_TRIM_S: "30"}
 
   - id: fusion
