@@ -141,3 +141,8 @@
            rn: total.losses, l: total.load_before_p50}
   figure: "{p}/{n} runs passed; {c} of {cn} cells on all 10 seeds (goal ≥ 95 % in every cell — not met: krc-delay 9/10, a KRC safety trip after ≥ 30 missed replies in 100 ms (a stall on core 1); kill-krc_sim-catch 9/10, a grab made while the KRC was down that the bench could not judge, its judge fixed since); {ga} of {gn} grabs agreed with truth (goal ≥ 99 % — met), {a:.2f} % counting aborts truth would have allowed; re-acquired within 3 s: {rf} of {rn} ({r:.0f} %, goal ≥ 95 % — met; 31 of 33, 94 %, without krc-delay-0.3, where the arm never moves); load p50 {l:.0f}"
   command: "python -m duav.bench resilience --seeds 1 --first-seed N --run-timeout 90 --out docs/results (N = 511…520), then python -m duav.bench.pool RECORDS --out docs/results"
+- what: the two cells at 9/10 above, re-run on ten new seeds (521–530) on the current code
+  record: resilience-20261217T072750Z.json
+  values: {a: rows.0.pass, an: rows.0.runs, b: rows.1.pass, bn: rows.1.runs, sa: rows.0.max_step_mm, sb: rows.1.max_step_mm, d: rows.1.disagree}
+  figure: "krc-delay {a}/{an}, kill-krc_sim-catch {b}/{bn} (goal ≥ 95 % in every cell — met for these two; with the 37 other cells at 10/10 on 511–520, every cell has a ten-seed set at 10/10, on two code versions); no KRC trip, largest commanded step {sa:.2f} / {sb:.2f} mm a cycle; {d} disagreement with truth, an abort while the KRC was dead, no false grab"
+  command: python -m duav.bench resilience --cells krc-delay,kill-krc_sim-catch --seeds 10 --first-seed 521 --run-timeout 90 --out docs/results
