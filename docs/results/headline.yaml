@@ -115,6 +115,12 @@
            p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us, fullp99: rows.2.lat_p99_us, l0: loadavg_1min.min, l1: loadavg_1min.max}
   figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (goal ≤ the floor's — not met) and {full:.0f} without compute-ahead; latency p50 {p50:.0f} µs (the floor's {fp50:.0f}, the full path {fullp50:.0f}); p99 {p99:.0f} µs vs the floor's {fp99:.0f} (1.11×; goal < 120 µs or ≤ 1.1× the floor — narrowly not met) and {fullp99:.0f} on the full path; load {l0:.0f}–{l1:.0f}"
   command: python -m duav.bench fri --load graph --configs floor fri_rt fri_rt_full --rounds 4 --out docs/results
+- what: the same FRI run this stop, on a worse machine (the floor itself 26–524 misses a minute over the run; the last stop's code did as badly right after)
+  record: fri-20261217T073537Z.json
+  values: {miss: rows.1.missed_per_min, fmiss: rows.0.missed_per_min, full: rows.2.missed_per_min, p99: rows.1.lat_p99_us, fp99: rows.0.lat_p99_us,
+           trips: rows.1.krc_trips, l0: loadavg_1min.min, l1: loadavg_1min.max}
+  figure: "{miss:.0f} misses/min vs the floor's {fmiss:.0f} (goal — not met) and {full:.0f} without compute-ahead; p99 {p99:.0f} µs vs the floor's {fp99:.0f}; {trips} KRC trips; load {l0:.1f}–{l1:.1f}, the graph's own"
+  command: python -m duav.bench fri --load graph --configs floor fri_rt fri_rt_full --rounds 4 --out docs/results
 - what: vision on webcam-like images (absolute rule, NEES)
   record: vision-20261216T193056Z.json
   values: {b16: rows.20.rate, w16: rows.20.wrong_abs,
