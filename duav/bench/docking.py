@@ -49,8 +49,10 @@ from duav.strategy import StrategyConfig, catch_error
 
 REPO = Path(__file__).resolve().parents[2]
 #: node fields a ``--variant`` may change: the scheduling of the graph's processes, and any
-#: of a node's ``params.`` (validated against the node's config when the launcher loads it)
-VARIANT_FIELDS = ("realtime.policy", "realtime.priority", "cpu", "nice", "params.*")
+#: ``params.FIELD`` (validated against the node's config when the launcher loads it)
+_SCHEDULING = ("realtime.policy", "realtime.priority", "cpu", "nice")
+_PARAMS = "params."
+VARIANT_FIELDS = (*_SCHEDULING, f"{_PARAMS}FIELD")  # as the help and the errors list them
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -370,7 +372,7 @@ def parse_variant(text: str, node_ids: list[str]) -> tuple[str, dict[str, dict[s
         if node not in node_ids:
             raise VariantError(f"--variant {text!r}: unknown node {node!r}; nodes are "
                                f"{', '.join(node_ids)}")
-        if fld not in VARIANT_FIELDS and not (fld.startswith("params.") and len(fld) > 7):
+        if fld not in _SCHEDULING and not (fld.startswith(_PARAMS) and fld != _PARAMS):
             raise VariantError(f"--variant {text!r}: field {fld!r} of {node!r} cannot be "
                                f"changed; allowed: {', '.join(VARIANT_FIELDS)}")
         out.setdefault(node, {})[fld] = yaml.safe_load(value)

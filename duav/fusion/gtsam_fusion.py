@@ -284,10 +284,15 @@ class GtsamFusion(EstimatorBase):
         return self._estimate_of(b, nav, stamp_ns, w)
 
     def _estimate_latest(self) -> Estimate | None:
+        b = self._base_at_newest()
+        return None if b is None else self._estimate_of(b, b.nav_now, b.last_ns, b.last_w)
+
+    def _base_at_newest(self) -> _Base | None:
+        """The prediction base if it has integrated the newest buffered IMU sample."""
         b = self._base
         if b is None or self._imu_start >= len(self._imu_t) or b.last_ns != self._last_imu_ns:
             return None
-        return self._estimate_of(b, b.nav_now, b.last_ns, b.last_w)
+        return b
 
     def _estimate_of(self, b: _Base, nav: gtsam.NavState, stamp_ns: int,
                      w: np.ndarray) -> Estimate:

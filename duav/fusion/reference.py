@@ -44,10 +44,8 @@ class ReferenceGtsamFusion(GtsamFusion):
         return self._estimate(stamp_ns, nav, w, b)
 
     def _estimate_latest(self) -> Estimate | None:
-        b = self._base
-        if b is None or self._imu_start >= len(self._imu_t) or b.last_ns != self._last_imu_ns:
-            return None
-        return self._estimate(b.last_ns, b.nav_now, b.last_w, b)
+        b = self._base_at_newest()
+        return None if b is None else self._estimate(b.last_ns, b.nav_now, b.last_w, b)
 
     def _estimate(self, stamp_ns: int, nav: gtsam.NavState, w: np.ndarray, b: _Base) -> Estimate:
         g_T_m = nav.pose().compose(self._P_im).matrix()

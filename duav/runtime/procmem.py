@@ -19,7 +19,10 @@ Reading the file costs ~20 us; a node reads it once a health period.  What proce
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
+import time
 from dataclasses import dataclass
 
 _FIELDS = {"VmRSS:": "rss", "RssAnon:": "anon", "RssShmem:": "shmem"}
@@ -139,9 +142,6 @@ class MallocTrimmer:
     """
 
     def __init__(self, period_s: float) -> None:
-        import ctypes
-        import ctypes.util
-
         if not period_s > 0:
             raise ValueError(f"{TRIM_ENV}={period_s!r}: allowed a number of seconds > 0")
         name = ctypes.util.find_library("c")
@@ -178,8 +178,6 @@ class MallocTrimmer:
     def maybe_trim(self, now_s: float) -> bool:
         """Trim if a period has passed since the last trim (``now_s``: a monotonic clock);
         True if it trimmed."""
-        import time
-
         if not self.available or now_s < self._next:
             return False
         self._next = now_s + self.period_s

@@ -534,11 +534,11 @@ class MessageRecorder:
     def _raw_allowed(self, n: int, recv_ns: int) -> bool:
         """Whether ``n`` more bytes may be stored raw at receipt time ``recv_ns`` (the
         bucket refilled for the time since it was last counted)."""
-        cap = float(self.raw_max_bytes or 0)
-        if self._raw_ns is not None and recv_ns > self._raw_ns:
-            self.raw_tokens = min(cap, self.raw_tokens
-                                  + self.raw_rate_bytes_per_s * (recv_ns - self._raw_ns) * 1e-9)
-        if self._raw_ns is None or recv_ns > self._raw_ns:
+        last = self._raw_ns
+        if last is None or recv_ns > last:
+            if last is not None:
+                self.raw_tokens = min(float(self.raw_max_bytes or 0), self.raw_tokens
+                                      + self.raw_rate_bytes_per_s * (recv_ns - last) * 1e-9)
             self._raw_ns = recv_ns
         return n <= self.raw_tokens
 
