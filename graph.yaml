@@ -135,29 +135,29 @@ nodes:
     restart: {policy: never}
     params: {listen_host: 127.0.0.1, port: 49938, krc_host: 127.0.0.1, shm_name: duav_fri}
 
-  # The recorder is not on the control path: it takes the spare time of both cores at the
-  # normal scheduler, beneath the realtime pipeline, but at nice -10 (relative to the
-  # launcher's) above ordinary work on the machine: it needs ~20 % of a core, and at -10 its
-  # scheduler weight is ~9x an ordinary (nice 0) process's (9548 against 1024): beside four
-  # busy processes on its core it may take ~70 % of it, at nice 0 only 20 % -- its average
-  # need with no margin for its bursts (a niced check on the shared machine agreed: 30
-  # frames/s beside four busy loops at -10, 17-19 at 0; not a record).  The launcher runs
-  # its router at the same rank (the router carries every message; a node above it could
-  # starve it).  Falling behind all the same (its input backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores
-  # camera frames raw, unencoded, in uncompressed chunks -- lossless, counted in health
-  # (degraded_frames), at most raw_max_mb (300 MB) of them in a run -- until it has caught
-  # up; frames are shed (counted, shed_frames) only at the hard bound, queue_max_mb
-  # (128 MB), never the small messages (docs/reliability.md).  Not at round
-  # robin 10: its JPEG encoding (~22 ms a frame) then starved the launcher's router on
-  # an idle machine, which dropped hundreds of state messages a mission; not pinned to core 1
-  # beneath the simulators either (it shed 179 of 388 frames there).  Every camera frame is
-  # stored as JPEG (q90 for the mission; a long run settles at the quality that holds
-  # 45 MB/min, >= q30), in pieces of 512 MB, stopping at 3 GB with a warning in the status
-  # line from 80 % on (docs/operator-guide.md).
+  # The recorder is not on the control path: it runs beneath the realtime pipeline, at
+  # SCHED_RR 10 (below every node above), unpinned, so it takes the spare time of both
+  # cores before any ordinary work.  At the normal scheduler (nice -10, its fallback where
+  # realtime is refused) it lost the CPU to the pipeline on a slowed machine: in the graph a
+  # frame cost it ~7 ms of CPU (its JPEG encode 8-13 ms of wall time, 3.2 ms alone), the
+  # realtime nodes took ~150 % of the two cores, and 30-209 of ~370 frames a mission went
+  # unrecorded in 6 of 8 runs; at SCHED_RR 10, 0-2 of ~360 in 5 runs, no small message lost
+  # (docs/reliability.md).  It once starved the launcher's router at SCHED_RR 10, dropping
+  # state messages, when a frame took ~22 ms to encode; the router's rank is still its
+  # niceness (the launcher takes the recorder's).  Falling behind all the same (its input
+  # backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores camera frames raw,
+  # unencoded, in uncompressed chunks -- lossless, counted in health (degraded_frames), at
+  # most raw_max_mb (300 MB) at once -- until it has caught up; frames are shed (counted,
+  # shed_frames) only at the hard bound, queue_max_mb (128 MB), never the small messages.
+  # Not pinned to core 1 beneath the simulators (it shed 179 of 388 frames there).  Every
+  # camera frame is stored as JPEG (q90 for the mission; a long run settles at the quality
+  # that holds 45 MB/min, >= q30), in pieces of 512 MB, stopping at 3 GB with a warning in
+  # the status line from 80 % on (docs/operator-guide.md).
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
-    nice: -10
+    realtime: {policy: rr, priority: 10}
+    nice: -10   # its rank where realtime is refused, and the router's (the launcher's rank)
     env: {MALLOC_ARENA_MAX: "2"}  # as vision's: frames copied on Zenoh threads
     params: {images: jpeg, jpeg_quality: 90, jpeg_quality_min: 30, rate_mb_per_min: 45,
              burst_mb: 120, split_mb: 512, budget_mb: 3000}

@@ -342,7 +342,21 @@ def analyse_graph_run(path: Path) -> dict[str, Any]:
                         for c in catches)
     if run.arm is not None:
         out["fri_counters"] = run.arm.counters
+    out.update(recording_losses(path))
     return out
+
+
+def recording_losses(path: Path) -> dict[str, int]:
+    """What the recording of a graph run lost, from the publishers' ``seq`` numbers:
+    ``frames_recorded``, ``frames_lost`` (camera frames: bulk, dropped first) and
+    ``small_lost`` (every other key together: none may go missing)."""
+    from duav.runtime.recording import iter_recording, seq_losses
+
+    lost = seq_losses(path)
+    img = [k for k in lost if k.endswith("camera/image")]
+    return {"frames_recorded": sum(1 for _ in iter_recording(path, img)) if img else 0,
+            "frames_lost": int(sum(lost[k] for k in img)),
+            "small_lost": int(sum(n for k, n in lost.items() if k not in img))}
 
 
 class VariantError(ValueError):
@@ -436,6 +450,13 @@ def _variant_summary(label: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         row[f"{col}_ms_p50"] = pl.get("p50", np.nan)
         row[f"{col}_ms_p99"] = pl.get("p99", np.nan)
         row[f"{col}_ms_p99_runs"] = f"{min(pr):.3g}-{max(pr):.3g}" if pr else ""
+    rec = [r for r in runs if "frames_lost" in r]
+    if rec:  # the recording's losses, per run (lost/recorded camera frames) and together
+        row["frames_lost_runs"] = " ".join(f"{r['frames_lost']}/{r['frames_recorded']}"
+                                           for r in rec)
+        row["frames_lost_%"] = 100.0 * sum(r["frames_lost"] for r in rec) / max(1, sum(
+            r["frames_lost"] + r["frames_recorded"] for r in rec))
+        row["small_lost"] = int(sum(r["small_lost"] for r in rec))
     kf = [r.get("fusion_keyframe_ms_p99", np.nan) for r in runs]
     row["fusion_keyframe_ms_p99_runs"] = ("/".join(f"{x:.2f}" for x in kf)
                                           if any(np.isfinite(kf)) else "")
@@ -494,6 +515,10 @@ def graph_part(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dic
                              "image_to_setpoint_ms_p50": lat.get("p50", float("nan")),
                              "image_to_setpoint_ms_p99": lat.get("p99", float("nan")),
                              "rss_total_mb": r.get("rss_total_max_mb", float("nan")),
+                             "frames_lost": r.get("frames_lost", -1),
+                             "small_lost": r.get("small_lost", -1),
+                             "krc_misses": r.get("fri_counters", {}).get("krc_miss_counter",
+                                                                         -1),
                              "exit": r["launcher_exit"]})
     finally:
         for f in files.values():

@@ -4,6 +4,7 @@ the variable and the value named.  Real processes, real Zenoh on loopback."""
 
 from __future__ import annotations
 
+import itertools
 import threading
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,7 @@ def test_a_node_trims_its_heap_on_the_period_its_env_sets(
     assert lp.stop() == 0, lp.output
     # one trim a health period (1 s) at most, counted, each timed, what it freed summed
     trims = [t["trims"] for t in got]
-    assert trims == sorted(trims) and all(b - a <= 1 for a, b in zip(trims, trims[1:]))
+    assert trims == sorted(trims) and all(b - a <= 1 for a, b in itertools.pairwise(trims))
     assert got[-1]["released_mb"] >= 0.0 and got[-1]["last_ms"] > 0.0
 
 

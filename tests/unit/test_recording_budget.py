@@ -195,3 +195,25 @@ def test_seq_losses_counts_the_gaps_of_each_key_and_restarts_a_restarted_publish
     lost = seq_losses(first)
     assert {k: lost[k] for k in truth} == truth
     assert "t/raw" not in lost
+
+
+def test_recording_losses_splits_camera_frames_from_the_small_messages(tmp_path: Path) -> None:
+    from duav.bench.docking import recording_losses
+
+    path = tmp_path / "run.mcap"
+    rec = SplitRecorder(path, split_mb=None, budget_mb=100, reserve_mb=0,
+                        metadata={"prefix": "duav", "decimate": "{}"})
+    px = np.zeros((4, 6, 3), np.uint8)
+    t = 1
+    for s in [1, 2, 5, 6, 9]:  # 5 frames recorded, 4 missing
+        img = Image(stamp_ns=t, seq=s, data=px, encoding="bgr8")
+        rec.write("duav/camera/image", encode(img, pub_ns=t), t, t)
+        t += 1
+    for key, ss in {"duav/imu": [1, 2, 4], "duav/arm/state": [3, 4, 5, 8]}.items():
+        for s in ss:
+            ev = Event(stamp_ns=t, node="x", text="e")
+            object.__setattr__(ev, "seq", s)
+            rec.write(key, encode(ev, pub_ns=t), t, t)
+            t += 1
+    rec.close()
+    assert recording_losses(path) == {"frames_recorded": 5, "frames_lost": 4, "small_lost": 3}
