@@ -138,21 +138,23 @@ nodes:
   # The recorder is not on the control path: it runs beneath the realtime pipeline, at
   # SCHED_RR 10 (below every node above), unpinned, so it takes the spare time of both
   # cores before any ordinary work.  At the normal scheduler (nice -10, its fallback where
-  # realtime is refused) it lost the CPU to the pipeline on a slowed machine: in the graph a
-  # frame cost it ~7 ms of CPU (its JPEG encode 8-13 ms of wall time, 3.2 ms alone), the
-  # realtime nodes took ~150 % of the two cores, and 30-209 of ~370 frames a mission went
-  # unrecorded in 6 of 8 runs; at SCHED_RR 10, 0-2 of ~360 in 5 runs, no small message lost
-  # (docs/reliability.md).  It once starved the launcher's router at SCHED_RR 10, dropping
-  # state messages, when a frame took ~22 ms to encode; the router's rank is still its
-  # niceness (the launcher takes the recorder's).  Falling behind all the same (its input
-  # backlog past behind_mb, 40 MB, ~0.5 s of frames), it stores camera frames raw,
-  # unencoded, in uncompressed chunks -- lossless, counted in health (degraded_frames), at
-  # most raw_max_mb (300 MB) at once -- until it has caught up; frames are shed (counted,
+  # realtime is refused) it lost the CPU to the pipeline on a slowed machine, where the
+  # realtime nodes took ~150 % of the two cores and a frame cost it ~7 ms: 42 % of the
+  # camera frames of 6 missions went unrecorded, against 0.16 % at SCHED_RR 10 in the same
+  # run, no small message lost in either (docs/results/docking-20261217T085326Z.json).  The
+  # price on that saturated machine: the CPU it now gets is the router's and the pipeline's
+  # (image -> setpoint p50 higher in 5 of 6 rounds; docs/reliability.md).  Pinned to core 0
+  # it lost 9.9 % (docking-20261217T085755Z.json); pinned to core 1 beneath the simulators,
+  # 179 of 388.  It once starved the launcher's router at SCHED_RR 10, dropping state
+  # messages, when a frame took ~22 ms to encode (3.2 ms now); the router's rank is still
+  # a niceness, the recorder's.  Falling behind all the same (its input backlog past
+  # behind_mb, 40 MB, ~0.5 s of frames), it stores camera frames raw, unencoded, in
+  # uncompressed chunks -- lossless, counted in health (degraded_frames), at most
+  # raw_max_mb (300 MB) at once -- until it has caught up; frames are shed (counted,
   # shed_frames) only at the hard bound, queue_max_mb (128 MB), never the small messages.
-  # Not pinned to core 1 beneath the simulators (it shed 179 of 388 frames there).  Every
-  # camera frame is stored as JPEG (q90 for the mission; a long run settles at the quality
-  # that holds 45 MB/min, >= q30), in pieces of 512 MB, stopping at 3 GB with a warning in
-  # the status line from 80 % on (docs/operator-guide.md).
+  # Every camera frame is stored as JPEG (q90 for the mission; a long run settles at the
+  # quality that holds 45 MB/min, >= q30), in pieces of 512 MB, stopping at 3 GB with a
+  # warning in the status line from 80 % on (docs/operator-guide.md).
   - id: recorder
     restart: {policy: on-failure, max_restarts: 5, backoff_s: 0.5}
     run: recorder
