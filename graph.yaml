@@ -150,7 +150,8 @@ nodes:
   # a niceness, the recorder's.  Falling behind all the same (its input backlog past
   # behind_mb, 40 MB, ~0.5 s of frames), it stores camera frames raw, unencoded, in
   # uncompressed chunks -- lossless, counted in health (degraded_frames), at most
-  # raw_max_mb (300 MB) at once -- until it has caught up; frames are shed (counted,
+  # raw_max_mb (300 MB) at once, and only while a raw frame is measured to store faster
+  # than an encoded one (raw_cost_ratio) -- until it has caught up; frames are shed (counted,
   # shed_frames) only at the hard bound, queue_max_mb (128 MB), never the small messages.
   # Every camera frame is stored as JPEG (q90 for the mission; a long run settles at the
   # quality that holds 45 MB/min, >= q30), in pieces of 512 MB, stopping at 3 GB with a

@@ -60,7 +60,7 @@ class Recorder(Node):
         self.mrec = MessageRecorder(
             self.rec, self.images, self.backlog, [f"{self.prefix}/{k}" for k in cfg.exclude],
             decim, None if cfg.raw_max_mb is None else int(cfg.raw_max_mb * 1e6),
-            cfg.raw_rate_mb_per_min * 1e6 / 60.0)
+            cfg.raw_rate_mb_per_min * 1e6 / 60.0, cfg.raw_cost_ratio)
         self.qc = QualityControl(cfg.jpeg_quality, min(cfg.jpeg_quality_min, cfg.jpeg_quality),
                                  cfg.rate_mb_per_min, cfg.burst_mb)
         self._t0 = time.monotonic()
@@ -89,7 +89,10 @@ class Recorder(Node):
                  dropped_over_budget=self.rec.dropped,
                  degraded_frames=sum(self.mrec.degraded.values()), shed_frames=self.shed(),
                  backlog_mb_max=round(self.backlog.max_bytes / 2**20, 1),
-                 raw_refused=self.mrec.raw_refused, hurried_frames=self.mrec.images.hurried
+                 raw_refused=self.mrec.raw_refused, raw_not_cheaper=self.mrec.raw_not_cheaper,
+                 raw_cost_ratio=None if np.isnan(ratio := self.mrec.costs.ratio())
+                 else round(ratio, 2),
+                 hurried_frames=self.mrec.images.hurried
                  if self.mrec.images is not None else 0,
                  undecodable_recorded=self.mrec.undecodable)
         if self.backlog.episodes != self._behind_episodes:  # once a second at most
@@ -123,6 +126,7 @@ class Recorder(Node):
             {"path": str(self.rec.path), "pieces": [str(p) for p in self.rec.pieces],
              "bytes": self.rec.bytes, "dropped_over_budget": self.rec.dropped,
              "degraded": self.mrec.degraded, "raw_refused": self.mrec.raw_refused,
+             "raw_not_cheaper": self.mrec.raw_not_cheaper,
              "shed_frames": self.shed(),
              "backlog_mb_max": round(self.backlog.max_bytes / 2**20, 1),
              "decimate": self.mrec.decimate, "stopped_ns": time.time_ns(), "counts": counts},

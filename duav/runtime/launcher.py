@@ -616,7 +616,10 @@ class Launcher:
             + (f", {rate:.0f} MB/min" if rate is not None else "")
             + f"; budget {extra.get('budget_mb', 0):.0f} MB"
             + (f"; {extra['degraded_frames']} camera frame(s) stored raw (the recorder was "
-               "behind)" if extra.get("degraded_frames") else ""))
+               "behind)" if extra.get("degraded_frames") else "")
+            + (f"; {extra['raw_not_cheaper']} encoded while behind (raw stored no faster, "
+               f"raw/encoded time {extra.get('raw_cost_ratio')})"
+               if extra.get("raw_not_cheaper") else ""))
         if extra.get("shed_frames"):
             log(f"WARNING: {extra['shed_frames']} camera frame(s) not recorded: the recorder's "
                 "queue reached its bound (queue_max_mb)")

@@ -410,6 +410,8 @@ class ImageCompressor:
         self.degraded: dict[str, int] = {}  # key -> raw frames kept raw because behind
         self.degraded_bytes = 0  # their bytes
         self.hurried = 0  # frames encoded without the optimising pass (behind, raw spent)
+        # how the last store kept a raw frame: as it came, or encoded (None: not a raw frame)
+        self.last: Literal["raw", "encoded"] | None = None
 
     ENCODE_MS_KEPT = 1000
 
@@ -419,6 +421,7 @@ class ImageCompressor:
     def store(self, key: str, payload: bytes, pub_ns: int,
               behind: bool = False, hurry: bool = False) -> tuple[bytes, bool]:
         """``(payload to write, True if it is a raw frame kept raw because behind)``."""
+        self.last = None
         known = self._is_image.get(key)
         if known is False:
             return payload, False
@@ -433,6 +436,7 @@ class ImageCompressor:
         if behind:
             self.degraded[key] = self.degraded.get(key, 0) + 1
             self.degraded_bytes += len(payload)
+            self.last = "raw"
             return payload, True
         try:
             msg = decode(payload, Image)
@@ -449,11 +453,62 @@ class ImageCompressor:
             del self.encode_ms[:-self.ENCODE_MS_KEPT]
         self.raw_bytes += len(payload)
         self.stored_bytes += len(out)
+        self.last = "encoded"
         return out, False
 
     def _encode(self, msg: Image, pub_ns: int, optimize: bool | None = None) -> bytes:
         """A raw frame's payload, compressed (the expensive step)."""
         return encode(msg.compress(self.encoding, self.quality, optimize), pub_ns=pub_ns)
+
+
+class StoreCosts:
+    """The wall time a camera frame took to store, raw and encoded (the newest ``keep`` of
+    each): behind, storing raw only pays while it is measured the cheaper way.
+
+    Raw frames skip the encode but write ~28x the bytes; on a disk where that write costs as
+    much as the encode (measured 2026-12-17: 4.2 ms a 720p frame into the file against a
+    3.2 ms JPEG) a recorder that stores raw catches up no faster and spends its raw
+    allowance (300 MB in a 15-second mission) for nothing.
+
+    Parameters
+    ----------
+    max_ratio : raw is chosen while the median raw store time is below ``max_ratio`` times
+        the median encoded one (None: always).
+    keep : samples kept per path.
+    min_samples : fewer of either, and raw is chosen (nothing to compare yet).
+    probe_every : judged not cheaper, one frame in ``probe_every`` is stored raw anyway, so
+        the raw figure follows the disk (a write-back that ended, a cache that warmed).
+    """
+
+    def __init__(self, max_ratio: float | None = 0.7, keep: int = 16, min_samples: int = 4,
+                 probe_every: int = 30) -> None:
+        from collections import deque
+
+        self.max_ratio, self.min_samples, self.probe_every = max_ratio, min_samples, probe_every
+        self.raw_ms: deque[float] = deque(maxlen=keep)
+        self.encoded_ms: deque[float] = deque(maxlen=keep)
+        self._refused_run = 0  # frames encoded since raw was last judged not cheaper
+
+    def add(self, kind: Literal["raw", "encoded"], ms: float) -> None:
+        (self.raw_ms if kind == "raw" else self.encoded_ms).append(ms)
+
+    def ratio(self) -> float:
+        """Median raw over median encoded store time (nan until both have samples)."""
+        if not self.raw_ms or not self.encoded_ms:
+            return float("nan")
+        return float(np.median(self.raw_ms)) / max(1e-6, float(np.median(self.encoded_ms)))
+
+    def raw_pays(self) -> bool:
+        """Whether a frame should be stored raw now (behind, allowance left)."""
+        if self.max_ratio is None or len(self.raw_ms) < self.min_samples or \
+                len(self.encoded_ms) < self.min_samples or self.ratio() < self.max_ratio:
+            self._refused_run = 0
+            return True
+        self._refused_run += 1
+        if self._refused_run >= self.probe_every:  # re-measure the raw path
+            self._refused_run = 0
+            return True
+        return False
 
 
 class MessageRecorder:
@@ -476,13 +531,19 @@ class MessageRecorder:
     raw_rate_bytes_per_s : what the bucket regains per second of the messages' receipt time
         (up to ``raw_max_bytes``), so that a long run's later catch-ups are lossless too:
         at most ``raw_max_bytes + raw_rate_bytes_per_s * t`` raw bytes in ``t`` seconds.
+    raw_cost_ratio : behind, a frame is stored raw only while raw frames are measured to
+        store in less than this fraction of an encoded one's time (:class:`StoreCosts`);
+        otherwise it is encoded in one pass (counted in ``raw_not_cheaper``).  None: always.
     """
 
     def __init__(self, rec: SplitRecorder, images: ImageCompressor | None = None,
                  backlog: Backlog | None = None, exclude: Iterable[str] = (),
                  decimate: dict[str, int] | None = None,
-                 raw_max_bytes: int | None = None, raw_rate_bytes_per_s: float = 0.0) -> None:
+                 raw_max_bytes: int | None = None, raw_rate_bytes_per_s: float = 0.0,
+                 raw_cost_ratio: float | None = None) -> None:
         self.rec, self.images, self.backlog = rec, images, backlog
+        self.costs = StoreCosts(raw_cost_ratio)
+        self.raw_not_cheaper = 0  # frames encoded while behind: raw measured no cheaper
         self.raw_max_bytes = raw_max_bytes
         self.raw_rate_bytes_per_s = raw_rate_bytes_per_s
         self.raw_tokens = float(raw_max_bytes or 0)  # bytes that may be stored raw now
@@ -508,18 +569,25 @@ class MessageRecorder:
         if pub is None:
             self.undecodable += 1
             pub = recv_ns
-        raw = False
-        if self.images is not None and not self.rec.full:
-            behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
-            hurry = False
-            if behind and self.raw_max_bytes is not None and \
-                    not self._raw_allowed(len(payload), recv_ns):
-                behind, hurry = False, True
-                self.raw_refused += 1
-            payload, raw = self.images.store(key, payload, pub, behind, hurry)
-            if raw and self.raw_max_bytes is not None:
-                self.raw_tokens -= len(payload)
-        return self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
+        if self.images is None or self.rec.full:
+            return self.rec.write(key, payload, recv_ns, pub)
+        behind = self.backlog.update(backlog_bytes) if self.backlog is not None else False
+        hurry = False
+        if behind and self.raw_max_bytes is not None and \
+                not self._raw_allowed(len(payload), recv_ns):
+            behind, hurry = False, True
+            self.raw_refused += 1
+        elif behind and not self.costs.raw_pays():
+            behind, hurry = False, True
+            self.raw_not_cheaper += 1
+        t0 = time.perf_counter()
+        payload, raw = self.images.store(key, payload, pub, behind, hurry)
+        if raw and self.raw_max_bytes is not None:
+            self.raw_tokens -= len(payload)
+        ok = self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
+        if self.images.last is not None:
+            self.costs.add(self.images.last, (time.perf_counter() - t0) * 1e3)
+        return ok
 
     def rate_counted_bytes(self, written_bytes: int) -> int:
         """The bytes of ``written_bytes`` the JPEG rate control holds to its rate: all but the
@@ -586,6 +654,11 @@ class RecorderConfig(BaseModel):
     raw_rate_mb_per_min: float = Field(default=10.0, ge=0, description="the raw allowance "
                                        "regained per minute, up to raw_max_mb: a long run's "
                                        "later catch-ups stay lossless (0: once per run)")
+    raw_cost_ratio: float | None = Field(default=0.7, gt=0, description="behind, frames are "
+                                         "stored raw only while a raw frame is measured to "
+                                         "store in less than this fraction of an encoded "
+                                         "one's time (a disk as slow as the encode: raw "
+                                         "would not catch up); None: always")
     queue_max_mb: float = Field(default=128.0, gt=0, description="per key pattern, the hard "
                                 "bound: beyond it frames are shed (counted), the last resort")
 

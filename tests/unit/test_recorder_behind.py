@@ -296,3 +296,54 @@ def test_the_rate_control_counts_raw_frames_beyond_the_buckets_first_fill(
     assert unlimited.write(CAM, payloads[0], t0_ns, backlog_bytes=5 * MB)
     assert unlimited.rate_counted_bytes(5 * n) == 4 * n  # no limit: every raw byte outside
     unlimited.rec.close()
+
+
+class SlowRawDisk(SplitRecorder):
+    """A disk on which a raw frame's write costs ``raw_s`` (as much as an encode, or more)."""
+
+    def __init__(self, path: Path, raw_s: float) -> None:
+        super().__init__(path, reserve_mb=0)
+        self.raw_s = raw_s
+
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int,
+              incompressible: bool = False) -> bool:
+        if incompressible:
+            time.sleep(self.raw_s)
+        return super().write(key, payload, log_time_ns, publish_time_ns, incompressible)
+
+
+def _behind_run(rec: SplitRecorder, images: ImageCompressor, ratio: float | None,
+                n_before: int = 6, n_behind: int = 40) -> MessageRecorder:
+    """``n_before`` frames encoded normally, then ``n_behind`` with the recorder behind."""
+    rng = np.random.default_rng(8)
+    mrec = MessageRecorder(rec, images, Backlog(1 * MB), raw_cost_ratio=ratio)
+    for i in range(n_before + n_behind):
+        p = encode(Image(stamp_ns=i + 1, seq=i + 1, data=_frame(i % 8, rng)), pub_ns=i + 1)
+        assert mrec.write(CAM, p, i + 1, backlog_bytes=0 if i < n_before else 5 * MB)
+    rec.close()
+    return mrec
+
+
+def test_behind_on_a_disk_as_slow_as_the_encode_frames_are_encoded_not_raw(
+        tmp_path: Path) -> None:
+    """Raw frames that take longer to store than encoded ones do not help a recorder catch up:
+    after the first four (measured) it encodes, storing one frame in 30 raw to re-measure."""
+    mrec = _behind_run(SlowRawDisk(tmp_path / "s.mcap", raw_s=0.05),
+                       ImageCompressor("jpeg", 90), 0.7)
+    assert mrec.costs.ratio() > 0.7
+    # frames 1-4 behind raw (too few samples to judge), 5-33 encoded, 34 raw (the probe), 35-40
+    assert mrec.degraded == {CAM: 5} and mrec.raw_not_cheaper == 35
+    encs = [decode(p).encoding for _k, _l, _p, p in iter_recording(mrec.rec.path)]
+    assert encs == ["jpeg"] * 6 + ["bgr8"] * 4 + ["jpeg"] * 29 + ["bgr8"] + ["jpeg"] * 6
+    assert mrec.images is not None and mrec.images.hurried == 35
+
+
+def test_behind_with_raw_the_cheaper_way_every_frame_is_raw(tmp_path: Path) -> None:
+    """The encode slowed (a loaded machine), the disk not: raw stays the way to catch up; and
+    with the check off (None) raw is chosen even on the slow disk."""
+    fast = _behind_run(SplitRecorder(tmp_path / "f.mcap", reserve_mb=0), SlowJpeg(0.05), 0.7)
+    assert fast.costs.ratio() < 0.7
+    assert fast.degraded == {CAM: 40} and fast.raw_not_cheaper == 0
+    off = _behind_run(SlowRawDisk(tmp_path / "o.mcap", raw_s=0.05),
+                      ImageCompressor("jpeg", 90), None)
+    assert off.degraded == {CAM: 40} and off.raw_not_cheaper == 0
