@@ -143,7 +143,9 @@ nodes:
   # camera frames of 6 missions went unrecorded, against 0.16 % at SCHED_RR 10 in the same
   # run, no small message lost in either (docs/results/docking-20261217T085326Z.json).  The
   # price on that saturated machine: the CPU it now gets is the router's and the pipeline's
-  # (image -> setpoint p50 higher in 5 of 6 rounds; docs/reliability.md).  Pinned to core 0
+  # (image -> setpoint p50 higher in 5 of 6 rounds; in the repeating mission 44 % of catch
+  # attempts succeeded against 86 %, every cycle still a catch; docs/reliability.md).  The
+  # other choice: realtime: {policy: other} here, the pipeline first, frames shed.  Pinned to core 0
   # it lost 9.9 % (docking-20261217T085755Z.json); pinned to core 1 beneath the simulators,
   # 179 of 388.  It once starved the launcher's router at SCHED_RR 10, dropping state
   # messages, when a frame took ~22 ms to encode (3.2 ms now); the router's rank is still
