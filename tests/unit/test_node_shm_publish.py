@@ -56,7 +56,14 @@ def test_the_pool_copies_large_payloads_once_and_counts_what_it_cannot_take() ->
 
 def test_frames_reach_every_subscriber_byte_exact_and_stay_intact_after_reuse() -> None:
     port = free_port()
-    cam_s = open_session("peer", [f"tcp/127.0.0.1:{port}"], [])
+    # A 2.7 MB frame without shared memory travels in ~42 fragments; Zenoh drops a message
+    # whose fragment waits for room in the link's queue longer than 50 ms (a bulk frame is
+    # dropped first by design).  On a slow machine the receiving session, in this process,
+    # stalls that long (CI on 29f0106: one frame of 20 lost to the "off" subscriber); what
+    # this test checks is the bytes, not the drop policy: the camera waits up to 5 s.
+    cam_s = open_session("peer", [f"tcp/127.0.0.1:{port}"], [], {"transport": {"link": {
+        "tx": {"queue": {"congestion_control": {"drop": {
+            "max_wait_before_drop_fragments": 5_000_000}}}}}}})
     rx_on = zenoh.open(make_config("peer", [], [f"tcp/127.0.0.1:{port}"]))
     off = make_config("peer", [], [f"tcp/127.0.0.1:{port}"])
     off.insert_json5("transport/shared_memory/enabled", "false")
