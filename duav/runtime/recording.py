@@ -28,6 +28,7 @@ import re
 import shutil
 import sys
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
@@ -468,7 +469,9 @@ class StoreCosts:
     Raw frames skip the encode but write ~28x the bytes; on a disk where that write costs as
     much as the encode (measured 2026-12-17: 4.2 ms a 720p frame into the file against a
     3.2 ms JPEG) a recorder that stores raw catches up no faster and spends its raw
-    allowance (300 MB in a 15-second mission) for nothing.
+    allowance (300 MB in a 15-second mission) for nothing.  Raw frames are only timed while
+    behind, when the machine is busiest; so are the encoded frames stored then, and the
+    newest ``keep`` of each soon hold figures of the same conditions.
 
     Parameters
     ----------
@@ -482,8 +485,6 @@ class StoreCosts:
 
     def __init__(self, max_ratio: float | None = 0.7, keep: int = 16, min_samples: int = 4,
                  probe_every: int = 30) -> None:
-        from collections import deque
-
         self.max_ratio, self.min_samples, self.probe_every = max_ratio, min_samples, probe_every
         self.raw_ms: deque[float] = deque(maxlen=keep)
         self.encoded_ms: deque[float] = deque(maxlen=keep)
