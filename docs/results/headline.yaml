@@ -33,6 +33,13 @@
            f0: windows.0.fri_miss_per_min, fl0: windows.0.floor_miss_per_min, f7: windows.7.fri_miss_per_min, fl7: windows.7.floor_miss_per_min}
   figure: "{caught}/{n} caught against truth; FRI at or below the floor in 10 of 12 windows (e.g. {f7:.1f} vs {fl7:.0f} a minute), above it in 10–15 min ({f2:.1f} vs {fl2:.0f}) and where the floor missed none ({f0:.1f} vs {fl0:.0f}); lost: {shed} of {pub} camera frames shed (goal nothing lost — not met; the recorder behind under the graph's own load), 0 of {arm} arm states; own memory: vision {v0:.1f} → {v11:.1f} MB, {vs:.3f} MB/min (p = {vp:.2f}: flat; it grew in steps before), fusion {fs:.3f} MB/min; the only node growing by the test, the recorder, is its input queue filling to its bound; the recording {rec:,} bytes, 99 % of its 3 GB budget (raw frames outside the rate: fixed since); the whole graph {p0:.0f}–{p1:.0f} MB proportional (goal < 1 GB — met); load {l0:.1f}–{l1:.1f}, the graph's own"
   command: python -m duav.bench soak --minutes 60 --out docs/results
+- what: the default mission's recording, the recorder at SCHED_RR 10 (graph.yaml) vs the normal scheduler, 6 interleaved rounds on a saturated machine (its price in the repeating mission, fewer catch attempts succeeding, in docs/reliability.md)
+  record: docking-20261217T085326Z.json
+  values: {rt: rows.12.frames_lost_%, cfs: rows.13.frames_lost_%, rts: rows.12.small_lost, cs: rows.13.small_lost,
+           rtp: rows.12.image_to_setpoint_ms_p50, cp: rows.13.image_to_setpoint_ms_p50,
+           ok: rows.12.success_%, ok2: rows.13.success_%, load: machine.loadavg.0}
+  figure: "camera frames lost {rt:.2f} % vs {cfs:.0f} %, small messages lost {rts} vs {cs}, caught {ok:.0f} % vs {ok2:.0f} %; the price: image → setpoint p50 {rtp:.0f} vs {cp:.0f} ms (higher in 5 of 6 rounds) and more KRC misses; load {load:.0f} (the graph's own, on a machine far slower than the day before)"
+  command: python -m duav.bench docking --skip-catch --cond-runs 0 --graph-runs 6 --variant "cfs:recorder.realtime.policy=other"
 - what: the same mission for 30 minutes on the final code (the autogroup niceness, two malloc arenas, the FRI loop's compute-ahead)
   record: soak-20261217T043411Z.json
   values: {caught: total.caught, n: total.attempts, shed: recorder_frames.shed,
