@@ -411,8 +411,6 @@ class ImageCompressor:
         self.degraded: dict[str, int] = {}  # key -> raw frames kept raw because behind
         self.degraded_bytes = 0  # their bytes
         self.hurried = 0  # frames encoded without the optimising pass (behind, raw spent)
-        # how the last store kept a raw frame: as it came, or encoded (None: not a raw frame)
-        self.last: Literal["raw", "encoded"] | None = None
 
     ENCODE_MS_KEPT = 1000
 
@@ -421,8 +419,8 @@ class ImageCompressor:
 
     def store(self, key: str, payload: bytes, pub_ns: int,
               behind: bool = False, hurry: bool = False) -> tuple[bytes, bool]:
-        """``(payload to write, True if it is a raw frame kept raw because behind)``."""
-        self.last = None
+        """``(payload to write, True if it is a raw frame kept raw because behind)``; a raw
+        frame encoded comes back as a new object, anything else as ``payload`` itself."""
         known = self._is_image.get(key)
         if known is False:
             return payload, False
@@ -437,7 +435,6 @@ class ImageCompressor:
         if behind:
             self.degraded[key] = self.degraded.get(key, 0) + 1
             self.degraded_bytes += len(payload)
-            self.last = "raw"
             return payload, True
         try:
             msg = decode(payload, Image)
@@ -454,7 +451,6 @@ class ImageCompressor:
             del self.encode_ms[:-self.ENCODE_MS_KEPT]
         self.raw_bytes += len(payload)
         self.stored_bytes += len(out)
-        self.last = "encoded"
         return out, False
 
     def _encode(self, msg: Image, pub_ns: int, optimize: bool | None = None) -> bytes:
@@ -582,12 +578,12 @@ class MessageRecorder:
             behind, hurry = False, True
             self.raw_not_cheaper += 1
         t0 = time.perf_counter()
-        payload, raw = self.images.store(key, payload, pub, behind, hurry)
+        stored, raw = self.images.store(key, payload, pub, behind, hurry)
         if raw and self.raw_max_bytes is not None:
-            self.raw_tokens -= len(payload)
-        ok = self.rec.write(key, payload, recv_ns, pub, incompressible=raw)
-        if self.images.last is not None:
-            self.costs.add(self.images.last, (time.perf_counter() - t0) * 1e3)
+            self.raw_tokens -= len(stored)
+        ok = self.rec.write(key, stored, recv_ns, pub, incompressible=raw)
+        if raw or stored is not payload:  # a raw frame: kept raw, or encoded
+            self.costs.add("raw" if raw else "encoded", (time.perf_counter() - t0) * 1e3)
         return ok
 
     def rate_counted_bytes(self, written_bytes: int) -> int:
