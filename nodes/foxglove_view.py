@@ -18,7 +18,7 @@ from pydantic import Field, model_validator
 from duav.runtime.node import Node, Rx, Sampled, run_node
 from duav.view.convert import IMAGE, FoxgloveConverter, ViewConfig
 from duav.view.sink import FoxgloveChannels, start_server
-from schemas import DecodeError, Event, MarkerDetection, StrategyState, decode
+from schemas import DecodeError, Event, MarkerDetection, SimDrone, StrategyState, decode
 from schemas.codec import decode_header
 
 #: the keys a view reads (input name -> key), as in graph.yaml; ``truth`` is optional
@@ -26,6 +26,9 @@ DEFAULT_INPUTS = {"arm": "arm/state", "estimate": "fusion/estimate", "truth": "s
                   "image": "camera/image", "marker": "vision/marker",
                   "strategy": "strategy/state", "events": "events/*"}
 _LATEST = ("arm", "estimate", "truth", "image")  # high rate: the latest one at rate_hz
+#: truths kept between two ticks (100 Hz truth, 1.3 s): every estimate is paired with the truth
+#: of its own stamp, however far the estimate lags the newest truth
+_TRUTH_HISTORY = 128
 _EACH = {"marker": MarkerDetection, "strategy": StrategyState, "events": Event}
 
 
@@ -83,7 +86,8 @@ class FoxgloveView(Node):
                                                      and self.config.image_hz > 0))
             slot = self.sampled.get(name)
             if want and (slot is None or slot._sub is None):
-                self.sampled[name] = self.sample(name)
+                self.sampled[name] = self.sample(
+                    name, history=_TRUTH_HISTORY if name == "truth" else 0)
             elif not want and slot is not None:
                 slot.close()
         return watching
@@ -93,6 +97,12 @@ class FoxgloveView(Node):
             self.count("ticks_unwatched")
             return
         msgs = []
+        truth = self.sampled.get("truth")
+        for payload in truth.take_history() if truth is not None else ():
+            try:  # the truths since the last tick, for pairing (the newest is converted below)
+                self.conv.note_truth(decode(payload, SimDrone))
+            except DecodeError:
+                self.count("decode_error.truth")
         for name, slot in self.sampled.items():
             payload = slot.take()
             if payload is None or (name == "image" and not self._image_due(payload)):

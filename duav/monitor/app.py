@@ -56,6 +56,7 @@ from duav.runtime.client import ClientSession, ZenohStartError, query_params
 from duav.security import SecurityError
 from duav.security.credentials import load_users, security_dir, tls_files
 from duav.security.launch import client_config
+from duav.security.policy import fail_fast, merge
 from schemas import (
     ArmState,
     DecodeError,
@@ -762,6 +763,36 @@ def client_security(args: argparse.Namespace, connect: list[str]) -> tuple[
     return client_config(user, password, ca, cert, key), auto
 
 
+#: the directory's ``monitor`` user is a guess: a router without authentication refuses it,
+#: and Zenoh tells that only by timing out, so the guess gets this long (a handshake takes
+#: milliseconds on loopback and a LAN) before the session is opened without credentials
+GUESS_TIMEOUT_MS = 1500
+
+
+def open_client(args: argparse.Namespace, connect: list[str]) -> ClientSession:
+    """The client session of the monitor and the laptop view, security from the options.
+
+    With no ``--user`` the credentials directory's ``monitor`` user is tried first (briefly:
+    :data:`GUESS_TIMEOUT_MS`), then no credentials (a graph with security off), then the
+    guess again at the full timeout (a loaded router slow to authenticate).  Raises
+    :class:`ZenohStartError` (or :class:`SecurityError`) with what to check.
+    """
+    extra, auto = client_security(args, connect)
+    if not auto:
+        return ClientSession.open(connect, extra)
+    guessed = args.user
+    try:
+        return ClientSession.open(connect, merge(extra or {}, fail_fast(GUESS_TIMEOUT_MS)))
+    except ZenohStartError:
+        pass
+    args.user = None
+    try:
+        return ClientSession.open(connect, client_config(None, None, args.ca))
+    except ZenohStartError:
+        args.user = guessed
+        return ClientSession.open(connect, extra)
+
+
 def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -770,15 +801,7 @@ def main(argv: list[str] | None = None, out: TextIO | None = None) -> int:
     if args.cmd and (args.once or args.plain or args.echo or args.hz):
         ap.error(f"'{args.cmd}' does not combine with --once/--plain/--echo/--hz")
     try:
-        extra, auto = client_security(args, connect)
-        try:
-            session = ClientSession.open(connect, extra)
-        except ZenohStartError:
-            if not auto:
-                raise
-            # The directory's monitor user was a guess: the graph may have security off.
-            args.user = None
-            session = ClientSession.open(connect, client_config(None, None, args.ca))
+        session = open_client(args, connect)
     except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ERROR

@@ -52,6 +52,11 @@ class ClientSession:
         :class:`ZenohStartError` when it cannot be opened."""
         return cls(open_session("client", connect=connect, extra=extra))
 
+    @property
+    def session(self) -> Any:
+        """The Zenoh session itself, for a node run in a client process (the laptop view)."""
+        return self._s
+
     def subscribe(self, key: str, callback: Callable[[str, bytes, int], None]) -> _Handle:
         """``callback(key, payload, recv_ns)`` on a Zenoh thread for every sample on
         ``key`` (a key expression)."""

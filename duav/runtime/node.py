@@ -217,25 +217,40 @@ class Sampled:
     For a consumer that wants the latest value at its own pace (a viewer at 30 Hz of a 250 Hz
     stream): each sample costs one reference store instead of a copy, a queue entry and an
     event-loop wake-up.  A sample that arrives while :meth:`take` runs may be skipped; the
-    next one is taken.  ``count`` is the number of samples that arrived.
+    next one is taken.  ``count`` is the number of samples that arrived.  With ``history``
+    > 0 the last ``history`` payloads are kept as well (references, appended by the Zenoh
+    thread) for a consumer that needs the samples between two takes (:meth:`take_history`).
     """
 
-    __slots__ = ("name", "key", "count", "_payload", "_sub")
+    __slots__ = ("name", "key", "count", "_payload", "_sub", "_ring")
 
-    def __init__(self, name: str, key: str) -> None:
+    def __init__(self, name: str, key: str, history: int = 0) -> None:
         self.name, self.key = name, key
         self.count = 0
         self._payload: Any = None
         self._sub: Any = None
+        self._ring: collections.deque[Any] | None = (
+            collections.deque(maxlen=history) if history > 0 else None)
 
     def _on_sample(self, sample: Any) -> None:
         self._payload = sample.payload  # runs on a Zenoh thread: a reference, nothing more
+        if self._ring is not None:
+            self._ring.append(sample.payload)  # atomic; the oldest falls out
         self.count += 1
 
     def take(self) -> bytes | None:
         """The newest payload since the last take (None if nothing new)."""
         p, self._payload = self._payload, None
         return None if p is None else p.to_bytes()
+
+    def take_history(self) -> list[bytes]:
+        """The kept payloads since the last call, oldest first (empty without ``history``)."""
+        ring, out = self._ring, []
+        if ring is not None:
+            pop = ring.popleft
+            while ring:
+                out.append(pop().to_bytes())
+        return out
 
     def close(self) -> None:
         if self._sub is not None:
@@ -462,14 +477,14 @@ class Node:
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
         self._inputs[name] = inp
 
-    def sample(self, name: str, key: str | None = None) -> Sampled:
-        """Keep the newest payload of input ``name`` (see :class:`Sampled`); ``close()`` it to
-        stop receiving, ``sample()`` again to resume."""
+    def sample(self, name: str, key: str | None = None, history: int = 0) -> Sampled:
+        """Keep the newest payload of input ``name`` (and the last ``history`` ones; see
+        :class:`Sampled`); ``close()`` it to stop receiving, ``sample()`` again to resume."""
         full = self.key(key if key is not None else self.input_key(name))
         old = self._sampled.get(name)
         if old is not None and old._sub is not None:
             return old
-        slot = old or Sampled(name, full)
+        slot = old or Sampled(name, full, history)
         slot._sub = self.session.declare_subscriber(full, slot._on_sample)
         self._sampled[name] = slot
         return slot

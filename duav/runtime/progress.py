@@ -122,16 +122,20 @@ class Progress:
     @staticmethod
     def _at(hist: collections.deque[tuple[int, bytes]], stamp_ns: Any, cls: Any) -> Any:
         """The message of ``hist`` nearest ``stamp_ns`` (within 50 ms), decoded, or None."""
-        if not isinstance(stamp_ns, int) or not hist:
+        # A Zenoh thread appends to ``hist`` meanwhile: search a snapshot (one C call,
+        # atomic under the GIL; a Python-level walk of the deque itself can raise
+        # "deque mutated during iteration" and lose the catch's verdict)
+        snap = tuple(hist)
+        if not isinstance(stamp_ns, int) or not snap:
             return None
-        ts = [t for t, _ in hist]
+        ts = [t for t, _ in snap]
         i = bisect.bisect_left(ts, stamp_ns)
         best = min((j for j in (i - 1, i) if 0 <= j < len(ts)),
                    key=lambda j: abs(ts[j] - stamp_ns))
         if abs(ts[best] - stamp_ns) > 50_000_000:
             return None
         try:
-            return decode(hist[best][1], cls)
+            return decode(snap[best][1], cls)
         except DecodeError:
             return None
 

@@ -15,9 +15,9 @@ import threading
 import yaml
 from pydantic import ValidationError
 
-from duav.monitor.app import client_security
+from duav.monitor.app import open_client
 from duav.runtime.node import NodeRuntimeSpec
-from duav.runtime.zsession import ZenohStartError, open_session
+from duav.runtime.zsession import ZenohStartError
 from duav.security.policy import SecurityError
 from duav.view.sink import ViewServerError
 from nodes.foxglove_view import DEFAULT_INPUTS, FoxgloveView
@@ -64,8 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = NodeRuntimeSpec(id="foxglove_view", prefix=args.prefix, params=params,
                            inputs=inputs, wait_start=False)
     try:
-        extra, _auto = client_security(args, args.connect)
-        session = open_session("client", [], args.connect, extra=extra)
+        session = open_client(args, args.connect).session
     except (ZenohStartError, SecurityError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -337,8 +337,14 @@ class FoxgloveConverter:
             frame_transform("h", "c", self.h_T_c, m.stamp_ns)])))
         return out
 
+    def note_truth(self, m: SimDrone) -> None:
+        """Keep a truth for pairing with estimates, without converting it (a sampled view
+        sees only every few truths; the ones between two ticks are noted here)."""
+        if not self._truth or m.stamp_ns > self._truth[-1][0]:
+            self._truth.append((m.stamp_ns, np.array(m.g_T_m)))
+
     def truth(self, m: SimDrone) -> list[tuple[str, Any]]:
-        self._truth.append((m.stamp_ns, np.array(m.g_T_m)))
+        self.note_truth(m)
         color = _color(0.55, 0.55, 0.6, 0.7) if not m.occluded else _color(0.9, 0.3, 0.3, 0.7)
         entity = SceneEntity(
             timestamp=ts(m.stamp_ns), frame_id="g", id="drone_true", lifetime=self._lifetime,

@@ -129,3 +129,39 @@ def test_a_grab_judged_only_by_the_hold_is_summarised_without_error() -> None:
     text = "\n".join(p.summary())
     assert "truth: SUCCESS (held)" in text and "agrees with truth in 1/1" in text, text
     p.close()
+
+
+def test_a_verdict_is_judged_while_truth_keeps_arriving_on_another_thread() -> None:
+    """Truth arrives on a Zenoh thread while a strategy state is judged: the judgement reads
+    a snapshot of the truth history (walking the deque itself raised "deque mutated during
+    iteration" in a loaded mission, and the catch's verdict was lost)."""
+    import sys
+    import threading
+
+    p = Progress(_Session(), "duav")
+    z = np.zeros(3)
+    g_T_m = marker_pose([0.7, 0.0, 0.5])
+    raw = _Sample(SimDrone(stamp_ns=time.time_ns(), g_T_m=g_T_m, g_T_i=g_T_m, v_g=z, a_g=z,
+                           omega_i=z)).payload.raw
+    for k in range(500):
+        p._truth_hist.append((k, raw))
+    stop = threading.Event()
+
+    def feed() -> None:
+        k = 500
+        while not stop.is_set():
+            p._truth_hist.append((k, raw))
+            k += 1
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as the interpreter can
+    th = threading.Thread(target=feed)
+    th.start()
+    try:
+        found = [p._at(p._truth_hist, p._truth_hist[-1][0], SimDrone) for _ in range(300)]
+    finally:
+        stop.set()
+        th.join(5)
+        sys.setswitchinterval(old)
+        p.close()
+    assert all(f is not None for f in found)

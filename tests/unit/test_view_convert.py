@@ -272,3 +272,32 @@ def test_compressed_frames_pass_through_untouched() -> None:
         assert pts == [(600.0, 340.0), (680.0, 380.0)]  # full size: not scaled
         raw = _frame(raw.stamp_ns + 50_000_000)
     assert compressed_size(b"\xff\xd8garbage", "jpeg") is None
+
+
+def test_an_estimate_lagging_the_newest_truth_is_paired_with_its_own() -> None:
+    """On a loaded machine the newest estimate lags the newest truth by more than the 25 ms
+    pairing window; the truths noted between two ticks (100 Hz) pair it with its own stamp,
+    and the error is the one at that instant (the drone moves 1 mm per 10 ms here)."""
+    conv = FoxgloveConverter()
+    period, lag = 66_666_667, 120_000_000
+
+    def truth_at(t: int) -> np.ndarray:
+        return make_T(p=np.array([0.7 + 0.1 * (t - T0) / 1e9, 0.1, 0.45]))
+
+    t_note = T0
+    for k in range(2, 10):  # from the first tick whose estimate is newer than T0
+        t = T0 + k * period
+        while t_note < t:  # the truths the view's ring held since the last tick
+            conv.note_truth(_truth(truth_at(t_note), t_note))
+            t_note += 10_000_000
+        t_est = (t - lag) // 10_000_000 * 10_000_000
+        est = truth_at(t_est)
+        est[:3, 3] += [0.0, 0.003, 0.0]
+        batch = [_estimate(est, t_est), _truth(truth_at(t), t)]
+        (plot,) = _by_topic(conv.convert_latest(batch), PLOT_ESTIMATE)
+        assert plot["error_norm_m"] == pytest.approx(0.003, abs=1e-9), k
+    # Without the noted truths the lagging estimate has no truth within 25 ms.
+    bare = FoxgloveConverter()
+    (plot,) = _by_topic(bare.convert_latest(
+        [_estimate(truth_at(T0), T0), _truth(truth_at(T0 + lag), T0 + lag)]), PLOT_ESTIMATE)
+    assert "error_m" not in plot
