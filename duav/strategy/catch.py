@@ -145,15 +145,17 @@ class CatchPlanner:
         return pos <= self.cfg.grab_trigger_m
 
     def grab_prediction(self, now_ns: int, g_T_h: np.ndarray, arm_ns: int,
-                        v_h_g: np.ndarray, acc_g: np.ndarray | None) -> GrabPrediction:
+                        v_h_g: np.ndarray, acc_g: np.ndarray | None,
+                        acc_rms_mps2: float = 0.0) -> GrabPrediction:
         """Predicted docking error at the grab time ``now + grab_latency_s``.
 
         The flange is the measured one (stamp ``arm_ns``) moved on at its measured velocity
         ``v_h_g`` (3,); the marker the latest estimate moved on at its velocity.  The
         error's RMS: the estimate's position covariance (trace: the expected squared norm),
         the constant-velocity prediction's unknown acceleration ``0.5 a dt^2`` over the
-        estimate's age (``a``: the measured acceleration, at least ``grab_accel_mps2``),
-        and the arm's own tracking error (``arm_sigma_*`` per axis).
+        estimate's age (``a``: the larger of the measured acceleration ``acc_g`` (3,), its
+        RMS ``acc_rms_mps2`` and the floor ``grab_accel_mps2``), and the arm's own tracking
+        error (``arm_sigma_*`` per axis).
         """
         cfg = self.cfg
         t_g = now_ns + int(cfg.grab_latency_s * 1e9)
@@ -163,7 +165,8 @@ class CatchPlanner:
         g_T_hg = np.array(g_T_h, dtype=float, copy=True)
         g_T_hg[:3, 3] += np.asarray(v_h_g, dtype=float) * max((t_g - arm_ns) * 1e-9, 0.0)
         pos, ang = catch_error(g_T_hg, g_T_m, cfg.dock_standoff_m)
-        a = max(cfg.grab_accel_mps2, 0.0 if acc_g is None else float(np.linalg.norm(acc_g)))
+        a = max(cfg.grab_accel_mps2, acc_rms_mps2,
+                0.0 if acc_g is None else float(np.linalg.norm(acc_g)))
         P = np.asarray(est.cov, dtype=float)
         var_p = (float(np.trace(P[3:, 3:])) + (0.5 * a * dt_m * dt_m) ** 2
                  + 3.0 * cfg.arm_sigma_m ** 2)

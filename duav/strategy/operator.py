@@ -84,6 +84,7 @@ class StrategyOperator:
         self._n = {f.name: 0 for f in fields(StrategyCounters)}
         self._acc_ref: tuple[int, np.ndarray] | None = None
         self._acc_g: np.ndarray | None = None
+        self._acc_ms = 0.0  # mean square of the filtered acceleration [m^2/s^4]
         self._catch_failures = 0  # consecutive failed catch attempts (reset by success, start)
         self._resume_at_arm = False  # Spot holds the measured pose (a restarted operator)
         self._resume_T: np.ndarray | None = None
@@ -368,7 +369,8 @@ class StrategyOperator:
         return d + self.cfg.max_vision_age_s, d + self.cfg.catch_vision_age_margin_s
 
     def _update_accel(self, est: Estimate) -> None:
-        """Low-pass marker acceleration from successive reliable estimate velocities."""
+        """Low-pass marker acceleration from successive reliable estimate velocities, and
+        the mean square of it over ``accel_rms_tau_s`` (the grab's unmodelled motion)."""
         if not est.reliable:
             self._acc_ref = None
             return
@@ -383,6 +385,9 @@ class StrategyOperator:
         k = 1.0 - math.exp(-dt / self.cfg.accel_filter_tau_s)
         self._acc_g = a if self._acc_g is None else self._acc_g + k * (a - self._acc_g)
         self._acc_ref = (est.stamp_ns, est.v_g)
+        a2 = float(self._acc_g @ self._acc_g)
+        k2 = 1.0 - math.exp(-dt / self.cfg.accel_rms_tau_s)
+        self._acc_ms = a2 if self._acc_ms == 0.0 else self._acc_ms + k2 * (a2 - self._acc_ms)
 
     def _invalid_estimate(self, why: str) -> tuple[bool, str]:
         self._n["estimates_invalid"] += 1
@@ -969,7 +974,7 @@ class StrategyOperator:
                 if c.trigger_ns is None:
                     c.trigger_ns = now_ns
                 gp = c.grab_prediction(now_ns, g_T_h, self._arm_ns or now_ns, self._v_h,
-                                       self._acc_g)
+                                       self._acc_g, math.sqrt(self._acc_ms))
                 c.last_prediction = gp
                 k = cfg.grab_sigma_k
                 what = (f"predicted {1e3 * gp.pos_err_m:.1f} mm + {k:g} x "

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from duav.strategy import StrategyConfig, StrategyOperator
 from duav.strategy.catch import CatchPlanner
@@ -135,9 +136,38 @@ def test_an_old_estimate_cannot_make_a_grab_look_certain() -> None:
     assert fresh.ok
     assert fresh.sigma_pos_m - math.sqrt(3) * 0.001 < 1e-5  # + 0.01 mm at most
     old = c.grab_prediction(t0 + 300_000_000, g_T_h, t0 + 300_000_000, np.zeros(3), None)
-    assert old.pos_err_m < 1e-9 and not old.ok  # a perfect mean, but 45 mm of doubt
-    assert old.sigma_pos_m >= 0.5 * 1.0 * 0.3**2
+    assert old.pos_err_m < 1e-9 and not old.ok  # a perfect mean, but 11 mm of doubt
+    assert old.sigma_pos_m >= 0.5 * cfg.grab_accel_mps2 * 0.3**2 >= 0.011
+    # 0.1 s late on a loaded machine (the drone's true unmodelled acceleration: 0.03 m/s^2
+    # RMS): a grab, where the floor of 1 m/s^2 refused it ("1.5 mm + 2.5 x 4.4 mm")
+    late = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3), None)
+    assert late.ok and late.sigma_pos_m < 0.0025
+    # an oscillating drone's acceleration passes through zero; its RMS counts
+    osc = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3),
+                            np.zeros(3), 3.0)
+    assert osc.sigma_pos_m >= 0.5 * 3.0 * 0.1**2 and not osc.ok
     # a measured acceleration above the floor counts as it is
     hard = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3),
                              np.array([0.0, 0.0, 4.0]))
     assert hard.sigma_pos_m >= 0.5 * 4.0 * 0.1**2
+
+
+def test_the_operator_measures_the_rms_of_an_oscillating_acceleration() -> None:
+    """A drone swinging at 0.5 Hz, 4 cm (a strong gust): its acceleration's RMS is
+    A w^2 / sqrt(2) = 0.28 m/s^2, though the filtered acceleration passes through zero
+    twice a period -- the grab's unmodelled motion is the RMS, not the momentary value."""
+    from duav.strategy import StrategyOperator
+    from duav.strategy.closed_loop import marker_pose
+
+    op = StrategyOperator(StrategyConfig())
+    amp, w = 0.04, 2 * math.pi * 0.5
+    cov = np.diag([0.01**2] * 3 + [0.001**2] * 3)
+    t0 = 10**12
+    for k in range(1200):  # 6 s at the IMU's 200 Hz
+        t = k * 0.005
+        p = [0.7, amp * math.sin(w * t), 0.5]
+        v = np.array([0.0, amp * w * math.cos(w * t), 0.0])
+        op.on_estimate(t0 + k * 5_000_000, marker_pose(p), v, cov, True, 0.05)
+    rms = math.sqrt(op._acc_ms)
+    assert rms == pytest.approx(amp * w * w / math.sqrt(2), rel=0.2), rms
+    assert rms > StrategyConfig().grab_accel_mps2
