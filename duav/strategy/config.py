@@ -279,14 +279,12 @@ class StrategyConfig(BaseModel):
     #: constant-velocity prediction of an estimate ``dt`` old is off by about 0.5 a dt^2,
     #: with a = max(this floor, the norm of the measured acceleration, its RMS over
     #: ``accel_rms_tau_s``: an oscillating drone's acceleration passes through zero, its RMS
-    #: does not).  Measured on the default graph's drone (a loaded mission's recorded truth):
-    #: the constant-velocity error of 0.05-0.5 s is 0.5 a dt^2 with a = 0.03 m/s^2 (RMS),
-    #: 0.1 (p99); the floor was 1.0, 30x that, and refused every grab whose estimate reached
-    #: the strategy 0.1 s late (7 of 7 on a loaded machine, truth 2-8 mm).  Fused estimates
-    #: arrive at the IMU's rate (dt ~ 5 ms: 0.003 mm); a silent estimator (the IMU's
-    #: simulator killed at the grab: 0.3 s, 11 mm, 2.5 sigma 28 mm) cannot make a grab look
-    #: certain
-    grab_accel_mps2: float = Field(0.25, ge=0.0, le=50.0)
+    #: does not).  Fused estimates arrive at the IMU's rate (dt ~ 5 ms: 0.01 mm); a silent
+    #: estimator (the IMU's simulator killed at the grab: 0.3 s, 45 mm) cannot make a grab
+    #: look certain.  The floor is 30x the default drone's measured 0.03 m/s^2 RMS, and on a
+    #: loaded machine it refuses grabs whose estimate reached the strategy 0.1 s late; 0.25
+    #: was tried and not kept (docs/reliability.md, "The grab's acceleration floor")
+    grab_accel_mps2: float = Field(1.0, ge=0.0, le=50.0)
     accel_rms_tau_s: float = Field(2.0, gt=0.0, le=60.0)
     dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
     catch_timeout_s: float = Field(3.0, gt=0.0, le=60.0)

@@ -33,11 +33,19 @@ from tests.conftest import REPO, LauncherProc, free_port
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
+#: the drone arrives at once (as in test_mission_repeat_graph): Prey ~6 s sooner
+FAST_ARRIVAL = ("--set", "drone_sim.drone.waypoints=[[0, 1.0, 0.05, 0.5], [3, 0.76, 0.0, 0.45]]")
+#: and a 5 s return flight after a release (the default's is ~12 s)
+FAST_RETURN = ("--set", "drone_sim.flight.out_s=1.5", "--set", "drone_sim.flight.via_s=1.5",
+               "--set", "drone_sim.flight.in_s=2.0")
+
+
 def _launch(launcher_proc: list[LauncherProc], rec: Path, *extra: str) -> LauncherProc:
     """The default graph on its own ports, recorded to ``rec``."""
     udp = free_port()
     lp = LauncherProc(
-        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec), *extra,
+        str(REPO / "graph.yaml"), "--duration", "120", "--record", str(rec), *FAST_ARRIVAL,
+        *extra,
         "--listen", f"tcp/127.0.0.1:{free_port()}", "--status-period", "5",
         "--set", f"fri.port={udp}", "--set", f"krc_sim.remote_port={udp}",
         "--set", f"fri.shm_name=duav_fri_rj_{udp}",
@@ -106,7 +114,7 @@ def test_strategy_killed_holding_a_caught_drone_keeps_it_and_the_mission_goes_on
     from schemas import GrabberCommand, SimDrone
 
     rec = tmp_path / "mission.mcap"
-    lp = _launch(launcher_proc, rec, "--repeat", "2")
+    lp = _launch(launcher_proc, rec, "--repeat", "2", *FAST_RETURN)
     lp.wait_for("holding the drone", timeout=120)
     t_kill = _kill(lp, "strategy")
     code = lp.wait(timeout=150)

@@ -136,12 +136,13 @@ def test_an_old_estimate_cannot_make_a_grab_look_certain() -> None:
     assert fresh.ok
     assert fresh.sigma_pos_m - math.sqrt(3) * 0.001 < 1e-5  # + 0.01 mm at most
     old = c.grab_prediction(t0 + 300_000_000, g_T_h, t0 + 300_000_000, np.zeros(3), None)
-    assert old.pos_err_m < 1e-9 and not old.ok  # a perfect mean, but 11 mm of doubt
-    assert old.sigma_pos_m >= 0.5 * cfg.grab_accel_mps2 * 0.3**2 >= 0.011
-    # 0.1 s late on a loaded machine (the drone's true unmodelled acceleration: 0.03 m/s^2
-    # RMS): a grab, where the floor of 1 m/s^2 refused it ("1.5 mm + 2.5 x 4.4 mm")
-    late = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3), None)
-    assert late.ok and late.sigma_pos_m < 0.0025
+    assert old.pos_err_m < 1e-9 and not old.ok  # a perfect mean, but 45 mm of doubt
+    assert old.sigma_pos_m >= 0.5 * 1.0 * 0.3**2
+    # with a lower floor (0.25 m/s^2, tried on the graph and not kept) still refused
+    c25, _ = _planner(StrategyConfig(arm_sigma_m=0.0, arm_sigma_rad=0.0,
+                                     grab_accel_mps2=0.25), 0.001, np.zeros(3))
+    old25 = c25.grab_prediction(t0 + 300_000_000, g_T_h, t0 + 300_000_000, np.zeros(3), None)
+    assert not old25.ok and old25.sigma_pos_m >= 0.011
     # an oscillating drone's acceleration passes through zero; its RMS counts
     osc = c.grab_prediction(t0 + 100_000_000, g_T_h, t0 + 100_000_000, np.zeros(3),
                             np.zeros(3), 3.0)
@@ -170,4 +171,4 @@ def test_the_operator_measures_the_rms_of_an_oscillating_acceleration() -> None:
         op.on_estimate(t0 + k * 5_000_000, marker_pose(p), v, cov, True, 0.05)
     rms = math.sqrt(op._acc_ms)
     assert rms == pytest.approx(amp * w * w / math.sqrt(2), rel=0.2), rms
-    assert rms > StrategyConfig().grab_accel_mps2
+    assert rms > 0.25  # above a calm drone's floor: the oscillation's own size counts
