@@ -69,6 +69,10 @@ from schemas import DecodeError, Health, decode
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
+#: seconds the graph stays up after its mission completed (two strategy state periods)
+MISSION_LINGER_S = 1.0
+
+
 @dataclass
 class Proc:
     spec: NodeSpec
@@ -472,6 +476,10 @@ class Launcher:
                 done = len(self.progress.cycles.cycles)
                 if n and not self.args.keep_running and done >= n:
                     log(f"mission complete: {done} catch cycle(s) (caught and retreated)")
+                    # the graph stays up two state periods more: a launcher on another host
+                    # that lost the final state gets it again (re-published every 0.5 s)
+                    self.wake.clear()
+                    self.wake.wait(MISSION_LINGER_S)  # a node's exit ends it sooner
                     return
             if now >= next_status:
                 self._status()

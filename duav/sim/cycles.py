@@ -31,6 +31,7 @@ class CycleLog:
     _strategy: str = ""
     _last_end_s: float = 0.0
     _seen: set[int] = field(default_factory=set)
+    _closed: set[int] = field(default_factory=set)  # catch stamps that ended a cycle
     _attached: bool = False
 
     def on_state(self, t_s: float, strategy: str, reason: str, catch: dict[str, Any] | None,
@@ -53,8 +54,17 @@ class CycleLog:
                 new["truth_success"] = new["success"] and (
                     held if truth.get("grabber") else (held or pe <= GRAB_TOL_M))
             self.attempts.append(new)
-        if (strategy != self._strategy and self._strategy == "catch"
-                and strategy in ("idle", "spot") and "success" in reason):
+        # A cycle ends on the state after a believed catch: seen as the transition out of
+        # Catch, or -- where that transition was lost (a remote host's link; the state is
+        # re-published every state period with its reason and last catch) -- as the first
+        # state whose last catch is a success that has not ended a cycle yet.
+        done = strategy in ("idle", "spot") and "success" in reason and not (
+            isinstance(stamp, int) and stamp in self._closed)
+        seen_exit = strategy != self._strategy and self._strategy == "catch"
+        late = bool(catch and catch.get("success") and isinstance(stamp, int))
+        if done and (seen_exit or late):
+            if isinstance(stamp, int):
+                self._closed.add(stamp)
             in_cycle = [a for a in self.attempts if a["t_s"] >= self._last_end_s]
             for a in in_cycle:
                 a["cycle"] = len(self.cycles) + 1

@@ -70,3 +70,28 @@ def test_cycle_log_judges_a_grab_by_the_grabbers_physics() -> None:
         geo.on_state(1.0 + k, "catch", "", {"stamp_ns": k, "success": True, "reason": "g"},
                      {"attached": False, "grabber": False, "pos_err_m": pe})
     assert [a["truth_success"] for a in geo.attempts] == [True, False]
+
+
+def test_a_cycle_is_counted_when_the_transition_out_of_catch_was_lost() -> None:
+    """A launcher on another host gets the strategy's states over a link that can lose one:
+    the states after the catch re-published every state period (the same reason and last
+    catch) end the cycle once, whether or not the transition itself arrived."""
+    from duav.sim.cycles import CycleLog
+
+    ok = {"stamp_ns": 7, "success": True, "reason": "grabbed"}
+    log = CycleLog()
+    log.on_state(1.0, "prey", "attempt 1 of 5 failed, prey again", None)
+    # lost: prey -> catch, and catch -> idle; the periodic re-publication of idle arrives
+    for t in (4.0, 4.5, 5.0):
+        log.on_state(t, "idle", "catch success; retreat complete; holding", ok)
+    assert len(log.cycles) == 1 and log.catches == 1, (log.cycles, log.attempts)
+    # the same states seen normally: one cycle too
+    seen = CycleLog()
+    seen.on_state(1.0, "catch", "", ok)
+    for t in (4.0, 4.5, 5.0):
+        seen.on_state(t, "idle", "catch success; retreat complete; holding", ok)
+    assert len(seen.cycles) == 1
+    # after the release, Spot with the old (already counted) catch: no new cycle
+    seen.on_state(6.0, "spot", "released after 2 s", ok)
+    seen.on_state(7.0, "idle", "catch success; retreat complete; holding", ok)
+    assert len(seen.cycles) == 1
