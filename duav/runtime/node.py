@@ -168,6 +168,24 @@ class _Input:
                 self.tokens += 1
         return wake
 
+    def shed_bulk(self) -> int:
+        """Drop every queued payload of at least ``bulk_bytes`` (none without it), counted as
+        shed overflow; the small ones stay, in order.  Returns how many were dropped."""
+        if self.bulk_bytes is None:
+            return 0
+        big = self.bulk_bytes
+        with self.lock:
+            keep = collections.deque(it for it in self.pending if len(it[0]) < big)
+            n = len(self.pending) - len(keep)
+            if n:
+                self.pending = keep
+                self.pending_bytes = sum(len(it[0]) for it in keep)
+                self.drops += n
+                self.dropped_since += n
+                self.overflow += n
+                self.shed += n
+        return n
+
     def pop(self) -> tuple[tuple[bytes, int, str] | None, int]:
         """``(oldest item or None, drops since the previous pop)``; spends one token."""
         with self.lock:
@@ -788,8 +806,21 @@ class Node:
             query.drop()
 
     def _drain(self, deadline: float) -> None:
-        """Dispatch the messages that already arrived (bounded by ``deadline``)."""
+        """Dispatch the messages that already arrived (bounded by ``deadline``).  Past half
+        the time the bulk payloads still queued (``bulk_bytes``: camera frames) are shed, so
+        that every small message is dispatched in time (a recorder far behind at its stop
+        gave up with hundreds of small messages unrecorded behind its frames)."""
+        now = time.monotonic()
+        shed_at = now + 0.5 * max(deadline - now, 0.0)
+        shed = False
         while time.monotonic() < deadline:
+            if not shed and time.monotonic() >= shed_at:
+                shed = True
+                n = sum(inp.shed_bulk() for inp in self._inputs.values())
+                if n:
+                    self.count("shed_at_stop", n)
+                    print(f"[{self.id}] stop: {n} bulk message(s) shed to drain the small "
+                          "ones in time", flush=True)
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
