@@ -806,12 +806,14 @@ class Node:
             query.drop()
 
     def _drain(self, deadline: float) -> None:
-        """Dispatch the messages that already arrived (bounded by ``deadline``).  Past half
-        the time the bulk payloads still queued (``bulk_bytes``: camera frames) are shed, so
-        that every small message is dispatched in time (a recorder far behind at its stop
-        gave up with hundreds of small messages unrecorded behind its frames)."""
+        """Dispatch the messages that already arrived (bounded by ``deadline``).  In the last
+        quarter of the time (at least 1 s, at most half) the bulk payloads still queued
+        (``bulk_bytes``: camera frames, ~7 ms each to record) are shed, so that every small
+        message (~50 us) is dispatched in time (a recorder far behind at its stop gave up
+        with hundreds of small messages unrecorded behind its frames)."""
         now = time.monotonic()
-        shed_at = now + 0.5 * max(deadline - now, 0.0)
+        total = max(deadline - now, 0.0)
+        shed_at = deadline - min(0.5 * total, max(1.0, 0.25 * total))
         shed = False
         while time.monotonic() < deadline:
             if not shed and time.monotonic() >= shed_at:

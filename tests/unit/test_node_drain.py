@@ -1,5 +1,6 @@
 """A node's drain at its stop: the messages that already arrived are dispatched within the
-drain's time; past half of it the camera frames still queued are shed, so every small
+drain's time; in its last quarter (at least 1 s, at most half) the camera frames still
+queued are shed, so every small
 message is dispatched (a recorder far behind at its stop gave up with hundreds of small
 messages unrecorded behind its frames).  A real session on loopback."""
 
@@ -57,7 +58,7 @@ def _queue(node: _Slow, n: int, bulk: int | None) -> tuple[list[bytes], list[byt
     return small, frames
 
 
-def test_a_drain_past_half_its_time_sheds_frames_and_keeps_every_small_message() -> None:
+def test_a_drain_near_its_end_sheds_frames_and_keeps_every_small_message() -> None:
     node, s = _node()
     try:
         small, frames = _queue(node, 400, BULK)  # 100 frames: 2 s of work, 0.5 s to drain
