@@ -283,7 +283,8 @@ class StrategyConfig(BaseModel):
     #: estimator (the IMU's simulator killed at the grab: 0.3 s, 45 mm) cannot make a grab
     #: look certain.  The floor is 30x the default drone's measured 0.03 m/s^2 RMS, and on a
     #: loaded machine it refuses grabs whose estimate reached the strategy 0.1 s late; 0.25
-    #: was tried and not kept (docs/reliability.md, "The grab's acceleration floor")
+    #: was tried and not kept (docs/reliability.md, "Why grabs are aborted on a loaded
+    #: machine, and the grab's acceleration floor")
     grab_accel_mps2: float = Field(1.0, ge=0.0, le=50.0)
     accel_rms_tau_s: float = Field(2.0, gt=0.0, le=60.0)
     dock_standoff_m: float = Field(0.0, ge=-0.1, le=0.2)
