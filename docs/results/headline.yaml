@@ -59,14 +59,14 @@
            f1: windows.11._memory.fusion.anon_mean_mb, l0: windows.1.loadavg_1m, l1: windows.9.loadavg_1m}
   figure: "{caught}/{n} attempts caught against truth ({pct:.1f} %), cycle p50 {cyc:.1f} s; FRI misses against the floor of each window: no trend (S = {rs}, p = {rp:.2f}); **lost: {shed} of {pub} camera frames shed** (goal nothing lost: not met — the recorder's nice -10 did not count against other sessions under autogroup; fixed since, see docs/reliability.md); own memory: **vision growing**, {vs:.2f} MB/min (p = {vp:.3f}; {v0:.0f} → {v1:.0f} MB, slowing; goal not met), fusion {fs:.3f} MB/min ({f0:.1f} → {f1:.1f} MB: flat over the hour), the others ≤ 0.02 except the recorder (0.09, p = 0.08); load {l0:.0f}–{l1:.0f}"
   command: python -m duav.bench soak --minutes 60 --out docs/results
-- what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth (measured before the grab margin went from 2σ to 2.5σ)
-  record: docking-20261216T131410Z.json
+- what: catch a gusting hover (1 cm RMS), in-process on a simulated clock, judged against truth (the 2.5σ grab margin)
+  record: docking-20261217T132326Z.json
   values: {ours: rows.0.success_%, thesis: rows.1.success_%, n: rows.0.runs, err: rows.0.grab_err_mm_p50,
            emax: rows.0.grab_err_mm_max, s0: catch.seeds.0}
   figure: "{ours:.0f} % of {n} seeded missions (grab error p50 {err:.1f} mm, max {emax:.1f} mm) vs {thesis:.0f} % for the thesis's saved-pose rule; seeds {s0}+ (disjoint from development)"
   command: python -m duav.bench docking --runs 10 --cond-runs 10 --cond-baseline-runs 5 --graph-runs 0 --jobs 2
-- what: the issue-11 conditions (moving drone 8 cm RMS, gusts 4 cm, Y move in Prey with yaw, camera 50/400 ms ±30 ms, 2 s occlusion in the thesis Y move), in-process (measured before the grab margin went from 2σ to 2.5σ; the real-graph resilience rows are on the current margin)
-  record: docking-20261216T131410Z.json
+- what: the issue-11 conditions (moving drone 8 cm RMS, gusts 4 cm, Y move in Prey with yaw, camera 50/400 ms ±30 ms, 2 s occlusion in the thesis Y move), in-process, the 2.5σ grab margin (on a loaded machine the real graph aborts more grabs, see docs/reliability.md)
+  record: docking-20261217T132326Z.json
   values: {a: rows.2.success_%, b: rows.4.success_%, c: rows.6.success_%, d: rows.8.success_%, e: rows.10.success_%,
            f: rows.12.success_%, g: rows.14.success_%, fb: rows.13.success_%, rb: rows.5.success_%,
            re: rows.14.reacq_3s_%, n: rows.2.runs, s0: conditions.seeds.first,
