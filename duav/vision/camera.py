@@ -58,6 +58,8 @@ class CameraModel:
         dist.setflags(write=False)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "dist", dist)
+        # K and dist are read-only: whether there is distortion is known once
+        object.__setattr__(self, "_has_distortion", bool(np.any(dist != 0.0)))
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -83,7 +85,7 @@ class CameraModel:
 
     @property
     def has_distortion(self) -> bool:
-        return bool(np.any(self.dist != 0.0))
+        return self._has_distortion
 
     # ------------------------------------------------------------------ projection
     def project(self, p_c: np.ndarray, distort: bool = True) -> np.ndarray:

@@ -132,54 +132,89 @@ def _retract(T: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return out
 
 
+def _augmented_jacobian(c_T_m: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
+                        skew_t: np.ndarray, w2: np.ndarray | None) -> np.ndarray:
+    """(2N, 7) ``[J | r]``: :func:`residual_and_jacobian`'s Jacobian and residual side by side
+    (rows scaled by ``w2`` (2N,) when given), so that one product ``M = A^T A`` holds the
+    normal matrix ``M[:6, :6]``, the gradient ``M[:6, 6]`` and the cost ``M[6, 6]``."""
+    R = c_T_m[:3, :3]
+    p_c = p_m @ R.T + c_T_m[:3, 3]
+    iz = 1.0 / p_c[:, 2:3]  # (N, 1)
+    q = p_c[:, :2] * iz  # (N, 2): x/z, y/z
+    f = (K[0, 0], K[1, 1])
+    out = np.empty((len(p_m), 2, 7))
+    a = out[:, :, 3:6]
+    np.multiply(R[:2][None, :, :] - q[:, :, None] * R[2][None, None, :],
+                (iz * f)[:, :, None], out=a)
+    np.matmul(a, skew_t, out=out[:, :, :3])
+    out[:, :, 6] = q * f + (K[0, 2], K[1, 2]) - uv
+    out = out.reshape(-1, 7)
+    if w2 is not None:
+        out *= w2[:, None]
+    return out
+
+
 def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray,
               max_iter: int = 30, tol: float = 1e-9, step_tol: float = 1e-8,
               weights: np.ndarray | None = None) -> PoseFit:
     """Levenberg-Marquardt on the reprojection error (right-perturbation updates on SE(3)).
 
-    ``weights`` (N,): each point's residual is scaled by it (1 / its sigma) in the cost; the
-    returned residual and Jacobian are unweighted.
+    Parameters
+    ----------
+    c_T_m0 : (4, 4) initial pose.
+    p_m : (N, 3) model points; uv : (N, 2) their ideal pixel measurements; K : (3, 3).
+    max_iter : at most this many iterations.
+    tol : converged when an accepted step lowers the cost by at most this x the cost, or when
+        the next (nearly undamped) step is predicted to: that step is then not taken (it would
+        move the points by ~sqrt(tol) of the residual RMS).
+    step_tol : converged when the step's norm is below this.
+    weights : (N,) each point's residual is scaled by it (1 / its sigma) in the cost; the
+        returned residual and Jacobian are unweighted.
+
+    Returns
+    -------
+    PoseFit
+
+    The normal matrix, gradient and cost come from one product of the augmented Jacobian
+    ``[J | r]`` (:func:`_augmented_jacobian`).
     """
     T = np.array(c_T_m0, dtype=float)
-    S = _skew_t(np.asarray(p_m, float))
+    p_m = np.asarray(p_m, float)
+    S = _skew_t(p_m)
     w2 = None if weights is None else np.repeat(np.asarray(weights, float), 2)
-    w2c = None if w2 is None else w2[:, None]
-
-    def rj(T_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r_, J_ = residual_and_jacobian(T_, p_m, uv, K, S)
-        if w2 is not None:
-            r_ *= w2
-            J_ *= w2c
-        return r_, J_
-
-    r, J = rj(T)
-    cost = float(r @ r)
+    A = _augmented_jacobian(T, p_m, uv, K, S, w2)
+    M = A.T @ A
+    cost = float(M[6, 6])
     lam = 1e-3
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        Jt = J.T
-        H = Jt @ J
-        g = Jt @ r
-        A = H.copy()
-        A.flat[::7] += lam * (H.flat[::7] + 1e-12)
+        H = M[:6, :6].copy()
+        g = M[:6, 6]
+        d = H.flat[::7].copy()
+        H.flat[::7] += lam * (d + 1e-12)
         # 6 x 6: numpy's LAPACK call costs more than the work
-        ok, dx = cv2.solve(A, -g[:, None], flags=cv2.DECOMP_LU)
-        if not ok or not np.all(np.isfinite(dx)):
-            break
+        ok, dx = cv2.solve(H, -g[:, None], flags=cv2.DECOMP_LU)
         dx = dx.ravel()
-        step2 = float(dx @ dx)
-        if step2 < step_tol ** 2:
+        if not ok or not np.isfinite(dx).all():
+            break
+        if float(dx @ dx) < step_tol ** 2:
+            converged = True
+            break
+        if lam <= 1e-3 and -float(g @ dx) <= tol * max(cost, 1e-12):
+            # a nearly Gauss-Newton step predicted to lower the cost by less than tol: the
+            # accepted step before it was the last that mattered
             converged = True
             break
         T_new = _retract(T, dx)
         if T_new[2, 3] <= 0:
             lam *= 10.0
             continue
-        r_new, J_new = rj(T_new)
-        cost_new = float(r_new @ r_new)
+        A_new = _augmented_jacobian(T_new, p_m, uv, K, S, w2)
+        M_new = A_new.T @ A_new
+        cost_new = float(M_new[6, 6])
         if cost_new <= cost:
-            T, r, J = T_new, r_new, J_new
+            T, A, M = T_new, A_new, M_new
             done = cost - cost_new <= tol * max(cost, 1e-12)
             cost = cost_new
             lam = max(lam / 10.0, 1e-9)
@@ -191,8 +226,10 @@ def refine_lm(c_T_m0: np.ndarray, p_m: np.ndarray, uv: np.ndarray, K: np.ndarray
             if lam > 1e6:
                 converged = True  # no descent possible: at a minimum to numerical precision
                 break
-    if w2 is not None:
-        r, J = r / w2, J / w2c
+    if w2 is None:
+        r, J = A[:, 6].copy(), A[:, :6].copy()
+    else:
+        r, J = A[:, 6] / w2, A[:, :6] / w2[:, None]
     return PoseFit(T, r, J, it, converged)
 
 
@@ -223,16 +260,22 @@ def covariance_image_noise(J: np.ndarray, sigma_px: np.ndarray, sigma_common_px:
     ok, Hi = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
     if not ok:
         Hi = np.linalg.pinv(H)
-    A = Hi @ JW.T  # (6, 2N)
-    cov = (A * s2) @ A.T
+    # A S_own A^T with A = H^-1 J^T W and W = S_own^-1 is H^-1 itself; the shared shift and
+    # scale modes are low-rank: J^T W times each mode (2N,), then H^-1, in one product
+    modes = np.empty((6, 3))
+    m = 0
     if sigma_common_px > 0:
-        AU = np.stack([A[:, 0::2].sum(axis=1), A[:, 1::2].sum(axis=1)], axis=1)  # (6, 2)
-        cov = cov + sigma_common_px ** 2 * (AU @ AU.T)
+        modes[:, :2] = JW.reshape(-1, 2, 6).sum(axis=0).T * sigma_common_px  # x, y shifts
+        m = 2
     if sigma_scale_px > 0 and uv is not None:
         q = np.asarray(uv, float) - np.mean(uv, axis=0)
         q = q / max(math.sqrt(float(np.mean(np.sum(q * q, axis=1)))), 1e-9)
-        AV = A @ q.ravel()  # (6,)
-        cov = cov + sigma_scale_px ** 2 * np.outer(AV, AV)
+        modes[:, m] = (JW.T @ q.ravel()) * sigma_scale_px
+        m += 1
+    cov = Hi
+    if m:
+        B = Hi @ modes[:, :m]  # (6, m)
+        cov = cov + B @ B.T
     return 0.5 * (cov + cov.T)
 
 
