@@ -338,11 +338,11 @@ def _luma_f(v: np.ndarray) -> np.ndarray:
 
 def _median(x: np.ndarray) -> float:
     """Median of a small 1-D array (``np.median`` without its overhead; identical values)."""
-    v = np.sort(np.asarray(x, float).ravel())
+    v = sorted(np.asarray(x, float).ravel().tolist())
     n = len(v)
     if n == 0:
         return math.nan
-    return float(v[n // 2]) if n % 2 else 0.5 * float(v[n // 2 - 1] + v[n // 2])
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
 
 def _moved(T0: np.ndarray, T1: np.ndarray, rot_rad: float = 2e-3, rel_t: float = 2e-3) -> bool:
@@ -712,8 +712,45 @@ def _coverage_centroid(aid: np.ndarray, axs: np.ndarray, ays: np.ndarray, sig: n
 _CHROMA_TOLS = (0.025, 0.035)
 
 
+class _PairTables(NamedTuple):
+    """Pairwise tables of k dots that every chromaticity tolerance of :func:`_grow_groups`
+    shares: ``d`` (k, k) centre distances [px], ``near`` (k, k) sizes within 1.6x and closer
+    than 24 dot radii, ``chroma`` (k, k) chromaticity distances of the plate colour around."""
+
+    d: np.ndarray
+    near: np.ndarray
+    chroma: np.ndarray
+
+
+def _pair_tables(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray) -> _PairTables:
+    """:class:`_PairTables` of dots ``c`` (k, 2) px, major semi-axes ``r`` (k,), ``ring_bgr``
+    (k, 3)."""
+    dx, dy = c[:, 0, None] - c[None, :, 0], c[:, 1, None] - c[None, :, 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    rmax = np.maximum(r[:, None], r[None])
+    near = (rmax < 1.6 * np.minimum(r[:, None], r[None])) & (d < 24.0 * rmax)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    ch = chrom[:, None] - chrom[None]
+    return _PairTables(d, near, np.sqrt((ch * ch).sum(axis=2)))
+
+
+def _clique_core(adj: np.ndarray, n: int) -> np.ndarray:
+    """(k,) the (n-1)-core of the graph ``adj`` (k, k) bool (diagonal ignored): the vertices
+    left when those with fewer than n - 1 neighbours among the rest are dropped, again and
+    again. Every n-clique lies inside it."""
+    a = adj.copy()
+    np.fill_diagonal(a, False)
+    keep = np.ones(len(a), bool)
+    while True:
+        new = keep & (np.count_nonzero(a & keep[None, :], axis=1) >= n - 1)
+        if np.array_equal(new, keep):
+            return keep
+        keep = new
+
+
 def _grow_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int,
-                 chroma_tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 chroma_tol: float, tables: _PairTables | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Groups of ``n`` alike dots grown from every dot, two ways.
 
     Two dots are alike when their sizes differ by < 1.6x, the chromaticities of the plate colour
@@ -721,49 +758,59 @@ def _grow_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int,
     diagonal is 19).  From each dot, grown by the nearest alike dot (to the seed, or to the
     whole group) that is alike to every one chosen, up to ``n``.
 
+    ``tables``: :func:`_pair_tables` of the same dots (made here when None).
+
     Returns
     -------
     d : (k, k) distances between the centres [px]
     chosen : (2, k, n) members grown from each dot (``[0]`` nearest to the seed first, ``[1]``
-        nearest to the whole group chosen so far: the most compact cluster)
+        nearest to the whole group chosen so far: the most compact cluster); rows of seeds that
+        cannot grow a group hold only the seed
     valid : (2, k) the growth found ``n`` members
+
+    The members of a grown group are alike in pairs (an n-clique of the alike graph), so only
+    seeds in the graph's (n-1)-core (:func:`_clique_core`) can grow one: the growth runs from
+    those alone (a clutter region's ~90 dots: a handful), the others are not valid.
     """
-    k = len(c)
-    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
-    d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    rmax = np.maximum(r[:, None], r[None])
-    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
-             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
-             & (d < 24.0 * rmax))
-    ar = np.arange(k)
-    chosen = np.empty((2, k, n), np.int64)
-    valid = np.ones((2, k), bool)
+    t = _pair_tables(c, r, ring_bgr) if tables is None else tables
+    d = t.d
+    k = len(d)
+    alike = t.near & (t.chroma < chroma_tol)
+    chosen = np.repeat(np.arange(k)[None, :, None], n, axis=2).repeat(2, axis=0)
+    valid = np.zeros((2, k), bool)
+    seeds = np.flatnonzero(_clique_core(alike, n))
+    if seeds.size == 0:
+        return d, chosen, valid
+    ar = np.arange(seeds.size)
     for m, grow in enumerate(("seed", "group")):  # all seeds at once
-        free = alike.copy()
-        free[ar, ar] = False
-        cost = d.copy()
-        chosen[m, :, 0] = ar
+        free = alike[seeds]
+        free[ar, seeds] = False
+        cost = d[seeds]
+        ok = np.ones(seeds.size, bool)
         for step in range(1, n):
-            valid[m] &= free.any(axis=1)
+            ok &= free.any(axis=1)
             j = np.argmin(np.where(free, cost, np.inf), axis=1)
-            chosen[m, :, step] = j
+            chosen[m, seeds, step] = j
             free &= alike[j]
             free[ar, j] = False
             if grow == "group":
-                cost += d[j]
+                cost = cost + d[j]
+        valid[m, seeds] = ok
     return d, chosen, valid
 
 
 def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
-                chroma_tol: float = 0.025) -> list[np.ndarray]:
+                chroma_tol: float = 0.025, tables: _PairTables | None = None
+                ) -> list[np.ndarray]:
     """Candidate marker dot sets among ``k > n`` dots, most compact first (the distinct
     groups of :func:`_grow_groups`).
 
     Parameters
     ----------
     c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+    tables : :func:`_pair_tables` of the same dots, or None.
     """
-    d, chosen, valid = _grow_groups(c, r, ring_bgr, n, chroma_tol)
+    d, chosen, valid = _grow_groups(c, r, ring_bgr, n, chroma_tol, tables)
     # the distinct groups (sorted members) in the order seed 0 "seed", seed 0 "group", seed 1
     # ...; most compact first (a stable sort: ties keep that order)
     cand = np.sort(chosen.transpose(1, 0, 2)[valid.T], axis=1)  # (G, n)
@@ -919,8 +966,14 @@ class MarkerPipeline:
         T1, T0 = self._last_T, self._prev_T
         if T1 is None or T0 is None:
             return T1
-        Tp = T1 @ (np.linalg.inv(T0) @ T1)
-        return Tp if np.all(np.isfinite(Tp)) and Tp[2, 3] > 0 else T1
+        # T0^-1 of a rigid transform in closed form (R^T, -R^T t)
+        R0t = T0[:3, :3].T
+        D = R0t @ T1[:3, :3]
+        Tp = np.empty((4, 4))
+        Tp[:3, :3] = T1[:3, :3] @ D
+        Tp[:3, 3] = T1[:3, :3] @ (R0t @ (T1[:3, 3] - T0[:3, 3])) + T1[:3, 3]
+        Tp[3] = (0.0, 0.0, 0.0, 1.0)
+        return Tp if np.isfinite(Tp).all() and Tp[2, 3] > 0 else T1
 
     def predicted_roi(self) -> tuple[int, int, int, int] | None:
         """Region (x, y, w, h) the next frame will be searched in, or None (full frame)."""
@@ -1357,9 +1410,10 @@ class MarkerPipeline:
         first (clutter of a close colour), then the lenient one's."""
         subsets: list[np.ndarray] = []
         seen: set[tuple[int, ...]] = set()
+        tables = _pair_tables(c, r, ring_bgr)  # shared by both tolerances
         for tol in _CHROMA_TOLS:
             for g in _dot_groups(c, r, ring_bgr, self.marker.n_dots, self.config.max_dot_groups,
-                                 tol):
+                                 tol, tables):
                 if tuple(g) not in seen:
                     seen.add(tuple(g))
                     subsets.append(g)
@@ -1726,25 +1780,20 @@ class MarkerPipeline:
     def _disc_centroid_offset(self, c_T_m: np.ndarray) -> np.ndarray | None:
         """(N, 2) area centroid of each dot's projected disc minus the projection of its centre
         (ideal px) at ``c_T_m``; None if a dot is behind the camera."""
-        ol = self._dot_outline_m  # (N, M, 3)
-        N, M = ol.shape[:2]
+        N, M = self._dot_outline_m.shape[:2]
         # the outlines and the centres in one transform: (N * M + N, 3)
         p_c = self._outline_and_centres_m @ c_T_m[:3, :3].T + c_T_m[:3, 3]
-        z = p_c[:, 2]
+        z = p_c[:, 2:3]
         if z.min() <= 1e-3:
             return None
-        K = self._K
-        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / z + K[0, 2]
-        v = K[1, 1] * p_c[:, 1] / z + K[1, 2]
-        x = u[:N * M].reshape(N, M) - u[N * M:, None]  # relative to the centre (precision)
-        y = v[:N * M].reshape(N, M) - v[N * M:, None]
-        x1, y1 = x[:, self._next_outline], y[:, self._next_outline]
-        cr = x * y1 - x1 * y
+        uv = (p_c @ self._K[:2].T) / z  # (N * M + N, 2) ideal px
+        xy = uv[:N * M].reshape(N, M, 2) - uv[N * M:, None, :]  # relative to the centre
+        xy1 = xy[:, self._next_outline]
+        cr = xy[..., 0] * xy1[..., 1] - xy1[..., 0] * xy[..., 1]  # (N, M)
         A = cr.sum(axis=1)
         if np.abs(A).min() < 1e-9:
             return None
-        return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
-            / (3.0 * A[:, None])
+        return ((xy + xy1) * cr[..., None]).sum(axis=1) / (3.0 * A[:, None])
 
     def _dot_noise(self, info: np.ndarray) -> np.ndarray:
         """(N,) the a-priori 1-sigma image noise per coordinate of each dot centre [px], from

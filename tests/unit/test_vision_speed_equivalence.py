@@ -126,6 +126,60 @@ def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypat
     assert sum(r.c_T_m is None for r in got) >= 3
 
 
+def _grow_groups_every_seed(c, r, ring_bgr, n, chroma_tol):
+    """The growth before the (n-1)-core cut: from every dot, all seeds at once."""
+    k = len(c)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    rmax = np.maximum(r[:, None], r[None])
+    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
+             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
+             & (d < 24.0 * rmax))
+    ar = np.arange(k)
+    chosen = np.empty((2, k, n), np.int64)
+    valid = np.ones((2, k), bool)
+    for m, grow in enumerate(("seed", "group")):
+        free = alike.copy()
+        free[ar, ar] = False
+        cost = d.copy()
+        chosen[m, :, 0] = ar
+        for step in range(1, n):
+            valid[m] &= free.any(axis=1)
+            j = np.argmin(np.where(free, cost, np.inf), axis=1)
+            chosen[m, :, step] = j
+            free &= alike[j]
+            free[ar, j] = False
+            if grow == "group":
+                cost += d[j]
+    return d, chosen, valid
+
+
+@pytest.mark.parametrize("seed", [6, 7])
+def test_growth_from_the_core_is_the_growth_from_every_seed(seed):
+    """Growing groups only from the alike graph's (n-1)-core seeds (a clutter region's other
+    seeds cannot grow n mutually alike members) finds the same valid groups, member by member,
+    and the same distances, as growing from every seed; shared pair tables change nothing."""
+    rng = np.random.default_rng(seed)
+    n_valid = n_cut = 0
+    for trial in range(80):
+        k = int(rng.integers(9, 100))
+        c = rng.uniform(0, rng.uniform(60, 1200), (k, 2))
+        r = rng.uniform(2, rng.uniform(2.5, 12), k)
+        ring = rng.uniform(50, 255, (k, 3)) if trial % 3 else np.ones((k, 3))
+        tables = detector._pair_tables(c, r, ring)
+        for tol in (0.025, 0.035, math.inf):
+            d0, ch0, v0 = _grow_groups_every_seed(c, r, ring, 8, tol)
+            for t in (None, tables):
+                d1, ch1, v1 = detector._grow_groups(c, r, ring, 8, tol, t)
+                np.testing.assert_allclose(d1, d0, rtol=0, atol=1e-12)
+                np.testing.assert_array_equal(v1, v0)
+                np.testing.assert_array_equal(ch1[v1], ch0[v0])
+            n_valid += int(v0.sum())
+            alike = tables.near & (tables.chroma < tol)
+            n_cut += int(k - detector._clique_core(alike, 8).sum())
+    assert n_valid > 100 and n_cut > 100  # groups form, and the core cut drops seeds
+
+
 def _dot_groups_loop(c, r, ring_bgr, n, max_groups, chroma_tol):
     """The per-seed loop _dot_groups used to pick the distinct groups (the growth shared)."""
     k = len(c)
