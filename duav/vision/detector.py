@@ -589,6 +589,27 @@ _FEW_BLOBS = 12
 _WINDOW_COST_PX = 4000
 
 
+#: the windowed measurement stacks its blobs' windows into one image (a vertical strip) when
+#: that image has at most this many times their pixels (else window by window)
+_STRIP_WASTE = 4.0
+
+
+def _strip_layout(boxes: np.ndarray, gap: int) -> tuple[list[int], int, int] | None:
+    """Where each of the windows ``boxes`` (m, 4) (x0, y0, x1, y1) goes in a vertical strip
+    (each at column 0, ``gap`` empty rows apart, in order): (first row of each, strip height,
+    strip width), or None when the strip would hold more than ``_STRIP_WASTE`` x the windows'
+    pixels (one wide window beside many small ones)."""
+    hs = boxes[:, 3] - boxes[:, 1]
+    ws = boxes[:, 2] - boxes[:, 0]
+    if len(boxes) == 0:
+        return None
+    rows = np.concatenate([[0], np.cumsum(hs + gap)[:-1]])
+    height, width = int(rows[-1] + hs[-1]), int(ws.max())
+    if width * height > _STRIP_WASTE * float(np.dot(hs, ws)) + 64:
+        return None
+    return rows.tolist(), height, width
+
+
 class _RingPrep:
     """What the ring and sub-pixel measurements of a crop's k blobs share.
 
@@ -634,15 +655,54 @@ class _RingPrep:
             keep = bid >= 0
             return self.bxs[keep], self.bys[keep], bid[keep]
         h, w = self.yel.shape
+        js = np.arange(len(st)) if sel is None else np.asarray(sel, np.int64)
+        x, y = st[js, 0], st[js, 1]
+        x0, y0 = np.maximum(0, x - 2), np.maximum(0, y - 2)
+        x1, y1 = np.minimum(w, x + st[js, 2] + 2), np.minimum(h, y + st[js, 3] + 2)
+        # the dilation's input: 2 px more
+        patch = np.stack([np.maximum(0, x0 - 2), np.maximum(0, y0 - 2), np.minimum(w, x1 + 2),
+                          np.minimum(h, y1 + 2)], axis=1)
+        lay = _strip_layout(patch, 2)
+        if lay is None:
+            return self._border_by_window(js, x0, y0, x1, y1, patch)
+        # every blob's dilation input stacked in one strip, 2 zero rows apart (the dilation of a
+        # window's pixels sees only its own input, zeros past the crop's edge, as one by one):
+        # one dilation, one comparison; the strip's row-major order is blob by blob, each
+        # blob's window row-major -- the window-by-window order
+        rows, sh, sw = lay
+        ids_s = np.zeros((sh, sw), np.uint16)
+        yel_s = np.full((sh, sw), 255, np.uint8)
+        win_s = np.zeros((sh, sw), np.uint16)  # window t's pixels: t + 1
+        lab_s = np.zeros((sh, sw), np.uint16)  # window t's pixels: its blob's label
+        idimg, yel = self.idimg, self.yel
+        for t, (j, r0, (u0, v0, u1, v1), a0, b0, a1, b1) in enumerate(zip(
+                js.tolist(), rows, patch.tolist(), x0.tolist(), y0.tolist(), x1.tolist(),
+                y1.tolist(), strict=True)):
+            ids_s[r0:r0 + v1 - v0, :u1 - u0] = idimg[v0:v1, u0:u1]
+            yel_s[r0:r0 + v1 - v0, :u1 - u0] = yel[v0:v1, u0:u1]
+            win_s[r0 + b0 - v0:r0 + b1 - v0, a0 - u0:a1 - u0] = t + 1
+            lab_s[r0 + b0 - v0:r0 + b1 - v0, a0 - u0:a1 - u0] = j + 1
+        hit = cv2.compare(cv2.dilate(ids_s, _K5), lab_s, cv2.CMP_EQ)
+        cv2.bitwise_and(hit, cv2.compare(yel_s, 0, cv2.CMP_EQ), dst=hit)
+        cv2.bitwise_and(hit, cv2.compare(lab_s, 0, cv2.CMP_GT), dst=hit)
+        bx_, by_ = _nonzero_xy(hit)
+        t_ = win_s[by_, bx_].astype(np.int64) - 1
+        r_ = np.asarray(rows, np.int64)
+        return bx_ + patch[t_, 0], by_ - r_[t_] + patch[t_, 1], t_
+
+    def _border_by_window(self, js: np.ndarray, x0: np.ndarray, y0: np.ndarray,
+                          x1: np.ndarray, y1: np.ndarray, patch: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`border`'s windowed figures window by window (blobs ``js`` (m,), windows
+        ``x0, y0, x1, y1`` (m,), dilation inputs ``patch`` (m, 4))."""
         out: list[tuple[np.ndarray, np.ndarray]] = []
-        for j in (range(len(st)) if sel is None else sel.tolist()):
-            x, y, bw, bh = (int(v) for v in st[j])
-            x0, y0, x1, y1 = max(0, x - 2), max(0, y - 2), min(w, x + bw + 2), min(h, y + bh + 2)
-            u0, v0 = max(0, x0 - 2), max(0, y0 - 2)  # the dilation's input: 2 px more
-            dl = cv2.dilate(self.idimg[v0:min(h, y1 + 2), u0:min(w, x1 + 2)], _K5)
-            by_, bx_ = np.nonzero((dl[y0 - v0:y1 - v0, x0 - u0:x1 - u0] == j + 1)
-                                  & (self.yel[y0:y1, x0:x1] == 0))  # row-major, as crop-wide
-            out.append((bx_ + x0, by_ + y0))
+        for j, a0, b0, a1, b1, (u0, v0, u1, v1) in zip(
+                js.tolist(), x0.tolist(), y0.tolist(), x1.tolist(), y1.tolist(), patch.tolist(),
+                strict=True):
+            dl = cv2.dilate(self.idimg[v0:v1, u0:u1], _K5)
+            by_, bx_ = np.nonzero((dl[b0 - v0:b1 - v0, a0 - u0:a1 - u0] == j + 1)
+                                  & (self.yel[b0:b1, a0:a1] == 0))  # row-major, as crop-wide
+            out.append((bx_ + a0, by_ + b0))
         if not out:
             z = np.zeros(0, np.int64)
             return z, z, z
@@ -662,6 +722,29 @@ class _RingPrep:
                         np.minimum(clip[3], st[:, 1] + st[:, 3] + e)], axis=1)
         if self.windowed:
             yel, mag, sub = self.yel, self.mag, self.sub
+            lay = _strip_layout(win, 0)
+            if lay is not None:
+                # the windows stacked in one strip: the same exact sums from its integral images
+                rows, sh, sw = lay
+                yel_s = np.zeros((sh, sw), np.uint8)
+                mag_s = np.zeros((sh, sw), np.uint8)
+                sub_s = np.zeros((sh, sw, 3), np.uint8)
+                for r0, (x0, y0, x1, y1) in zip(rows, win.tolist(), strict=True):
+                    yel_s[r0:r0 + y1 - y0, :x1 - x0] = yel[y0:y1, x0:x1]
+                    mag_s[r0:r0 + y1 - y0, :x1 - x0] = mag[y0:y1, x0:x1]
+                    sub_s[r0:r0 + y1 - y0, :x1 - x0] = sub[y0:y1, x0:x1]
+                free = cv2.compare(yel_s, 0, cv2.CMP_EQ)
+                free01 = free & 1
+                ii = [cv2.integral(a, sdepth=cv2.CV_64F) for a in
+                      (free01, cv2.bitwise_and(mag_s, free01),
+                       cv2.bitwise_and(sub_s, sub_s, mask=free))]
+                r0 = np.asarray(rows, np.int64)
+                r1, c1 = r0 + win[:, 3] - win[:, 1], win[:, 2] - win[:, 0]
+
+                def strip_box(a: np.ndarray) -> np.ndarray:
+                    return a[r1, c1] - a[r0, c1] - a[r1, 0] + a[r0, 0]
+
+                return strip_box(ii[0]), strip_box(ii[1]), strip_box(ii[2])
             sums = np.zeros((len(area), 5))
             for i, (x0, y0, x1, y1) in enumerate(win.tolist()):
                 free = cv2.compare(yel[y0:y1, x0:x1], 0, cv2.CMP_EQ)

@@ -7,7 +7,8 @@ dot):
 * a region's rings and sub-pixel centres measured only for the blobs still in the running
   (and late for the large "other" blobs) against every blob measured
   (``MarkerPipeline._measure_all``), a large crop's blobs measured each in its own window
-  against crop-wide images and integral images (``_WINDOW_COST_PX``, ``_RingPrep``): the same
+  (their windows stacked in one strip image, or one by one: ``_strip_layout``) against
+  crop-wide images and integral images (``_WINDOW_COST_PX``, ``_RingPrep``): the same
   ok/refused decision, reason, dot count, search region, pose, covariance and per-dot info
   on every frame, and the same outcome (dot sets, other blobs, pool) of every region;
 * :func:`duav.vision.detector._dot_groups` (whole-array selection of the distinct groups)
@@ -99,7 +100,10 @@ def _same_regions(got: list, expected: list) -> None:
     assert n_others > 0  # the other blobs' sub-pixel centres are compared, not only dots
 
 
-def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypatch):
+@pytest.mark.parametrize("strip", [True, False])
+def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypatch, strip):
+    """``strip``: a windowed crop's blob windows stacked in one image (the default), else
+    measured window by window."""
     seqs = _frames(cam, marker)
     ref = MarkerPipeline(VisionConfig(), cam, marker)
     ref._measure_all = True
@@ -107,7 +111,17 @@ def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypat
         # crop-wide images, integral images past 12 blobs: the measurement before the change
         mp.setattr(detector, "_WINDOW_COST_PX", 10 ** 12)
         expected, reg_expected = _run(ref, seqs)
+    strips = []
+    layout = detector._strip_layout
+
+    def counted(boxes, gap):
+        out = layout(boxes, gap) if strip else None
+        strips.append(out is not None)
+        return out
+
+    monkeypatch.setattr(detector, "_strip_layout", counted)
     got, reg_got = _run(MarkerPipeline(VisionConfig(), cam, marker), seqs)
+    assert len(strips) > 0 and any(strips) == strip  # the windowed path ran, the chosen way
     _same_regions(reg_got, reg_expected)
     assert len(got) == len(expected) == sum(map(len, seqs))
     n_ok = 0
