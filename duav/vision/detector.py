@@ -589,8 +589,9 @@ _FEW_BLOBS = 12
 _WINDOW_COST_PX = 4000
 
 
-#: the windowed measurement stacks its blobs' windows into one image (a vertical strip) when
-#: that image has at most this many times their pixels (else window by window)
+#: the windowed measurement stacks its blobs' windows into one image (the borders' dilation
+#: inputs in a vertical strip, when that has at most this many times their pixels; the ring
+#: windows packed in shelves); <= 0: window by window
 _STRIP_WASTE = 4.0
 
 
@@ -598,16 +599,34 @@ def _strip_layout(boxes: np.ndarray, gap: int) -> tuple[list[int], int, int] | N
     """Where each of the windows ``boxes`` (m, 4) (x0, y0, x1, y1) goes in a vertical strip
     (each at column 0, ``gap`` empty rows apart, in order): (first row of each, strip height,
     strip width), or None when the strip would hold more than ``_STRIP_WASTE`` x the windows'
-    pixels (one wide window beside many small ones)."""
+    pixels (one wide window beside many small ones) or ``_STRIP_WASTE <= 0``."""
     hs = boxes[:, 3] - boxes[:, 1]
     ws = boxes[:, 2] - boxes[:, 0]
-    if len(boxes) == 0:
+    if len(boxes) == 0 or _STRIP_WASTE <= 0:
         return None
     rows = np.concatenate([[0], np.cumsum(hs + gap)[:-1]])
     height, width = int(rows[-1] + hs[-1]), int(ws.max())
     if width * height > _STRIP_WASTE * float(np.dot(hs, ws)) + 64:
         return None
     return rows.tolist(), height, width
+
+
+def _shelf_layout(boxes: np.ndarray) -> tuple[list[int], list[int], int, int]:
+    """Where each of the windows ``boxes`` (m, 4) (x0, y0, x1, y1) goes in one packed image
+    (shelves of windows side by side, tallest first): (first column, first row of each, image
+    height, image width). For sums over each window, which need no order."""
+    hs = (boxes[:, 3] - boxes[:, 1]).tolist()
+    ws = (boxes[:, 2] - boxes[:, 0]).tolist()
+    width = max(max(ws), int(1.2 * math.sqrt(sum(h * w for h, w in zip(hs, ws, strict=True)))))
+    cols, rows = [0] * len(hs), [0] * len(hs)
+    x = top = shelf = 0
+    for i in sorted(range(len(hs)), key=lambda i: -hs[i]):
+        if x + ws[i] > width:
+            x, top, shelf = 0, top + shelf, 0
+        cols[i], rows[i] = x, top
+        x += ws[i]
+        shelf = max(shelf, hs[i])
+    return cols, rows, top + shelf, width
 
 
 class _RingPrep:
@@ -722,29 +741,28 @@ class _RingPrep:
                         np.minimum(clip[3], st[:, 1] + st[:, 3] + e)], axis=1)
         if self.windowed:
             yel, mag, sub = self.yel, self.mag, self.sub
-            lay = _strip_layout(win, 0)
-            if lay is not None:
-                # the windows stacked in one strip: the same exact sums from its integral images
-                rows, sh, sw = lay
+            if len(win) and _STRIP_WASTE > 0:
+                # the windows packed into one image: the same exact sums from its integral
+                # images (int32: exact up to 8 M px of 255)
+                cols, rows, sh, sw = _shelf_layout(win)
                 yel_s = np.zeros((sh, sw), np.uint8)
                 mag_s = np.zeros((sh, sw), np.uint8)
                 sub_s = np.zeros((sh, sw, 3), np.uint8)
-                for r0, (x0, y0, x1, y1) in zip(rows, win.tolist(), strict=True):
-                    yel_s[r0:r0 + y1 - y0, :x1 - x0] = yel[y0:y1, x0:x1]
-                    mag_s[r0:r0 + y1 - y0, :x1 - x0] = mag[y0:y1, x0:x1]
-                    sub_s[r0:r0 + y1 - y0, :x1 - x0] = sub[y0:y1, x0:x1]
+                for c0, r0, (x0, y0, x1, y1) in zip(cols, rows, win.tolist(), strict=True):
+                    yel_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = yel[y0:y1, x0:x1]
+                    mag_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = mag[y0:y1, x0:x1]
+                    sub_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = sub[y0:y1, x0:x1]
                 free = cv2.compare(yel_s, 0, cv2.CMP_EQ)
-                free01 = free & 1
-                ii = [cv2.integral(a, sdepth=cv2.CV_64F) for a in
-                      (free01, cv2.bitwise_and(mag_s, free01),
-                       cv2.bitwise_and(sub_s, sub_s, mask=free))]
-                r0 = np.asarray(rows, np.int64)
-                r1, c1 = r0 + win[:, 3] - win[:, 1], win[:, 2] - win[:, 0]
+                free01 = cv2.bitwise_and(free, 1)
+                ii = [cv2.integral(a) for a in (free01, cv2.bitwise_and(mag_s, free01),
+                                                cv2.bitwise_and(sub_s, sub_s, mask=free))]
+                c0_, r0_ = np.asarray(cols, np.int64), np.asarray(rows, np.int64)
+                c1_, r1_ = c0_ + win[:, 2] - win[:, 0], r0_ + win[:, 3] - win[:, 1]
 
-                def strip_box(a: np.ndarray) -> np.ndarray:
-                    return a[r1, c1] - a[r0, c1] - a[r1, 0] + a[r0, 0]
+                def packed_box(a: np.ndarray) -> np.ndarray:
+                    return (a[r1_, c1_] - a[r0_, c1_] - a[r1_, c0_] + a[r0_, c0_]).astype(float)
 
-                return strip_box(ii[0]), strip_box(ii[1]), strip_box(ii[2])
+                return packed_box(ii[0]), packed_box(ii[1]), packed_box(ii[2])
             sums = np.zeros((len(area), 5))
             for i, (x0, y0, x1, y1) in enumerate(win.tolist()):
                 free = cv2.compare(yel[y0:y1, x0:x1], 0, cv2.CMP_EQ)

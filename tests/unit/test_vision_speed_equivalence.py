@@ -102,8 +102,8 @@ def _same_regions(got: list, expected: list) -> None:
 
 @pytest.mark.parametrize("strip", [True, False])
 def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypatch, strip):
-    """``strip``: a windowed crop's blob windows stacked in one image (the default), else
-    measured window by window."""
+    """``strip``: a windowed crop's blob windows stacked in one image (borders: a strip,
+    ring sums: shelves; the default), else measured window by window."""
     seqs = _frames(cam, marker)
     ref = MarkerPipeline(VisionConfig(), cam, marker)
     ref._measure_all = True
@@ -111,17 +111,25 @@ def test_faster_measurement_reports_what_the_full_one_did(cam, marker, monkeypat
         # crop-wide images, integral images past 12 blobs: the measurement before the change
         mp.setattr(detector, "_WINDOW_COST_PX", 10 ** 12)
         expected, reg_expected = _run(ref, seqs)
-    strips = []
-    layout = detector._strip_layout
+    strips, shelves = [], []
+    strip_layout, shelf_layout = detector._strip_layout, detector._shelf_layout
 
-    def counted(boxes, gap):
-        out = layout(boxes, gap) if strip else None
+    def counted_strip(boxes, gap):
+        out = strip_layout(boxes, gap)
         strips.append(out is not None)
         return out
 
-    monkeypatch.setattr(detector, "_strip_layout", counted)
+    def counted_shelf(boxes):
+        shelves.append(len(boxes))
+        return shelf_layout(boxes)
+
+    monkeypatch.setattr(detector, "_strip_layout", counted_strip)
+    monkeypatch.setattr(detector, "_shelf_layout", counted_shelf)
+    if not strip:
+        monkeypatch.setattr(detector, "_STRIP_WASTE", 0.0)
     got, reg_got = _run(MarkerPipeline(VisionConfig(), cam, marker), seqs)
-    assert len(strips) > 0 and any(strips) == strip  # the windowed path ran, the chosen way
+    # the windowed path ran, the chosen way
+    assert len(strips) > 0 and any(strips) == strip and bool(shelves) == strip
     _same_regions(reg_got, reg_expected)
     assert len(got) == len(expected) == sum(map(len, seqs))
     n_ok = 0
