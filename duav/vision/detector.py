@@ -430,7 +430,8 @@ def _blobs(yel: np.ndarray, labels: np.ndarray, n: int, cfg: VisionConfig,
     """Per-blob area and box from the yellow pixel list (sorted by label), and the dot tests."""
     xs, ys = _nonzero_xy(yel)
     lab = labels[ys, xs]
-    srt = np.argsort(lab, kind="stable")
+    # the same stable order; up to 65535 labels as uint16, which numpy sorts by radix
+    srt = np.argsort(lab.astype(np.uint16) if n <= 65535 else lab, kind="stable")
     xs, ys, lab = xs[srt], ys[srt], lab[srt]
     a = np.bincount(lab, minlength=n)[1:]
     starts = np.concatenate([[0], np.cumsum(a)[:-1]])
@@ -495,9 +496,10 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
     ``max_regions``), lazily: (0/255 mask of the region inside its bbox, bbox (x, y, w, h),
     area). The caller usually stops at the first (the marker).
 
-    Large crops: one labelling with stats, each region's mask compared inside its own bbox only
-    (a comparison over the whole crop per region cost more than the rest of the region's tests
-    in cluttered frames); small crops (ROI): plain labelling, cheaper there."""
+    Large crops: one labelling, each region's box from its outer border and its mask compared
+    inside that box only (a comparison over the whole crop per region cost more than the rest
+    of the region's tests in cluttered frames); small crops (ROI): plain labelling and pixel
+    counts, cheaper there."""
     if mask.size <= 200_000:  # small (ROI) crops: plain labelling is cheaper than with stats
         n, labels = _labels(mask)
         if n < 2:
@@ -511,18 +513,29 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
             x, y, w, h = cv2.boundingRect(comp)
             yield comp[y:y + h, x:x + w], (x, y, w, h), int(area[lab])
         return
-    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-        mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    # large crops: plain labelling (the stats variant costs 2.5x it) and each component's box
+    # from its outer border (one per 8-connected component, also inside another's hole); the
+    # pixel count by comparison inside the box, only where the box could hold min_area
+    n, labels = _labels(mask)
     if n < 2:
         return
-    area = stats[:, cv2.CC_STAT_AREA].copy()
-    area[0] = 0
-    for lab in np.argsort(-area, kind="stable")[:max_regions]:
-        if area[lab] < min_area or area[lab] == 0:
-            return
-        x, y, w, h = (int(v) for v in stats[lab, :4])
-        comp = cv2.compare(labels[y:y + h, x:x + w], int(lab), cv2.CMP_EQ)
-        yield comp, (x, y, w, h), int(area[lab])
+    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    found: list[tuple[int, int, np.ndarray, tuple[int, int, int, int]]] = []
+    for c, hh in zip(contours, hier[0], strict=True):
+        if hh[3] >= 0:  # a hole's border
+            continue
+        x, y, w, h = cv2.boundingRect(c)
+        if w * h < min_area:
+            continue
+        lab = int(labels[c[0, 0, 1], c[0, 0, 0]])
+        comp = cv2.compare(labels[y:y + h, x:x + w], lab, cv2.CMP_EQ)
+        a = cv2.countNonZero(comp)
+        if a >= min_area:
+            found.append((-a, lab, comp, (x, y, w, h)))
+    # largest first, ties by label (the order of a stable sort of the labels by area)
+    found.sort(key=lambda f: (f[0], f[1]))
+    for neg_a, _, comp, box in found[:max_regions]:
+        yield comp, box, -neg_a
 
 
 class _LazyPoints:
@@ -1478,7 +1491,10 @@ class MarkerPipeline:
         # reaches that test (most candidate sets in clutter are refused before it)
         big = np.flatnonzero(area >= cfg.dot_min_area_frac_of_median * _median(area[idx]))
         centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
-        pending = [np.setdiff1d(big, sel)]  # big blobs whose centres are moment centres yet
+        late = np.zeros(k, bool)
+        late[big] = True
+        late[sel] = False
+        pending = [np.flatnonzero(late)]  # big blobs whose centres are moment centres yet
 
         def resolved() -> np.ndarray:
             late, pending[0] = pending[0], pending[0][:0]

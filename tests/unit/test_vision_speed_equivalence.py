@@ -260,3 +260,61 @@ def test_component_at_is_the_labelled_component(seed=5):
             n_hit += 1
             np.testing.assert_array_equal(comp, np.where(lab == lab[y, x], 255, 0))
     assert n_hit > 60  # most draws land on a component
+
+
+def _regions_with_stats(mask, min_area, max_regions):
+    """The large-crop region listing before: one labelling with stats, largest first."""
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    if n < 2:
+        return []
+    area = stats[:, cv2.CC_STAT_AREA].copy()
+    area[0] = 0
+    out = []
+    for lab in np.argsort(-area, kind="stable")[:max_regions]:
+        if area[lab] < min_area or area[lab] == 0:
+            break
+        x, y, w, h = (int(v) for v in stats[lab, :4])
+        out.append((cv2.compare(labels[y:y + h, x:x + w], int(lab), cv2.CMP_EQ), (x, y, w, h),
+                    int(area[lab])))
+    return out
+
+
+@pytest.mark.parametrize("seed", [8, 9])
+def test_large_crop_regions_are_the_labelled_ones(seed):
+    """Large crops' regions (boxes from outer borders, counts inside the box) against one
+    labelling with stats: the same masks, boxes and areas in the same order -- with
+    components inside other components' holes, equal areas and more regions than kept."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    n_regions = n_nested = 0
+    for trial in range(12):
+        h, w = int(rng.integers(450, 700)), int(rng.integers(450, 900))  # > 200 000 px
+        mask = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(5, 60))):
+            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+            r = int(rng.integers(3, 60))
+            if rng.random() < 0.3:  # a ring with a blob inside its hole
+                cv2.circle(mask, (x, y), r + 12, 255, 5)
+                cv2.circle(mask, (x, y), max(r // 3, 2), 255, -1)
+                n_nested += 1
+            elif rng.random() < 0.5:
+                cv2.rectangle(mask, (x, y), (x + r, y + int(rng.integers(3, 40))), 255, -1)
+            else:
+                cv2.circle(mask, (x, y), r, 255, -1)
+        if trial % 4 == 0:  # equal areas: ties keep the labels' order
+            cv2.rectangle(mask, (5, 5), (24, 24), 255, -1)
+            cv2.rectangle(mask, (w - 25, h - 25), (w - 6, h - 6), 255, -1)
+        noise = rng.random((h, w)) < 0.002
+        mask[noise] = 255
+        for min_area, max_regions in ((300, 24), (1, 200), (50, 5)):
+            want = _regions_with_stats(mask, min_area, max_regions)
+            got = list(detector._regions(mask, min_area, max_regions))
+            assert [g[1:] for g in got] == [x[1:] for x in want]
+            for g, x in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g[0], x[0])
+            n_regions += len(got)
+    assert n_regions > 200 and n_nested > 10
