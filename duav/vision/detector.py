@@ -930,8 +930,14 @@ def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_
     cand = np.sort(chosen.transpose(1, 0, 2)[valid.T], axis=1)  # (G, n)
     if len(cand) == 0:
         return []
-    _, first = np.unique(cand, axis=0, return_index=True)
-    cand = cand[np.sort(first)]
+    # first occurrences (a handful of rows: a set, not np.unique's sort of rows)
+    seen: set[tuple[int, ...]] = set()
+    first: list[int] = []
+    for i, row in enumerate(map(tuple, cand.tolist())):
+        if row not in seen:
+            seen.add(row)
+            first.append(i)
+    cand = cand[first]
     score = d[cand[:, :, None], cand[:, None, :]].reshape(len(cand), -1).sum(axis=1) \
         / r[cand].mean(axis=1)
     return list(cand[np.argsort(score, kind="stable")[:max_groups]])
@@ -1645,10 +1651,14 @@ class MarkerPipeline:
         nring = s_free - np.bincount(bids, minlength=k)
         mring = s_mag - np.bincount(bids, b_mag, k)
         ring_ok = (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
+        # the blobs' pixels, then their borders, in one list: gathered once for both signals
+        n_px = len(xs)
+        aid = np.concatenate([ids, bids])
+        axs, ays = np.concatenate([xs, bxs]), np.concatenate([ys, bys])
+        all_v = sub[ays, axs].astype(np.float64)  # (P + Q, 3)
         # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
-        px_v = sub[ys, xs].astype(np.float64)  # (P, 3), gathered once for both signals
-        bd_v = sub[bys, bxs].astype(np.float64)
-        px_y, bd_y = _yness_f(px_v), _yness_f(bd_v)
+        all_y = _yness_f(all_v)
+        px_y, bd_y = all_y[:n_px], all_y[n_px:]
         s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
         s_fg = np.bincount(ids, px_y, k) / area
         contrast = s_fg - s_bg
@@ -1663,24 +1673,22 @@ class MarkerPipeline:
         # default: a webcam's JPEG/MJPEG keeps luma at full resolution but subsamples and
         # shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
         if cfg.subpixel_signal == "luma":
-            px_s, bd_s = _luma_f(px_v), _luma_f(bd_v)
+            all_s = _luma_f(all_v)
+            px_s, bd_s = all_s[:n_px], all_s[n_px:]
             bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
             con_s = np.bincount(ids, px_s, k) / area - bg_s
             thr = 8.0
         else:
-            px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+            all_s, px_s, bd_s, bg_s, con_s, thr = all_y, px_y, bd_y, s_bg, contrast, 20.0
         con_ok = (contrast >= 20.0) & (con_s >= thr)
         den = np.where(con_ok, con_s, np.inf)
-        aid = np.concatenate([ids, bids])
-        axs, ays = np.concatenate([xs, bxs]), np.concatenate([ys, bys])
-        cx, cy, good = _coverage_centroid(aid, axs, ays, np.concatenate([px_s, bd_s]), bg_s,
-                                          den, con_ok, cx, cy)
+        cx, cy, good = _coverage_centroid(aid, axs, ays, all_s, bg_s, den, con_ok, cx, cy)
         if cfg.subpixel_signal == "luma":
             # the same centroid from the yellowness: under the two-colour mixing the coverage
             # assumes (plate and dot) both signals are linear in it and the two centroids
             # agree; a third colour in the window (the background blurred over the plate's
             # rim, a shadow) moves them apart
-            wy_ = np.clip((np.concatenate([px_y, bd_y]) - s_bg[aid])
+            wy_ = np.clip((all_y - s_bg[aid])
                           / np.where(con_ok, contrast, np.inf)[aid], 0.0, 1.0)
             my_ = np.bincount(aid, wy_, k)
             gy = good & (my_ > 0)
