@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from duav.geometry import R_from_rpy, exp_se3, make_T
+from duav.geometry import R_from_rpy, exp_se3, inv, log_se3, make_T
 from duav.vision import pose as pnp
 from duav.vision.camera import CameraModel, CameraModelError
 from duav.vision.marker import DEFAULT_MARKER_PATH, MarkerModelError, load_marker
@@ -177,3 +177,100 @@ def test_closed_form_jacobian_matches_chain_rule():
         r2, J2 = pnp._residual_and_jacobian_reference(T, p_m, uv, K)
         np.testing.assert_allclose(r, r2, rtol=0, atol=1e-9)
         np.testing.assert_allclose(J, J2, rtol=0, atol=1e-9 * np.abs(J2).max())
+
+
+def _refine_lm_before(T0, p_m, uv, K, max_iter=30, tol=1e-9, step_tol=1e-8, weights=None):
+    """The LM before its augmented-Jacobian product and predicted-decrease stop: separate
+    normal matrix / gradient / cost, every step taken until the decrease falls below tol."""
+    import cv2
+
+    T = np.array(T0, float)
+    w2 = None if weights is None else np.repeat(np.asarray(weights, float), 2)
+
+    def rj(T_):
+        r_, J_ = pnp.residual_and_jacobian(T_, p_m, uv, K)
+        if w2 is not None:
+            r_, J_ = r_ * w2, J_ * w2[:, None]
+        return r_, J_
+
+    r, J = rj(T)
+    cost, lam = float(r @ r), 1e-3
+    for _ in range(max_iter):
+        H, g = J.T @ J, J.T @ r
+        A = H.copy()
+        A.flat[::7] += lam * (H.flat[::7] + 1e-12)
+        ok, dx = cv2.solve(A, -g[:, None], flags=cv2.DECOMP_LU)
+        if not ok or not np.all(np.isfinite(dx)):
+            break
+        dx = dx.ravel()
+        if float(dx @ dx) < step_tol ** 2:
+            break
+        T_new = pnp._retract(T, dx)
+        if T_new[2, 3] <= 0:
+            lam *= 10.0
+            continue
+        r_new, J_new = rj(T_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new <= cost:
+            done = cost - cost_new <= tol * max(cost, 1e-12)
+            T, r, J, cost, lam = T_new, r_new, J_new, cost_new, max(lam / 10.0, 1e-9)
+            if done:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    return T, cost
+
+
+def test_lm_reaches_the_minimum_the_stepwise_lm_did():
+    """The LM (one product of [J | r] per step, stopping before a step predicted to gain
+    less than tol) ends where the step-by-step LM ended: the same pose to 1e-4 of the norm of
+    the residuals seen there, a cost no more than 1e-8 relative above; unweighted and
+    weighted, near and far starts; its residual and Jacobian are those at the pose it
+    returns."""
+    m, K = load_marker(), CameraModel.load().K
+    rng = np.random.default_rng(17)
+    for trial in range(60):
+        T = _random_pose(rng)
+        uv = pnp.project_ideal(T, m.dots_m, K) + rng.normal(0, 0.3, (8, 2))
+        T0 = T @ exp_se3(rng.normal(0, 0.02 if trial % 2 else 0.1, 6))
+        w = rng.uniform(2.0, 20.0, 8) if trial % 3 else None
+        fit = pnp.refine_lm(T0, m.dots_m, uv, K, 30, weights=w)
+        T_ref, cost_ref = _refine_lm_before(T0, m.dots_m, uv, K, weights=w)
+        r, J = pnp.residual_and_jacobian(fit.c_T_m, m.dots_m, uv, K)
+        np.testing.assert_allclose(fit.residual, r, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(fit.J, J, rtol=1e-12, atol=1e-9)
+        ww = np.ones(16) if w is None else np.repeat(w, 2)
+        assert float(np.sum((r * ww) ** 2)) <= cost_ref * (1 + 1e-8) + 1e-12
+        # the two ends differ by a step that moves the weighted residuals by a 1e-4th of
+        # their norm at most (weakly seen directions -- rotation far away -- may move more in
+        # radians, never in what the image shows)
+        xi = log_se3(inv(T_ref) @ fit.c_T_m)
+        Jw = J * ww[:, None]
+        assert float(xi @ (Jw.T @ Jw) @ xi) <= 1e-8 * cost_ref + 1e-14
+        dt, dr = pnp.pose_errors(T_ref, fit.c_T_m)
+        assert dt < 1e-5 * float(np.linalg.norm(T_ref[:3, 3])) and dr < 1e-4
+        assert fit.converged
+
+
+def test_image_noise_covariance_is_the_sandwich():
+    """``covariance_image_noise`` (H^-1 plus the mapped shift/scale modes) against the
+    sandwich A S A^T it stands for, S = diag(sigma^2) + sigma_c^2 U U^T + sigma_s^2 q q^T."""
+    rng = np.random.default_rng(19)
+    for _ in range(40):
+        n = int(rng.integers(4, 12))
+        J = rng.normal(0, 100, (2 * n, 6))
+        sig = rng.uniform(0.05, 0.5, n)
+        uv = rng.uniform(0, 1000, (n, 2))
+        s2 = np.repeat(sig ** 2, 2)
+        A = np.linalg.inv((J / s2[:, None]).T @ J) @ (J / s2[:, None]).T
+        U = np.tile(np.eye(2), (n, 1))
+        q = uv - uv.mean(axis=0)
+        q = (q / np.sqrt(np.mean(np.sum(q * q, axis=1)))).reshape(-1, 1)
+        for sc, ss in ((0.0, 0.0), (0.03, 0.0), (0.0, 0.02), (0.03, 0.02)):
+            S = np.diag(s2) + sc ** 2 * U @ U.T + ss ** 2 * q @ q.T
+            want = A @ S @ A.T
+            got = pnp.covariance_image_noise(J, sig, sc, uv, ss)
+            np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-12 * np.abs(want).max())
+            np.testing.assert_array_equal(got, got.T)
