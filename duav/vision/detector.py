@@ -1497,10 +1497,10 @@ class MarkerPipeline:
         # reaches that test (most candidate sets in clutter are refused before it)
         big = np.flatnonzero(area >= cfg.dot_min_area_frac_of_median * _median(area[idx]))
         centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
-        late = np.zeros(k, bool)
-        late[big] = True
-        late[sel] = False
-        pending = [np.flatnonzero(late)]  # big blobs whose centres are moment centres yet
+        is_late = np.zeros(k, bool)
+        is_late[big] = True
+        is_late[sel] = False
+        pending = [np.flatnonzero(is_late)]  # big blobs whose centres are moment centres yet
 
         def resolved() -> np.ndarray:
             late, pending[0] = pending[0], pending[0][:0]
