@@ -168,6 +168,24 @@ class _Input:
                 self.tokens += 1
         return wake
 
+    def shed_bulk(self) -> int:
+        """Drop every queued payload of at least ``bulk_bytes`` (none without it), counted as
+        shed overflow; the small ones stay, in order.  Returns how many were dropped."""
+        if self.bulk_bytes is None:
+            return 0
+        big = self.bulk_bytes
+        with self.lock:
+            keep = collections.deque(it for it in self.pending if len(it[0]) < big)
+            n = len(self.pending) - len(keep)
+            if n:
+                self.pending = keep
+                self.pending_bytes = sum(len(it[0]) for it in keep)
+                self.drops += n
+                self.dropped_since += n
+                self.overflow += n
+                self.shed += n
+        return n
+
     def pop(self) -> tuple[tuple[bytes, int, str] | None, int]:
         """``(oldest item or None, drops since the previous pop)``; spends one token."""
         with self.lock:
@@ -217,25 +235,40 @@ class Sampled:
     For a consumer that wants the latest value at its own pace (a viewer at 30 Hz of a 250 Hz
     stream): each sample costs one reference store instead of a copy, a queue entry and an
     event-loop wake-up.  A sample that arrives while :meth:`take` runs may be skipped; the
-    next one is taken.  ``count`` is the number of samples that arrived.
+    next one is taken.  ``count`` is the number of samples that arrived.  With ``history``
+    > 0 the last ``history`` payloads are kept as well (references, appended by the Zenoh
+    thread) for a consumer that needs the samples between two takes (:meth:`take_history`).
     """
 
-    __slots__ = ("name", "key", "count", "_payload", "_sub")
+    __slots__ = ("name", "key", "count", "_payload", "_sub", "_ring")
 
-    def __init__(self, name: str, key: str) -> None:
+    def __init__(self, name: str, key: str, history: int = 0) -> None:
         self.name, self.key = name, key
         self.count = 0
         self._payload: Any = None
         self._sub: Any = None
+        self._ring: collections.deque[Any] | None = (
+            collections.deque(maxlen=history) if history > 0 else None)
 
     def _on_sample(self, sample: Any) -> None:
         self._payload = sample.payload  # runs on a Zenoh thread: a reference, nothing more
+        if self._ring is not None:
+            self._ring.append(sample.payload)  # atomic; the oldest falls out
         self.count += 1
 
     def take(self) -> bytes | None:
         """The newest payload since the last take (None if nothing new)."""
         p, self._payload = self._payload, None
         return None if p is None else p.to_bytes()
+
+    def take_history(self) -> list[bytes]:
+        """The kept payloads since the last call, oldest first (empty without ``history``)."""
+        ring, out = self._ring, []
+        if ring is not None:
+            pop = ring.popleft
+            while ring:
+                out.append(pop().to_bytes())
+        return out
 
     def close(self) -> None:
         if self._sub is not None:
@@ -462,14 +495,14 @@ class Node:
         inp.subscriber = self.session.declare_subscriber(full, on_sample)
         self._inputs[name] = inp
 
-    def sample(self, name: str, key: str | None = None) -> Sampled:
-        """Keep the newest payload of input ``name`` (see :class:`Sampled`); ``close()`` it to
-        stop receiving, ``sample()`` again to resume."""
+    def sample(self, name: str, key: str | None = None, history: int = 0) -> Sampled:
+        """Keep the newest payload of input ``name`` (and the last ``history`` ones; see
+        :class:`Sampled`); ``close()`` it to stop receiving, ``sample()`` again to resume."""
         full = self.key(key if key is not None else self.input_key(name))
         old = self._sampled.get(name)
         if old is not None and old._sub is not None:
             return old
-        slot = old or Sampled(name, full)
+        slot = old or Sampled(name, full, history)
         slot._sub = self.session.declare_subscriber(full, slot._on_sample)
         self._sampled[name] = slot
         return slot
@@ -773,8 +806,23 @@ class Node:
             query.drop()
 
     def _drain(self, deadline: float) -> None:
-        """Dispatch the messages that already arrived (bounded by ``deadline``)."""
+        """Dispatch the messages that already arrived (bounded by ``deadline``).  In the last
+        quarter of the time (at least 1 s, at most half) the bulk payloads still queued
+        (``bulk_bytes``: camera frames, ~7 ms each to record) are shed, so that every small
+        message (~50 us) is dispatched in time (a recorder far behind at its stop gave up
+        with hundreds of small messages unrecorded behind its frames)."""
+        now = time.monotonic()
+        total = max(deadline - now, 0.0)
+        shed_at = deadline - min(0.5 * total, max(1.0, 0.25 * total))
+        shed = False
         while time.monotonic() < deadline:
+            if not shed and time.monotonic() >= shed_at:
+                shed = True
+                n = sum(inp.shed_bulk() for inp in self._inputs.values())
+                if n:
+                    self.count("shed_at_stop", n)
+                    print(f"[{self.id}] stop: {n} bulk message(s) shed to drain the small "
+                          "ones in time", flush=True)
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
