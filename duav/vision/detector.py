@@ -338,11 +338,11 @@ def _luma_f(v: np.ndarray) -> np.ndarray:
 
 def _median(x: np.ndarray) -> float:
     """Median of a small 1-D array (``np.median`` without its overhead; identical values)."""
-    v = np.sort(np.asarray(x, float).ravel())
+    v = sorted(np.asarray(x, float).ravel().tolist())
     n = len(v)
     if n == 0:
         return math.nan
-    return float(v[n // 2]) if n % 2 else 0.5 * float(v[n // 2 - 1] + v[n // 2])
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
 
 def _moved(T0: np.ndarray, T1: np.ndarray, rot_rad: float = 2e-3, rel_t: float = 2e-3) -> bool:
@@ -430,7 +430,8 @@ def _blobs(yel: np.ndarray, labels: np.ndarray, n: int, cfg: VisionConfig,
     """Per-blob area and box from the yellow pixel list (sorted by label), and the dot tests."""
     xs, ys = _nonzero_xy(yel)
     lab = labels[ys, xs]
-    srt = np.argsort(lab, kind="stable")
+    # the same stable order; up to 65535 labels as uint16, which numpy sorts by radix
+    srt = np.argsort(lab.astype(np.uint16) if n <= 65535 else lab, kind="stable")
     xs, ys, lab = xs[srt], ys[srt], lab[srt]
     a = np.bincount(lab, minlength=n)[1:]
     starts = np.concatenate([[0], np.cumsum(a)[:-1]])
@@ -495,9 +496,10 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
     ``max_regions``), lazily: (0/255 mask of the region inside its bbox, bbox (x, y, w, h),
     area). The caller usually stops at the first (the marker).
 
-    Large crops: one labelling with stats, each region's mask compared inside its own bbox only
-    (a comparison over the whole crop per region cost more than the rest of the region's tests
-    in cluttered frames); small crops (ROI): plain labelling, cheaper there."""
+    Large crops: one labelling, each region's box from its outer border and its mask compared
+    inside that box only (a comparison over the whole crop per region cost more than the rest
+    of the region's tests in cluttered frames); small crops (ROI): plain labelling and pixel
+    counts, cheaper there."""
     if mask.size <= 200_000:  # small (ROI) crops: plain labelling is cheaper than with stats
         n, labels = _labels(mask)
         if n < 2:
@@ -511,18 +513,29 @@ def _regions(mask: np.ndarray, min_area: float, max_regions: int
             x, y, w, h = cv2.boundingRect(comp)
             yield comp[y:y + h, x:x + w], (x, y, w, h), int(area[lab])
         return
-    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-        mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    # large crops: plain labelling (the stats variant costs 2.5x it) and each component's box
+    # from its outer border (one per 8-connected component, also inside another's hole); the
+    # pixel count by comparison inside the box, only where the box could hold min_area
+    n, labels = _labels(mask)
     if n < 2:
         return
-    area = stats[:, cv2.CC_STAT_AREA].copy()
-    area[0] = 0
-    for lab in np.argsort(-area, kind="stable")[:max_regions]:
-        if area[lab] < min_area or area[lab] == 0:
-            return
-        x, y, w, h = (int(v) for v in stats[lab, :4])
-        comp = cv2.compare(labels[y:y + h, x:x + w], int(lab), cv2.CMP_EQ)
-        yield comp, (x, y, w, h), int(area[lab])
+    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    found: list[tuple[int, int, np.ndarray, tuple[int, int, int, int]]] = []
+    for c, hh in zip(contours, hier[0], strict=True):
+        if hh[3] >= 0:  # a hole's border
+            continue
+        x, y, w, h = cv2.boundingRect(c)
+        if w * h < min_area:
+            continue
+        lab = int(labels[c[0, 0, 1], c[0, 0, 0]])
+        comp = cv2.compare(labels[y:y + h, x:x + w], lab, cv2.CMP_EQ)
+        a = cv2.countNonZero(comp)
+        if a >= min_area:
+            found.append((-a, lab, comp, (x, y, w, h)))
+    # largest first, ties by label (the order of a stable sort of the labels by area)
+    found.sort(key=lambda f: (f[0], f[1]))
+    for neg_a, _, comp, box in found[:max_regions]:
+        yield comp, box, -neg_a
 
 
 class _LazyPoints:
@@ -589,6 +602,46 @@ _FEW_BLOBS = 12
 _WINDOW_COST_PX = 4000
 
 
+#: the windowed measurement stacks its blobs' windows into one image (the borders' dilation
+#: inputs in a vertical strip, when that has at most this many times their pixels; the ring
+#: windows packed in shelves); <= 0: window by window
+_STRIP_WASTE = 4.0
+
+
+def _strip_layout(boxes: np.ndarray, gap: int) -> tuple[list[int], int, int] | None:
+    """Where each of the windows ``boxes`` (m, 4) (x0, y0, x1, y1) goes in a vertical strip
+    (each at column 0, ``gap`` empty rows apart, in order): (first row of each, strip height,
+    strip width), or None when the strip would hold more than ``_STRIP_WASTE`` x the windows'
+    pixels (one wide window beside many small ones) or ``_STRIP_WASTE <= 0``."""
+    hs = boxes[:, 3] - boxes[:, 1]
+    ws = boxes[:, 2] - boxes[:, 0]
+    if len(boxes) == 0 or _STRIP_WASTE <= 0:
+        return None
+    rows = np.concatenate([[0], np.cumsum(hs + gap)[:-1]])
+    height, width = int(rows[-1] + hs[-1]), int(ws.max())
+    if width * height > _STRIP_WASTE * float(np.dot(hs, ws)) + 64:
+        return None
+    return rows.tolist(), height, width
+
+
+def _shelf_layout(boxes: np.ndarray) -> tuple[list[int], list[int], int, int]:
+    """Where each of the windows ``boxes`` (m, 4) (x0, y0, x1, y1) goes in one packed image
+    (shelves of windows side by side, tallest first): (first column, first row of each, image
+    height, image width). For sums over each window, which need no order."""
+    hs = (boxes[:, 3] - boxes[:, 1]).tolist()
+    ws = (boxes[:, 2] - boxes[:, 0]).tolist()
+    width = max(max(ws), int(1.2 * math.sqrt(sum(h * w for h, w in zip(hs, ws, strict=True)))))
+    cols, rows = [0] * len(hs), [0] * len(hs)
+    x = top = shelf = 0
+    for i in sorted(range(len(hs)), key=lambda i: -hs[i]):
+        if x + ws[i] > width:
+            x, top, shelf = 0, top + shelf, 0
+        cols[i], rows[i] = x, top
+        x += ws[i]
+        shelf = max(shelf, hs[i])
+    return cols, rows, top + shelf, width
+
+
 class _RingPrep:
     """What the ring and sub-pixel measurements of a crop's k blobs share.
 
@@ -634,15 +687,54 @@ class _RingPrep:
             keep = bid >= 0
             return self.bxs[keep], self.bys[keep], bid[keep]
         h, w = self.yel.shape
+        js = np.arange(len(st)) if sel is None else np.asarray(sel, np.int64)
+        x, y = st[js, 0], st[js, 1]
+        x0, y0 = np.maximum(0, x - 2), np.maximum(0, y - 2)
+        x1, y1 = np.minimum(w, x + st[js, 2] + 2), np.minimum(h, y + st[js, 3] + 2)
+        # the dilation's input: 2 px more
+        patch = np.stack([np.maximum(0, x0 - 2), np.maximum(0, y0 - 2), np.minimum(w, x1 + 2),
+                          np.minimum(h, y1 + 2)], axis=1)
+        lay = _strip_layout(patch, 2)
+        if lay is None:
+            return self._border_by_window(js, x0, y0, x1, y1, patch)
+        # every blob's dilation input stacked in one strip, 2 zero rows apart (the dilation of a
+        # window's pixels sees only its own input, zeros past the crop's edge, as one by one):
+        # one dilation, one comparison; the strip's row-major order is blob by blob, each
+        # blob's window row-major -- the window-by-window order
+        rows, sh, sw = lay
+        ids_s = np.zeros((sh, sw), np.uint16)
+        yel_s = np.full((sh, sw), 255, np.uint8)
+        win_s = np.zeros((sh, sw), np.uint16)  # window t's pixels: t + 1
+        lab_s = np.zeros((sh, sw), np.uint16)  # window t's pixels: its blob's label
+        idimg, yel = self.idimg, self.yel
+        for t, (j, r0, (u0, v0, u1, v1), a0, b0, a1, b1) in enumerate(zip(
+                js.tolist(), rows, patch.tolist(), x0.tolist(), y0.tolist(), x1.tolist(),
+                y1.tolist(), strict=True)):
+            ids_s[r0:r0 + v1 - v0, :u1 - u0] = idimg[v0:v1, u0:u1]
+            yel_s[r0:r0 + v1 - v0, :u1 - u0] = yel[v0:v1, u0:u1]
+            win_s[r0 + b0 - v0:r0 + b1 - v0, a0 - u0:a1 - u0] = t + 1
+            lab_s[r0 + b0 - v0:r0 + b1 - v0, a0 - u0:a1 - u0] = j + 1
+        hit = cv2.compare(cv2.dilate(ids_s, _K5), lab_s, cv2.CMP_EQ)
+        cv2.bitwise_and(hit, cv2.compare(yel_s, 0, cv2.CMP_EQ), dst=hit)
+        cv2.bitwise_and(hit, cv2.compare(lab_s, 0, cv2.CMP_GT), dst=hit)
+        bx_, by_ = _nonzero_xy(hit)
+        t_ = win_s[by_, bx_].astype(np.int64) - 1
+        r_ = np.asarray(rows, np.int64)
+        return bx_ + patch[t_, 0], by_ - r_[t_] + patch[t_, 1], t_
+
+    def _border_by_window(self, js: np.ndarray, x0: np.ndarray, y0: np.ndarray,
+                          x1: np.ndarray, y1: np.ndarray, patch: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`border`'s windowed figures window by window (blobs ``js`` (m,), windows
+        ``x0, y0, x1, y1`` (m,), dilation inputs ``patch`` (m, 4))."""
         out: list[tuple[np.ndarray, np.ndarray]] = []
-        for j in (range(len(st)) if sel is None else sel.tolist()):
-            x, y, bw, bh = (int(v) for v in st[j])
-            x0, y0, x1, y1 = max(0, x - 2), max(0, y - 2), min(w, x + bw + 2), min(h, y + bh + 2)
-            u0, v0 = max(0, x0 - 2), max(0, y0 - 2)  # the dilation's input: 2 px more
-            dl = cv2.dilate(self.idimg[v0:min(h, y1 + 2), u0:min(w, x1 + 2)], _K5)
-            by_, bx_ = np.nonzero((dl[y0 - v0:y1 - v0, x0 - u0:x1 - u0] == j + 1)
-                                  & (self.yel[y0:y1, x0:x1] == 0))  # row-major, as crop-wide
-            out.append((bx_ + x0, by_ + y0))
+        for j, a0, b0, a1, b1, (u0, v0, u1, v1) in zip(
+                js.tolist(), x0.tolist(), y0.tolist(), x1.tolist(), y1.tolist(), patch.tolist(),
+                strict=True):
+            dl = cv2.dilate(self.idimg[v0:v1, u0:u1], _K5)
+            by_, bx_ = np.nonzero((dl[b0 - v0:b1 - v0, a0 - u0:a1 - u0] == j + 1)
+                                  & (self.yel[b0:b1, a0:a1] == 0))  # row-major, as crop-wide
+            out.append((bx_ + a0, by_ + b0))
         if not out:
             z = np.zeros(0, np.int64)
             return z, z, z
@@ -662,6 +754,28 @@ class _RingPrep:
                         np.minimum(clip[3], st[:, 1] + st[:, 3] + e)], axis=1)
         if self.windowed:
             yel, mag, sub = self.yel, self.mag, self.sub
+            if len(win) and _STRIP_WASTE > 0:
+                # the windows packed into one image: the same exact sums from its integral
+                # images (int32: exact up to 8 M px of 255)
+                cols, rows, sh, sw = _shelf_layout(win)
+                yel_s = np.zeros((sh, sw), np.uint8)
+                mag_s = np.zeros((sh, sw), np.uint8)
+                sub_s = np.zeros((sh, sw, 3), np.uint8)
+                for c0, r0, (x0, y0, x1, y1) in zip(cols, rows, win.tolist(), strict=True):
+                    yel_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = yel[y0:y1, x0:x1]
+                    mag_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = mag[y0:y1, x0:x1]
+                    sub_s[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = sub[y0:y1, x0:x1]
+                free = cv2.compare(yel_s, 0, cv2.CMP_EQ)
+                free01 = cv2.bitwise_and(free, 1)
+                ii = [cv2.integral(a) for a in (free01, cv2.bitwise_and(mag_s, free01),
+                                                cv2.bitwise_and(sub_s, sub_s, mask=free))]
+                c0_, r0_ = np.asarray(cols, np.int64), np.asarray(rows, np.int64)
+                c1_, r1_ = c0_ + win[:, 2] - win[:, 0], r0_ + win[:, 3] - win[:, 1]
+
+                def packed_box(a: np.ndarray) -> np.ndarray:
+                    return (a[r1_, c1_] - a[r0_, c1_] - a[r1_, c0_] + a[r0_, c0_]).astype(float)
+
+                return packed_box(ii[0]), packed_box(ii[1]), packed_box(ii[2])
             sums = np.zeros((len(area), 5))
             for i, (x0, y0, x1, y1) in enumerate(win.tolist()):
                 free = cv2.compare(yel[y0:y1, x0:x1], 0, cv2.CMP_EQ)
@@ -712,8 +826,45 @@ def _coverage_centroid(aid: np.ndarray, axs: np.ndarray, ays: np.ndarray, sig: n
 _CHROMA_TOLS = (0.025, 0.035)
 
 
+class _PairTables(NamedTuple):
+    """Pairwise tables of k dots that every chromaticity tolerance of :func:`_grow_groups`
+    shares: ``d`` (k, k) centre distances [px], ``near`` (k, k) sizes within 1.6x and closer
+    than 24 dot radii, ``chroma`` (k, k) chromaticity distances of the plate colour around."""
+
+    d: np.ndarray
+    near: np.ndarray
+    chroma: np.ndarray
+
+
+def _pair_tables(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray) -> _PairTables:
+    """:class:`_PairTables` of dots ``c`` (k, 2) px, major semi-axes ``r`` (k,), ``ring_bgr``
+    (k, 3)."""
+    dx, dy = c[:, 0, None] - c[None, :, 0], c[:, 1, None] - c[None, :, 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    rmax = np.maximum(r[:, None], r[None])
+    near = (rmax < 1.6 * np.minimum(r[:, None], r[None])) & (d < 24.0 * rmax)
+    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
+    ch = chrom[:, None] - chrom[None]
+    return _PairTables(d, near, np.sqrt((ch * ch).sum(axis=2)))
+
+
+def _clique_core(adj: np.ndarray, n: int) -> np.ndarray:
+    """(k,) the (n-1)-core of the graph ``adj`` (k, k) bool (diagonal ignored): the vertices
+    left when those with fewer than n - 1 neighbours among the rest are dropped, again and
+    again. Every n-clique lies inside it."""
+    a = adj.copy()
+    np.fill_diagonal(a, False)
+    keep = np.ones(len(a), bool)
+    while True:
+        new = keep & (np.count_nonzero(a & keep[None, :], axis=1) >= n - 1)
+        if np.array_equal(new, keep):
+            return keep
+        keep = new
+
+
 def _grow_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int,
-                 chroma_tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 chroma_tol: float, tables: _PairTables | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Groups of ``n`` alike dots grown from every dot, two ways.
 
     Two dots are alike when their sizes differ by < 1.6x, the chromaticities of the plate colour
@@ -721,56 +872,72 @@ def _grow_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int,
     diagonal is 19).  From each dot, grown by the nearest alike dot (to the seed, or to the
     whole group) that is alike to every one chosen, up to ``n``.
 
+    ``tables``: :func:`_pair_tables` of the same dots (made here when None).
+
     Returns
     -------
     d : (k, k) distances between the centres [px]
     chosen : (2, k, n) members grown from each dot (``[0]`` nearest to the seed first, ``[1]``
-        nearest to the whole group chosen so far: the most compact cluster)
+        nearest to the whole group chosen so far: the most compact cluster); rows of seeds that
+        cannot grow a group hold only the seed
     valid : (2, k) the growth found ``n`` members
+
+    The members of a grown group are alike in pairs (an n-clique of the alike graph), so only
+    seeds in the graph's (n-1)-core (:func:`_clique_core`) can grow one: the growth runs from
+    those alone (a clutter region's ~90 dots: a handful), the others are not valid.
     """
-    k = len(c)
-    chrom = ring_bgr / np.maximum(ring_bgr.sum(axis=1, keepdims=True), 1.0)
-    d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    rmax = np.maximum(r[:, None], r[None])
-    alike = ((rmax < 1.6 * np.minimum(r[:, None], r[None]))
-             & (np.linalg.norm(chrom[:, None] - chrom[None], axis=2) < chroma_tol)
-             & (d < 24.0 * rmax))
-    ar = np.arange(k)
-    chosen = np.empty((2, k, n), np.int64)
-    valid = np.ones((2, k), bool)
+    t = _pair_tables(c, r, ring_bgr) if tables is None else tables
+    d = t.d
+    k = len(d)
+    alike = t.near & (t.chroma < chroma_tol)
+    chosen = np.repeat(np.arange(k)[None, :, None], n, axis=2).repeat(2, axis=0)
+    valid = np.zeros((2, k), bool)
+    seeds = np.flatnonzero(_clique_core(alike, n))
+    if seeds.size == 0:
+        return d, chosen, valid
+    ar = np.arange(seeds.size)
     for m, grow in enumerate(("seed", "group")):  # all seeds at once
-        free = alike.copy()
-        free[ar, ar] = False
-        cost = d.copy()
-        chosen[m, :, 0] = ar
+        free = alike[seeds]
+        free[ar, seeds] = False
+        cost = d[seeds]
+        ok = np.ones(seeds.size, bool)
         for step in range(1, n):
-            valid[m] &= free.any(axis=1)
+            ok &= free.any(axis=1)
             j = np.argmin(np.where(free, cost, np.inf), axis=1)
-            chosen[m, :, step] = j
+            chosen[m, seeds, step] = j
             free &= alike[j]
             free[ar, j] = False
             if grow == "group":
-                cost += d[j]
+                cost = cost + d[j]
+        valid[m, seeds] = ok
     return d, chosen, valid
 
 
 def _dot_groups(c: np.ndarray, r: np.ndarray, ring_bgr: np.ndarray, n: int, max_groups: int,
-                chroma_tol: float = 0.025) -> list[np.ndarray]:
+                chroma_tol: float = 0.025, tables: _PairTables | None = None
+                ) -> list[np.ndarray]:
     """Candidate marker dot sets among ``k > n`` dots, most compact first (the distinct
     groups of :func:`_grow_groups`).
 
     Parameters
     ----------
     c : (k, 2) centres [px]; r : (k,) major semi-axes [px]; ring_bgr : (k, 3) colour around.
+    tables : :func:`_pair_tables` of the same dots, or None.
     """
-    d, chosen, valid = _grow_groups(c, r, ring_bgr, n, chroma_tol)
+    d, chosen, valid = _grow_groups(c, r, ring_bgr, n, chroma_tol, tables)
     # the distinct groups (sorted members) in the order seed 0 "seed", seed 0 "group", seed 1
     # ...; most compact first (a stable sort: ties keep that order)
     cand = np.sort(chosen.transpose(1, 0, 2)[valid.T], axis=1)  # (G, n)
     if len(cand) == 0:
         return []
-    _, first = np.unique(cand, axis=0, return_index=True)
-    cand = cand[np.sort(first)]
+    # first occurrences (a handful of rows: a set, not np.unique's sort of rows)
+    seen: set[tuple[int, ...]] = set()
+    first: list[int] = []
+    for i, row in enumerate(map(tuple, cand.tolist())):
+        if row not in seen:
+            seen.add(row)
+            first.append(i)
+    cand = cand[first]
     score = d[cand[:, :, None], cand[:, None, :]].reshape(len(cand), -1).sum(axis=1) \
         / r[cand].mean(axis=1)
     return list(cand[np.argsort(score, kind="stable")[:max_groups]])
@@ -919,8 +1086,14 @@ class MarkerPipeline:
         T1, T0 = self._last_T, self._prev_T
         if T1 is None or T0 is None:
             return T1
-        Tp = T1 @ (np.linalg.inv(T0) @ T1)
-        return Tp if np.all(np.isfinite(Tp)) and Tp[2, 3] > 0 else T1
+        # T0^-1 of a rigid transform in closed form (R^T, -R^T t)
+        R0t = T0[:3, :3].T
+        D = R0t @ T1[:3, :3]
+        Tp = np.empty((4, 4))
+        Tp[:3, :3] = T1[:3, :3] @ D
+        Tp[:3, 3] = T1[:3, :3] @ (R0t @ (T1[:3, 3] - T0[:3, 3])) + T1[:3, 3]
+        Tp[3] = (0.0, 0.0, 0.0, 1.0)
+        return Tp if np.isfinite(Tp).all() and Tp[2, 3] > 0 else T1
 
     def predicted_roi(self) -> tuple[int, int, int, int] | None:
         """Region (x, y, w, h) the next frame will be searched in, or None (full frame)."""
@@ -1324,7 +1497,10 @@ class MarkerPipeline:
         # reaches that test (most candidate sets in clutter are refused before it)
         big = np.flatnonzero(area >= cfg.dot_min_area_frac_of_median * _median(area[idx]))
         centres = np.stack([cx + bx + origin[0], cy + by + origin[1]], axis=1)  # all k blobs
-        pending = [np.setdiff1d(big, sel)]  # big blobs whose centres are moment centres yet
+        is_late = np.zeros(k, bool)
+        is_late[big] = True
+        is_late[sel] = False
+        pending = [np.flatnonzero(is_late)]  # big blobs whose centres are moment centres yet
 
         def resolved() -> np.ndarray:
             late, pending[0] = pending[0], pending[0][:0]
@@ -1357,9 +1533,10 @@ class MarkerPipeline:
         first (clutter of a close colour), then the lenient one's."""
         subsets: list[np.ndarray] = []
         seen: set[tuple[int, ...]] = set()
+        tables = _pair_tables(c, r, ring_bgr)  # shared by both tolerances
         for tol in _CHROMA_TOLS:
             for g in _dot_groups(c, r, ring_bgr, self.marker.n_dots, self.config.max_dot_groups,
-                                 tol):
+                                 tol, tables):
                 if tuple(g) not in seen:
                     seen.add(tuple(g))
                     subsets.append(g)
@@ -1474,10 +1651,14 @@ class MarkerPipeline:
         nring = s_free - np.bincount(bids, minlength=k)
         mring = s_mag - np.bincount(bids, b_mag, k)
         ring_ok = (nring > 0) & (mring >= cfg.dot_ring_min_magenta * np.maximum(nring, 1))
+        # the blobs' pixels, then their borders, in one list: gathered once for both signals
+        n_px = len(xs)
+        aid = np.concatenate([ids, bids])
+        axs, ays = np.concatenate([xs, bxs]), np.concatenate([ys, bys])
+        all_v = sub[ays, axs].astype(np.float64)  # (P + Q, 3)
         # yellowness R + G - 2B: linear in the yellow fraction of a pixel mixed with magenta
-        px_v = sub[ys, xs].astype(np.float64)  # (P, 3), gathered once for both signals
-        bd_v = sub[bys, bxs].astype(np.float64)
-        px_y, bd_y = _yness_f(px_v), _yness_f(bd_v)
+        all_y = _yness_f(all_v)
+        px_y, bd_y = all_y[:n_px], all_y[n_px:]
         s_bg = (_yness(bgr_box) - np.bincount(bids, bd_y, k)) / np.maximum(nring, 1)
         s_fg = np.bincount(ids, px_y, k) / area
         contrast = s_fg - s_bg
@@ -1492,24 +1673,22 @@ class MarkerPipeline:
         # default: a webcam's JPEG/MJPEG keeps luma at full resolution but subsamples and
         # shifts chroma (yellowness centroids: ~0.2 px common shift at q60)
         if cfg.subpixel_signal == "luma":
-            px_s, bd_s = _luma_f(px_v), _luma_f(bd_v)
+            all_s = _luma_f(all_v)
+            px_s, bd_s = all_s[:n_px], all_s[n_px:]
             bg_s = (_luma(bgr_box) - np.bincount(bids, bd_s, k)) / np.maximum(nring, 1)
             con_s = np.bincount(ids, px_s, k) / area - bg_s
             thr = 8.0
         else:
-            px_s, bd_s, bg_s, con_s, thr = px_y, bd_y, s_bg, contrast, 20.0
+            all_s, px_s, bd_s, bg_s, con_s, thr = all_y, px_y, bd_y, s_bg, contrast, 20.0
         con_ok = (contrast >= 20.0) & (con_s >= thr)
         den = np.where(con_ok, con_s, np.inf)
-        aid = np.concatenate([ids, bids])
-        axs, ays = np.concatenate([xs, bxs]), np.concatenate([ys, bys])
-        cx, cy, good = _coverage_centroid(aid, axs, ays, np.concatenate([px_s, bd_s]), bg_s,
-                                          den, con_ok, cx, cy)
+        cx, cy, good = _coverage_centroid(aid, axs, ays, all_s, bg_s, den, con_ok, cx, cy)
         if cfg.subpixel_signal == "luma":
             # the same centroid from the yellowness: under the two-colour mixing the coverage
             # assumes (plate and dot) both signals are linear in it and the two centroids
             # agree; a third colour in the window (the background blurred over the plate's
             # rim, a shadow) moves them apart
-            wy_ = np.clip((np.concatenate([px_y, bd_y]) - s_bg[aid])
+            wy_ = np.clip((all_y - s_bg[aid])
                           / np.where(con_ok, contrast, np.inf)[aid], 0.0, 1.0)
             my_ = np.bincount(aid, wy_, k)
             gy = good & (my_ > 0)
@@ -1726,25 +1905,20 @@ class MarkerPipeline:
     def _disc_centroid_offset(self, c_T_m: np.ndarray) -> np.ndarray | None:
         """(N, 2) area centroid of each dot's projected disc minus the projection of its centre
         (ideal px) at ``c_T_m``; None if a dot is behind the camera."""
-        ol = self._dot_outline_m  # (N, M, 3)
-        N, M = ol.shape[:2]
+        N, M = self._dot_outline_m.shape[:2]
         # the outlines and the centres in one transform: (N * M + N, 3)
         p_c = self._outline_and_centres_m @ c_T_m[:3, :3].T + c_T_m[:3, 3]
-        z = p_c[:, 2]
+        z = p_c[:, 2:3]
         if z.min() <= 1e-3:
             return None
-        K = self._K
-        u = (K[0, 0] * p_c[:, 0] + K[0, 1] * p_c[:, 1]) / z + K[0, 2]
-        v = K[1, 1] * p_c[:, 1] / z + K[1, 2]
-        x = u[:N * M].reshape(N, M) - u[N * M:, None]  # relative to the centre (precision)
-        y = v[:N * M].reshape(N, M) - v[N * M:, None]
-        x1, y1 = x[:, self._next_outline], y[:, self._next_outline]
-        cr = x * y1 - x1 * y
+        uv = (p_c @ self._K[:2].T) / z  # (N * M + N, 2) ideal px
+        xy = uv[:N * M].reshape(N, M, 2) - uv[N * M:, None, :]  # relative to the centre
+        xy1 = xy[:, self._next_outline]
+        cr = xy[..., 0] * xy1[..., 1] - xy1[..., 0] * xy[..., 1]  # (N, M)
         A = cr.sum(axis=1)
         if np.abs(A).min() < 1e-9:
             return None
-        return np.stack([((x + x1) * cr).sum(axis=1), ((y + y1) * cr).sum(axis=1)], axis=1) \
-            / (3.0 * A[:, None])
+        return ((xy + xy1) * cr[..., None]).sum(axis=1) / (3.0 * A[:, None])
 
     def _dot_noise(self, info: np.ndarray) -> np.ndarray:
         """(N,) the a-priori 1-sigma image noise per coordinate of each dot centre [px], from
